@@ -1,0 +1,3 @@
+from gcs_guidance.shell.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Imperative shell: asyncio links, service wiring, MQTT, tlog and the command line."""

@@ -1,0 +1,1 @@
+"""Virtual obstacles: scenario files, obstacle solids and the synthetic TTC camera."""
