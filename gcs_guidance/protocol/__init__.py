@@ -1,1 +1,44 @@
-"""Sans-I/O MAVLink protocol logic: consumes messages and ``now``, returns messages to send."""
+"""Sans-I/O MAVLink protocol logic: consumes messages and ``now``, returns messages to send.
+
+Modules:
+
+- :mod:`.codec`: bytes <-> pymavlink messages (:class:`MavCodec`), drop counters, signing.
+- :mod:`.vehicle`: :class:`VehicleTracker` picks the vehicle and keeps a :class:`VehicleState`.
+- :mod:`.link_health`: heartbeat-timeout :class:`LinkHealth` (``ok`` / ``link_lost``).
+- :mod:`.mission`: :class:`MissionDownloader` (MISSION_REQUEST_LIST ... MISSION_ACK).
+- :mod:`.commands`: command encoders and the COMMAND_ACK :class:`CommandTracker`.
+
+Nothing here imports asyncio or sockets or reads a clock; every timer takes ``now_s``.
+"""
+
+from gcs_guidance.protocol.codec import CodecStats, MavCodec, mavlink
+from gcs_guidance.protocol.commands import (
+    CommandOutcome,
+    CommandProgress,
+    CommandResult,
+    CommandStep,
+    CommandTracker,
+)
+from gcs_guidance.protocol.errors import ProtocolError
+from gcs_guidance.protocol.link_health import LinkHealth, LinkState, LinkStateChanged
+from gcs_guidance.protocol.mission import MissionDownloader, MissionItem
+from gcs_guidance.protocol.vehicle import VehicleState, VehicleTracker
+
+__all__ = [
+    "CodecStats",
+    "CommandOutcome",
+    "CommandProgress",
+    "CommandResult",
+    "CommandStep",
+    "CommandTracker",
+    "LinkHealth",
+    "LinkState",
+    "LinkStateChanged",
+    "MavCodec",
+    "MissionDownloader",
+    "MissionItem",
+    "ProtocolError",
+    "VehicleState",
+    "VehicleTracker",
+    "mavlink",
+]

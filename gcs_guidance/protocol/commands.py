@@ -1,0 +1,589 @@
+"""Ground-station command encoders and the COMMAND_ACK tracker (sans-I/O).
+
+Encoders return pymavlink message objects; the shell packs them with
+:meth:`gcs_guidance.protocol.codec.MavCodec.encode`. Nothing here reads a clock.
+
+ArduPlane behaviour these encoders rely on (ArduPlane/GCS_Mavlink.cpp, mode_guided.cpp):
+
+- ``SET_ATTITUDE_TARGET`` is only acted on in GUIDED (silently dropped in every other mode,
+  and never acknowledged). ArduPlane reads its ``type_mask`` in a non-standard way: with the
+  ATTITUDE_IGNORE bit *set*, a cleared BODY_ROLL_RATE_IGNORE bit means "take the roll *angle*
+  from the quaternion" (likewise pitch, yaw); with ATTITUDE_IGNORE clear it forces roll,
+  pitch *and* yaw from the quaternion. A cleared THROTTLE_IGNORE bit forces throttle to
+  ``thrust * 100`` %. Each forced axis is held for 3 s (``GUID_TIMEOUT`` in newer firmware)
+  after the last message, then the normal navigation controller takes over again.
+  :func:`roll_target` therefore sends mask 0b1100_0110 (roll only): pitch and throttle stay
+  with TECS, which keeps height and airspeed while we bank.
+- ``MAV_CMD_DO_REPOSITION`` must be a COMMAND_INT (newer ArduPilot refuses it as
+  COMMAND_LONG). It is accepted only if the CHANGE_MODE flag is set or the vehicle is
+  already in GUIDED (else MAV_RESULT_FAILED). ``param3 > 0`` sets the loiter radius; a
+  non-zero, non-NaN ``param4`` makes the loiter counter-clockwise. The plane then loiters at
+  the point: send the next point before arrival to fly a path.
+- ``MAV_CMD_DO_SET_MISSION_CURRENT`` (ACKed) is the modern form of the deprecated, un-ACKed
+  ``MISSION_SET_CURRENT``. Outside AUTO it only moves the mission's current nav command, so
+  the next entry to AUTO resumes there (with MIS_RESTART=0, the default); in AUTO the plane
+  turns to that item at once. Either way ArduPlane clears ``next_wp_crosstrack``, i.e. it
+  flies straight from where it is to the item rather than back onto the old leg.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from gcs_guidance.protocol.codec import MavMessage, mavlink
+from gcs_guidance.protocol.errors import InvalidCommandError
+from gcs_guidance.protocol.vehicle import mode_number
+
+#: Magic ``param2`` of MAV_CMD_COMPONENT_ARM_DISARM that bypasses ArduPilot's arming checks.
+FORCE_ARM_MAGIC = 21196.0
+
+#: SET_ATTITUDE_TARGET type_mask for "roll angle only" in ArduPlane (see module docstring).
+ROLL_ONLY_TYPE_MASK = (
+    mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
+
+
+def _finite(name: str, value: float) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidCommandError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _check_id(name: str, value: int) -> int:
+    if not 0 <= int(value) <= 255:
+        raise InvalidCommandError(f"{name} must be 0..255, got {value!r}")
+    return int(value)
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD({command})"
+
+
+def result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT({result})"
+
+
+def command_long(
+    target_system: int,
+    target_component: int,
+    command: int,
+    params: tuple[float, ...] = (),
+    confirmation: int = 0,
+) -> MavMessage:
+    """A COMMAND_LONG with up to seven float params (missing ones are 0)."""
+    if len(params) > 7:
+        raise InvalidCommandError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    return mavlink.MAVLink_command_long_message(
+        _check_id("target_system", target_system),
+        _check_id("target_component", target_component),
+        command,
+        confirmation,
+        *p,
+    )
+
+
+# -- encoders ----------------------------------------------------------------------------------
+
+
+def gcs_heartbeat() -> MavMessage:
+    """The 1 Hz HEARTBEAT a ground station sends (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID).
+
+    ArduPilot uses GCS heartbeats for its GCS failsafe (FS_GCS_ENABL) and for routing, so it
+    must keep flowing even while the link to the vehicle looks dead.
+    """
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GCS,
+        mavlink.MAV_AUTOPILOT_INVALID,
+        0,
+        0,
+        mavlink.MAV_STATE_ACTIVE,
+        3,
+    )
+
+
+def set_message_interval(
+    target_system: int, target_component: int, message_id: int, interval_us: int
+) -> MavMessage:
+    """MAV_CMD_SET_MESSAGE_INTERVAL (511): ``interval_us`` > 0, 0 = default rate, -1 = stop."""
+    if interval_us < -1:
+        raise InvalidCommandError(f"interval_us must be >= -1, got {interval_us}")
+    return command_long(
+        target_system,
+        target_component,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        (float(message_id), float(interval_us)),
+    )
+
+
+def set_message_rate(
+    target_system: int, target_component: int, message_id: int, rate_hz: float
+) -> MavMessage:
+    """SET_MESSAGE_INTERVAL from a rate in Hz (``rate_hz <= 0`` stops the stream)."""
+    rate = _finite("rate_hz", rate_hz)
+    interval_us = -1 if rate <= 0.0 else max(1, round(1e6 / rate))
+    return set_message_interval(target_system, target_component, message_id, interval_us)
+
+
+def request_message(target_system: int, target_component: int, message_id: int) -> MavMessage:
+    """MAV_CMD_REQUEST_MESSAGE (512): ask for one message now (e.g. HOME_POSITION, 242)."""
+    return command_long(
+        target_system, target_component, mavlink.MAV_CMD_REQUEST_MESSAGE, (float(message_id),)
+    )
+
+
+def set_mode(target_system: int, target_component: int, mode: int | str) -> MavMessage:
+    """MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and an ArduPlane mode.
+
+    ``mode`` is a custom_mode number or a name such as ``"GUIDED"`` / ``"AUTO"``.
+    """
+    custom_mode = mode_number(mode) if isinstance(mode, str) else int(mode)
+    return command_long(
+        target_system,
+        target_component,
+        mavlink.MAV_CMD_DO_SET_MODE,
+        (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode)),
+    )
+
+
+def quaternion_from_euler(
+    roll_rad: float, pitch_rad: float, yaw_rad: float
+) -> tuple[float, float, float, float]:
+    """(w, x, y, z) for the aerospace Z-Y-X Euler sequence (yaw, then pitch, then roll)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def roll_target(
+    target_system: int,
+    target_component: int,
+    roll_rad: float,
+    *,
+    pitch_rad: float | None = None,
+    throttle: float | None = None,
+    time_boot_ms: int = 0,
+) -> MavMessage:
+    """SET_ATTITUDE_TARGET commanding a bank angle (right wing down positive, radians).
+
+    By default only roll is forced (:data:`ROLL_ONLY_TYPE_MASK`): ArduPlane's TECS keeps
+    pitch and throttle, so height and airspeed hold through the turn. ``pitch_rad`` also
+    forces pitch; ``throttle`` (0..1) forces throttle to ``throttle * 100`` % (ArduPlane
+    ignores it unless TRIM_THROTTLE > 1). Send at >= 1 Hz, well inside ArduPlane's 3 s hold.
+    ``time_boot_ms`` is the sender's boot time; ArduPlane ignores it.
+    """
+    roll = _finite("roll_rad", roll_rad)
+    if abs(roll) >= math.pi / 2:
+        raise InvalidCommandError(f"roll_rad must be within +-pi/2, got {roll_rad!r}")
+    mask = ROLL_ONLY_TYPE_MASK
+    pitch = 0.0
+    if pitch_rad is not None:
+        pitch = _finite("pitch_rad", pitch_rad)
+        if abs(pitch) >= math.pi / 2:
+            raise InvalidCommandError(f"pitch_rad must be within +-pi/2, got {pitch_rad!r}")
+        mask &= ~mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    thrust = 0.0
+    if throttle is not None:
+        thrust = _finite("throttle", throttle)
+        if not 0.0 <= thrust <= 1.0:
+            raise InvalidCommandError(f"throttle must be within 0..1, got {throttle!r}")
+        mask &= ~mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+    q = quaternion_from_euler(roll, pitch, 0.0)
+    return mavlink.MAVLink_set_attitude_target_message(
+        int(time_boot_ms) & 0xFFFFFFFF,
+        _check_id("target_system", target_system),
+        _check_id("target_component", target_component),
+        mask,
+        list(q),
+        0.0,
+        0.0,
+        0.0,
+        thrust,
+    )
+
+
+def reposition(
+    target_system: int,
+    target_component: int,
+    lat_deg: float,
+    lon_deg: float,
+    relative_alt_m: float,
+    *,
+    change_mode: bool = True,
+    loiter_radius_m: float | None = None,
+    counter_clockwise: bool = False,
+    groundspeed_mps: float | None = None,
+) -> MavMessage:
+    """MAV_CMD_DO_REPOSITION as COMMAND_INT in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT.
+
+    ``relative_alt_m`` is above home. ``change_mode`` sets MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    so ArduPlane switches to GUIDED if it is not there yet. ``groundspeed_mps`` None sends -1
+    (vehicle default; ArduPlane ignores param1 anyway).
+    """
+    lat = _finite("lat_deg", lat_deg)
+    lon = _finite("lon_deg", lon_deg)
+    alt = _finite("relative_alt_m", relative_alt_m)
+    if not -90.0 <= lat <= 90.0:
+        raise InvalidCommandError(f"lat_deg must be within -90..90, got {lat_deg!r}")
+    if not -180.0 <= lon <= 180.0:
+        raise InvalidCommandError(f"lon_deg must be within -180..180, got {lon_deg!r}")
+    radius = 0.0 if loiter_radius_m is None else _finite("loiter_radius_m", loiter_radius_m)
+    if radius < 0.0:
+        raise InvalidCommandError(f"loiter_radius_m must be >= 0, got {loiter_radius_m!r}")
+    speed = -1.0 if groundspeed_mps is None else _finite("groundspeed_mps", groundspeed_mps)
+    flags = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE if change_mode else 0
+    return mavlink.MAVLink_command_int_message(
+        _check_id("target_system", target_system),
+        _check_id("target_component", target_component),
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        speed,
+        float(flags),
+        radius,
+        1.0 if counter_clockwise else 0.0,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        alt,
+    )
+
+
+def set_mission_current(
+    target_system: int, target_component: int, seq: int, *, reset_mission: bool = False
+) -> MavMessage:
+    """MAV_CMD_DO_SET_MISSION_CURRENT (COMMAND_LONG, ACKed). ``seq`` >= 1 (0 is home).
+
+    ``reset_mission`` (param2 = 1) also resets jump counters and restarts the mission plan;
+    leave it off to rejoin mid-mission.
+    """
+    if seq < 0 or seq > 65535:
+        raise InvalidCommandError(f"mission seq must be 0..65535, got {seq}")
+    return command_long(
+        target_system,
+        target_component,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        (float(seq), 1.0 if reset_mission else 0.0),
+    )
+
+
+def mission_set_current(target_system: int, target_component: int, seq: int) -> MavMessage:
+    """Deprecated MISSION_SET_CURRENT (no ACK; the vehicle answers with MISSION_CURRENT).
+
+    Prefer :func:`set_mission_current`; this is for old firmware (and newer ArduPilot may be
+    built without it: AP_MAVLINK_MISSION_SET_CURRENT_ENABLED).
+    """
+    if seq < 0 or seq > 65535:
+        raise InvalidCommandError(f"mission seq must be 0..65535, got {seq}")
+    return mavlink.MAVLink_mission_set_current_message(
+        _check_id("target_system", target_system),
+        _check_id("target_component", target_component),
+        seq,
+    )
+
+
+def arm_disarm(
+    target_system: int, target_component: int, arm: bool, *, force: bool = False
+) -> MavMessage:
+    """MAV_CMD_COMPONENT_ARM_DISARM; ``force`` sends ArduPilot's 21196 bypass magic."""
+    return command_long(
+        target_system,
+        target_component,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        (1.0 if arm else 0.0, FORCE_ARM_MAGIC if force else 0.0),
+    )
+
+
+# -- COMMAND_ACK tracking ----------------------------------------------------------------------
+
+
+class CommandOutcome(enum.Enum):
+    ACCEPTED = "accepted"
+    REFUSED = "refused"  #: any final MAV_RESULT other than ACCEPTED; see result_name
+    TIMED_OUT = "timed_out"  #: no final ACK after all retries
+    SUPERSEDED = "superseded"  #: a newer submit of the same command to the same target
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Final result of one submitted command."""
+
+    command: int
+    command_name: str
+    target_system: int
+    target_component: int
+    outcome: CommandOutcome
+    result: int | None  #: MAV_RESULT, None for timeout/superseded
+    result_name: str | None
+    attempts: int  #: transmissions made (1 = no retry)
+    submitted_s: float
+    finished_s: float
+    tag: str | None = None
+    result_param2: int = 0  #: command-specific extra error info from the ACK
+
+    @property
+    def accepted(self) -> bool:
+        return self.outcome is CommandOutcome.ACCEPTED
+
+    def describe(self) -> str:
+        """One log line, e.g. ``MAV_CMD_DO_SET_MODE refused: MAV_RESULT_DENIED (1 attempt)``."""
+        what = self.outcome.value
+        if self.outcome is CommandOutcome.REFUSED:
+            what = f"refused: {self.result_name}"
+        tag = f" [{self.tag}]" if self.tag else ""
+        n = "attempt" if self.attempts == 1 else "attempts"
+        return f"{self.command_name}{tag} {what} ({self.attempts} {n})"
+
+
+@dataclass(frozen=True)
+class CommandProgress:
+    """A MAV_RESULT_IN_PROGRESS ACK: retries stop, the final ACK is awaited."""
+
+    command: int
+    command_name: str
+    progress_pct: int | None  #: None when the vehicle reports 255 (unknown)
+    now_s: float
+    tag: str | None = None
+
+
+CommandEvent = CommandResult | CommandProgress
+
+
+@dataclass(frozen=True)
+class CommandStep:
+    """What a :class:`CommandTracker` call produced: messages to send and events."""
+
+    send: tuple[MavMessage, ...] = ()
+    events: tuple[CommandEvent, ...] = ()
+
+
+@dataclass(frozen=True)
+class CommandTrackerStats:
+    submitted: int = 0
+    retransmissions: int = 0
+    unmatched_acks: int = 0
+
+
+@dataclass
+class _Pending:
+    msg: MavMessage
+    submitted_s: float
+    deadline_s: float
+    attempts: int
+    tag: str | None
+    in_progress: bool = False
+
+
+_Key = tuple[int, int, int]
+
+
+class CommandTracker:
+    """Send COMMAND_LONG / COMMAND_INT, match COMMAND_ACK, retry, and report results.
+
+    Follows the MAVLink command protocol: one outstanding command per (target, MAV_CMD);
+    on timeout the command is resent (COMMAND_LONG with ``confirmation`` incremented, so the
+    vehicle can tell a retransmission from a new command; COMMAND_INT has no such field and is
+    resent as is); MAV_RESULT_IN_PROGRESS stops retransmission and waits up to
+    ``in_progress_timeout_s`` since the last progress ACK for the final result.
+
+    ``src_system``/``src_component`` are our own ids: ACKs addressed to another GCS
+    (non-zero ``target_system`` that is not ours) are ignored.
+    """
+
+    def __init__(
+        self,
+        *,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        in_progress_timeout_s: float = 10.0,
+        src_system: int = 255,
+        src_component: int = 190,
+    ) -> None:
+        if not timeout_s > 0.0:
+            raise ValueError(f"command timeout_s must be > 0, got {timeout_s}")
+        if retries < 0:
+            raise ValueError(f"command retries must be >= 0, got {retries}")
+        if not in_progress_timeout_s > 0.0:
+            raise ValueError(
+                f"command in_progress_timeout_s must be > 0, got {in_progress_timeout_s}"
+            )
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.in_progress_timeout_s = float(in_progress_timeout_s)
+        self.src_system = src_system
+        self.src_component = src_component
+        self._pending: dict[_Key, _Pending] = {}
+        self._stats: dict[str, int] = dict.fromkeys(CommandTrackerStats.__dataclass_fields__, 0)
+
+    @property
+    def stats(self) -> CommandTrackerStats:
+        return CommandTrackerStats(**self._stats)
+
+    @property
+    def pending_count(self) -> int:
+        return len(self._pending)
+
+    def is_pending(self, command: int, target_system: int, target_component: int) -> bool:
+        return (target_system, target_component, command) in self._pending
+
+    @property
+    def next_deadline_s(self) -> float | None:
+        if not self._pending:
+            return None
+        return min(p.deadline_s for p in self._pending.values())
+
+    def submit(self, msg: MavMessage, now_s: float, *, tag: str | None = None) -> CommandStep:
+        """Start tracking ``msg`` (a COMMAND_LONG or COMMAND_INT) and send it.
+
+        A command already in flight with the same MAV_CMD and target is superseded (its
+        result is reported as :attr:`CommandOutcome.SUPERSEDED`) because the newest request
+        is the one the caller means, e.g. the latest mode change.
+        """
+        kind = msg.get_type()
+        if kind not in ("COMMAND_LONG", "COMMAND_INT"):
+            raise InvalidCommandError(f"CommandTracker tracks COMMAND_LONG/COMMAND_INT, not {kind}")
+        key = (int(msg.target_system), int(msg.target_component), int(msg.command))
+        events: list[CommandEvent] = []
+        old = self._pending.pop(key, None)
+        if old is not None:
+            events.append(self._result(key, old, CommandOutcome.SUPERSEDED, None, now_s))
+        if kind == "COMMAND_LONG" and msg.confirmation != 0:
+            msg = _with_confirmation(msg, 0)
+        self._pending[key] = _Pending(msg, now_s, now_s + self.timeout_s, 1, tag)
+        self._stats["submitted"] += 1
+        return CommandStep(send=(msg,), events=tuple(events))
+
+    def cancel_all(self, now_s: float) -> CommandStep:
+        """Forget every pending command (e.g. on link loss), reporting each as timed out."""
+        events = [
+            self._result(k, p, CommandOutcome.TIMED_OUT, None, now_s)
+            for k, p in self._pending.items()
+        ]
+        self._pending.clear()
+        return CommandStep(events=tuple(events))
+
+    def on_message(self, msg: MavMessage, now_s: float) -> CommandStep:
+        """Feed any received message; only COMMAND_ACK is looked at."""
+        if msg.get_type() != "COMMAND_ACK":
+            return CommandStep()
+        ack_target = int(getattr(msg, "target_system", 0) or 0)
+        if ack_target not in (0, self.src_system):
+            self._stats["unmatched_acks"] += 1
+            return CommandStep()
+        key = self._match(msg)
+        if key is None:
+            self._stats["unmatched_acks"] += 1
+            return CommandStep()
+        pending = self._pending[key]
+        result = int(msg.result)
+        if result == mavlink.MAV_RESULT_IN_PROGRESS:
+            pending.in_progress = True
+            pending.deadline_s = now_s + self.in_progress_timeout_s
+            progress = int(getattr(msg, "progress", 255))
+            return CommandStep(
+                events=(
+                    CommandProgress(
+                        key[2],
+                        command_name(key[2]),
+                        None if progress == 255 else progress,
+                        now_s,
+                        pending.tag,
+                    ),
+                )
+            )
+        del self._pending[key]
+        outcome = (
+            CommandOutcome.ACCEPTED
+            if result == mavlink.MAV_RESULT_ACCEPTED
+            else CommandOutcome.REFUSED
+        )
+        return CommandStep(
+            events=(
+                self._result(
+                    key,
+                    pending,
+                    outcome,
+                    result,
+                    now_s,
+                    result_param2=int(getattr(msg, "result_param2", 0) or 0),
+                ),
+            )
+        )
+
+    def poll(self, now_s: float) -> CommandStep:
+        """Retransmit commands whose ACK is overdue; report the ones out of retries."""
+        send: list[MavMessage] = []
+        events: list[CommandEvent] = []
+        for key, p in list(self._pending.items()):
+            if now_s < p.deadline_s:
+                continue
+            if p.in_progress or p.attempts > self.retries:
+                del self._pending[key]
+                events.append(self._result(key, p, CommandOutcome.TIMED_OUT, None, now_s))
+                continue
+            if p.msg.get_type() == "COMMAND_LONG":
+                p.msg = _with_confirmation(p.msg, min(p.attempts, 255))
+            p.attempts += 1
+            p.deadline_s = now_s + self.timeout_s
+            self._stats["retransmissions"] += 1
+            send.append(p.msg)
+        return CommandStep(send=tuple(send), events=tuple(events))
+
+    def _match(self, ack: MavMessage) -> _Key | None:
+        command = int(ack.command)
+        src_sys, src_comp = ack.get_srcSystem(), ack.get_srcComponent()
+        # Exact target first, then broadcast targets (0 = any system/component).
+        for key in (
+            (src_sys, src_comp, command),
+            (src_sys, 0, command),
+            (0, 0, command),
+        ):
+            if key in self._pending:
+                return key
+        return None
+
+    def _result(
+        self,
+        key: _Key,
+        p: _Pending,
+        outcome: CommandOutcome,
+        result: int | None,
+        now_s: float,
+        result_param2: int = 0,
+    ) -> CommandResult:
+        return CommandResult(
+            command=key[2],
+            command_name=command_name(key[2]),
+            target_system=key[0],
+            target_component=key[1],
+            outcome=outcome,
+            result=result,
+            result_name=None if result is None else result_name(result),
+            attempts=p.attempts,
+            submitted_s=p.submitted_s,
+            finished_s=now_s,
+            tag=p.tag,
+            result_param2=result_param2,
+        )
+
+
+def _with_confirmation(msg: MavMessage, confirmation: int) -> MavMessage:
+    """A copy of a COMMAND_LONG with another ``confirmation`` (pymavlink caches packed bytes)."""
+    fields: dict[str, Any] = {name: getattr(msg, name) for name in msg.get_fieldnames()}
+    fields["confirmation"] = confirmation
+    return mavlink.MAVLink_command_long_message(**fields)
