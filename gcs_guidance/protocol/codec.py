@@ -141,31 +141,55 @@ class MavCodec:
         c = self._counts
         c["bytes_in"] += len(data)
         out: list[MavMessage] = []
+        mav = self._mav
         try:
-            parsed = self._mav.parse_buffer(data)
+            msg = mav.parse_char(data)
+            while msg is not None:
+                self._classify(msg, out)
+                msg = mav.parse_char(b"")
         except Exception:
             # robust_parsing should make this unreachable; if pymavlink still throws,
             # drop its buffer rather than let one bad packet wedge the link.
             c["parser_resets"] += 1
             self._reset_parser()
-            return out
-        for msg in parsed or ():
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                reason = str(getattr(msg, "reason", ""))
-                if reason == "Bad prefix":
-                    c["bad_prefix_events"] += 1
-                    c["bad_prefix_bytes"] += len(msg.data)
-                elif "signature" in reason.lower():
-                    c["bad_signature"] += 1
-                else:
-                    c["bad_packets"] += 1
-            elif kind == "UNKNOWN" or kind.startswith("UNKNOWN_"):
-                c["unknown_messages"] += 1
-            else:
-                c["messages_in"] += 1
-                out.append(msg)
         return out
+
+    def _classify(self, msg: MavMessage, out: list[MavMessage]) -> None:
+        c = self._counts
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if reason == "Bad prefix":
+                c["bad_prefix_events"] += 1
+                c["bad_prefix_bytes"] += len(msg.data)
+            elif "signature" in reason.lower():
+                c["bad_signature"] += 1  # well framed, just not ours: no resync
+            else:
+                c["bad_packets"] += 1
+                self._resync(bytes(msg.data))
+        elif kind.startswith("UNKNOWN"):
+            # Its CRC cannot be checked (no CRC_EXTRA for the id), so it is as likely a
+            # false frame start in noise as a real message from a newer dialect: resync.
+            # For a real packet this only costs some bad-prefix counts.
+            c["unknown_messages"] += 1
+            self._resync(bytes(msg.get_msgbuf()))
+        else:
+            c["messages_in"] += 1
+            out.append(msg)
+
+    def _resync(self, bad_frame: bytes) -> None:
+        """Re-parse a rejected frame from its second byte.
+
+        A stray 0xFD/0xFE in line noise looks like a frame start whose bogus length can
+        swallow up to 280 following bytes; pymavlink would then drop every real packet
+        inside it with the CRC failure. Pushing the bytes back (minus the false start)
+        recovers them. Each resync consumes at least one byte, so this terminates.
+        """
+        mav = self._mav
+        rest = bytes(mav.buf[mav.buf_index :])
+        mav.buf = bytearray(bad_frame[1:]) + rest
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
     def _reset_parser(self) -> None:
         self._mav.buf = bytearray()

@@ -319,8 +319,7 @@ class VehicleTracker:
         if self._target_system is not None and msg.get_srcSystem() != self._target_system:
             return False
         return not (
-            self._target_component is not None
-            and msg.get_srcComponent() != self._target_component
+            self._target_component is not None and msg.get_srcComponent() != self._target_component
         )
 
     def _lock(self, msg: MavMessage, now_s: float, events: list[VehicleEvent]) -> None:
@@ -386,9 +385,7 @@ class VehicleTracker:
             "alt_amsl_m": msg.alt * 1e-3,
             "relative_alt_m": msg.relative_alt * 1e-3,
             "vel_ned_mps": (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
-            "heading_rad": (
-                None if msg.hdg == _UINT16_UNKNOWN else math.radians(msg.hdg * 0.01)
-            ),
+            "heading_rad": (None if msg.hdg == _UINT16_UNKNOWN else math.radians(msg.hdg * 0.01)),
         }
         changes["position_time_boot_s"] = self._vehicle_time(msg.time_boot_ms, changes, events)
         return changes

@@ -1,0 +1,239 @@
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from gcs_guidance.protocol import commands as cmd
+from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.commands import CommandOutcome, CommandProgress, CommandTracker
+from gcs_guidance.protocol.errors import InvalidCommandError, UnknownModeError
+from tests.protocol.helpers import through_wire, wire_roundtrip
+
+
+def ack(command: int, result: int, *, progress: int = 0, target_system: int = 255) -> object:
+    return through_wire(
+        mavlink2.MAVLink_command_ack_message(command, result, progress, 0, target_system, 190)
+    )
+
+
+def arduplane_forced_axes(type_mask: int, q: list[float], thrust: float) -> dict[str, float]:
+    """What ArduPlane's GCS_MAVLINK_Plane::handleMessage does with SET_ATTITUDE_TARGET."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    inv = type_mask ^ 0xFF
+    attitude_mask = inv & 0b10000111
+    out: dict[str, float] = {}
+    if attitude_mask & 0b10000001 or attitude_mask == 0b10000000:
+        out["roll"] = roll
+    if attitude_mask & 0b10000010 or attitude_mask == 0b10000000:
+        out["pitch"] = pitch
+    if attitude_mask & 0b10000100 or attitude_mask == 0b10000000:
+        out["yaw"] = 0.0
+    if inv & 0b01000000:
+        out["throttle"] = thrust * 100.0
+    return out
+
+
+def test_gcs_heartbeat() -> None:
+    m = wire_roundtrip(cmd.gcs_heartbeat(), MavCodec(255, 190))
+    assert m.get_type() == "HEARTBEAT"
+    assert (m.type, m.autopilot) == (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID)
+    assert (m.get_srcSystem(), m.get_srcComponent()) == (255, 190)
+
+
+def test_set_message_interval() -> None:
+    m = wire_roundtrip(cmd.set_message_rate(1, 1, 33, 50.0))
+    assert (m.get_type(), m.command, m.param1, m.param2) == ("COMMAND_LONG", 511, 33.0, 20_000.0)
+    assert (m.target_system, m.target_component, m.confirmation) == (1, 1, 0)
+    assert wire_roundtrip(cmd.set_message_rate(1, 1, 33, 0)).param2 == -1.0
+    assert wire_roundtrip(cmd.set_message_interval(1, 1, 30, 0)).param2 == 0.0
+    with pytest.raises(InvalidCommandError, match="interval_us"):
+        cmd.set_message_interval(1, 1, 30, -5)
+
+
+def test_set_mode() -> None:
+    m = wire_roundtrip(cmd.set_mode(1, 1, "GUIDED"))
+    assert (m.command, m.param1, m.param2) == (
+        mavlink2.MAV_CMD_DO_SET_MODE,
+        float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+        15.0,
+    )
+    assert wire_roundtrip(cmd.set_mode(1, 1, 10)).param2 == 10.0
+    with pytest.raises(UnknownModeError):
+        cmd.set_mode(1, 1, "WARP")
+
+
+def test_roll_target_is_roll_only_for_arduplane() -> None:
+    m = wire_roundtrip(cmd.roll_target(1, 1, math.radians(30)))
+    assert m.get_type() == "SET_ATTITUDE_TARGET"
+    assert m.type_mask == 0b1100_0110 == cmd.ROLL_ONLY_TYPE_MASK
+    forced = arduplane_forced_axes(m.type_mask, list(m.q), m.thrust)
+    assert set(forced) == {"roll"}
+    assert forced["roll"] == pytest.approx(math.radians(30), abs=1e-6)
+
+
+def test_roll_target_with_pitch_and_throttle() -> None:
+    m = wire_roundtrip(cmd.roll_target(1, 1, -0.4, pitch_rad=0.1, throttle=0.6))
+    forced = arduplane_forced_axes(m.type_mask, list(m.q), m.thrust)
+    assert set(forced) == {"roll", "pitch", "throttle"}
+    assert forced["roll"] == pytest.approx(-0.4, abs=1e-6)
+    assert forced["pitch"] == pytest.approx(0.1, abs=1e-6)
+    assert forced["throttle"] == pytest.approx(60.0, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"roll_rad": math.nan}, "roll_rad must be finite"),
+        ({"roll_rad": 2.0}, "roll_rad must be within"),
+        ({"roll_rad": 0.1, "throttle": 1.5}, "throttle must be within"),
+    ],
+)
+def test_roll_target_rejects_bad_input(kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(InvalidCommandError, match=match):
+        cmd.roll_target(1, 1, **kwargs)
+
+
+def test_reposition() -> None:
+    m = wire_roundtrip(cmd.reposition(1, 1, -35.3632621, 149.1652374, 120.0, loiter_radius_m=80))
+    assert m.get_type() == "COMMAND_INT"
+    assert (m.command, m.frame) == (
+        mavlink2.MAV_CMD_DO_REPOSITION,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    )
+    assert (m.param1, m.param2, m.param3, m.param4) == (-1.0, 1.0, 80.0, 0.0)
+    assert (m.x, m.y, m.z) == (-353632621, 1491652374, 120.0)
+    no_flag = wire_roundtrip(
+        cmd.reposition(1, 1, 0, 0, 50, change_mode=False, counter_clockwise=True)
+    )
+    assert (no_flag.param2, no_flag.param4) == (0.0, 1.0)
+    with pytest.raises(InvalidCommandError, match="lat_deg must be within"):
+        cmd.reposition(1, 1, 91.0, 0.0, 10.0)
+
+
+def test_mission_current_and_arm() -> None:
+    m = wire_roundtrip(cmd.set_mission_current(1, 1, 4))
+    assert (m.command, m.param1, m.param2) == (mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, 4.0, 0.0)
+    legacy = wire_roundtrip(cmd.mission_set_current(1, 1, 4))
+    assert (legacy.get_type(), legacy.seq, legacy.target_system) == ("MISSION_SET_CURRENT", 4, 1)
+    arm = wire_roundtrip(cmd.arm_disarm(1, 1, True, force=True))
+    assert (arm.command, arm.param1, arm.param2) == (400, 1.0, 21196.0)
+    assert wire_roundtrip(cmd.arm_disarm(1, 1, False)).param1 == 0.0
+    req = wire_roundtrip(cmd.request_message(1, 1, 242))
+    assert (req.command, req.param1) == (512, 242.0)
+
+
+# -- CommandTracker -----------------------------------------------------------------------------
+
+
+def test_tracker_accepts() -> None:
+    tr = CommandTracker()
+    step = tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0, tag="avoid")
+    assert len(step.send) == 1 and step.events == ()
+    assert tr.next_deadline_s == 1.0
+    assert (
+        tr.on_message(
+            through_wire(mavlink2.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3)), 0.1
+        ).events
+        == ()
+    )
+    (res,) = tr.on_message(ack(176, mavlink2.MAV_RESULT_ACCEPTED), 0.2).events
+    assert res.outcome is CommandOutcome.ACCEPTED and res.accepted
+    assert (res.command_name, res.result_name, res.attempts, res.tag) == (
+        "MAV_CMD_DO_SET_MODE",
+        "MAV_RESULT_ACCEPTED",
+        1,
+        "avoid",
+    )
+    assert tr.pending_count == 0 and tr.next_deadline_s is None
+    # a late duplicate ACK is counted, not reported
+    assert tr.on_message(ack(176, 0), 0.3).events == ()
+    assert tr.stats.unmatched_acks == 1
+
+
+def test_tracker_refused_names_result() -> None:
+    tr = CommandTracker()
+    tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0, change_mode=False), 0.0)
+    (res,) = tr.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1).events
+    assert res.outcome is CommandOutcome.REFUSED and res.result_name == "MAV_RESULT_FAILED"
+    assert res.describe() == "MAV_CMD_DO_REPOSITION refused: MAV_RESULT_FAILED (1 attempt)"
+
+
+def test_tracker_retries_with_confirmation_then_times_out() -> None:
+    tr = CommandTracker(timeout_s=1.0, retries=3)
+    sent = list(tr.submit(cmd.set_mission_current(1, 1, 3), 0.0).send)
+    assert tr.poll(0.99).send == ()
+    t = 1.0
+    for _ in range(3):
+        step = tr.poll(t)
+        assert step.events == ()
+        sent += step.send
+        t += 1.0
+    wire = [wire_roundtrip(m) for m in sent]
+    assert [m.confirmation for m in wire] == [0, 1, 2, 3]
+    assert all(m.command == 224 and m.param1 == 3.0 for m in wire)
+    step = tr.poll(t)
+    assert step.send == ()
+    (res,) = step.events
+    assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 4
+    assert tr.stats.retransmissions == 3
+
+
+def test_tracker_retry_then_ack() -> None:
+    tr = CommandTracker()
+    tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0)
+    assert len(tr.poll(1.0).send) == 1
+    (res,) = tr.on_message(ack(176, 0), 1.5).events
+    assert res.accepted and res.attempts == 2
+
+
+def test_tracker_command_int_retry_is_identical() -> None:
+    tr = CommandTracker()
+    first = tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0), 0.0).send[0]
+    (again,) = tr.poll(1.0).send
+    assert MavCodec().encode(first)[10:] == MavCodec().encode(again)[10:]
+
+
+def test_tracker_in_progress_stops_retries_until_final_ack() -> None:
+    tr = CommandTracker(timeout_s=1.0, in_progress_timeout_s=5.0)
+    tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
+    (prog,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=40), 0.5).events
+    assert isinstance(prog, CommandProgress) and prog.progress_pct == 40
+    assert tr.poll(2.0).send == ()  # no retransmission while in progress
+    (res,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_ACCEPTED), 3.0).events
+    assert res.accepted
+
+
+def test_tracker_in_progress_then_silence_times_out() -> None:
+    tr = CommandTracker(timeout_s=1.0, in_progress_timeout_s=5.0)
+    tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
+    tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=255), 0.5)
+    assert tr.poll(5.4).events == ()
+    (res,) = tr.poll(5.5).events
+    assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 1
+
+
+def test_tracker_supersedes_same_command() -> None:
+    tr = CommandTracker()
+    tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
+    step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5)
+    (old,) = step.events
+    assert old.outcome is CommandOutcome.SUPERSEDED
+    assert wire_roundtrip(step.send[0]).param2 == 10.0
+    assert tr.pending_count == 1
+
+
+def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:
+    tr = CommandTracker(src_system=255)
+    tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
+    assert tr.on_message(ack(176, 0, target_system=254), 0.1).events == ()
+    assert tr.on_message(ack(400, 0), 0.1).events == ()
+    assert tr.pending_count == 1 and tr.stats.unmatched_acks == 2
+
+
+def test_tracker_rejects_non_commands() -> None:
+    with pytest.raises(InvalidCommandError, match="SET_ATTITUDE_TARGET"):
+        CommandTracker().submit(cmd.roll_target(1, 1, 0.1), 0.0)
