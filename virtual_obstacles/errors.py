@@ -31,6 +31,10 @@ class ScenarioError(ObstaclesError, ValueError):
         super().__init__(line)
 
 
+class CameraError(ObstaclesError, ValueError):
+    """A render request is malformed (non-finite pose, airspeed not positive, ...)."""
+
+
 class InjectionError(ObstaclesError, ValueError):
     """An obstacle injection message is malformed or cannot be applied.
 

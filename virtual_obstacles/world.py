@@ -6,8 +6,8 @@ because the camera is meant to report obstacles, not terrain.
 
 Ray casting is vectorised over rays x solids: a slab test in each box's own (yawed) frame, and
 for cylinders the quadratic of the infinite cylinder intersected with the height slab (which
-is what hits the top cap). With a single ray origin (the camera case) solids whose bounding
-sphere is beyond range or outside the cone of the rays are culled first.
+is what hits the top cap). With a single ray origin (the camera case) the exact tests only run
+on (ray, solid) pairs that pass a cheap footprint-circle test, see ``_pairs_single_origin``.
 """
 
 from __future__ import annotations
@@ -22,10 +22,8 @@ from virtual_obstacles.solids import Box, Cylinder, Obstacle
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-
-# Direction components smaller than this are treated as this (sign kept), so the slab test
-# never computes 0/0; at scenario scales (km) the resulting t values are effectively infinite.
-_TINY = 1e-12
+# Elementwise helpers take arrays that broadcast together, or scalars.
+_Num = FloatArray | float
 
 
 class World:
@@ -35,18 +33,16 @@ class World:
     """
 
     __slots__ = (
-        "_b_center",
-        "_b_cos",
-        "_b_half",
-        "_b_height",
-        "_b_sin",
-        "_bound_center",
-        "_bound_radius",
         "_by_id",
-        "_c_center",
-        "_c_height",
-        "_c_radius",
+        "_center",
+        "_cos",
+        "_half",
+        "_height",
+        "_is_box",
+        "_n_boxes",
         "_order",
+        "_radius_h",
+        "_sin",
         "obstacles",
     )
 
@@ -66,34 +62,36 @@ class World:
         self._order: IntArray = np.array(
             [i for i, _ in boxes] + [i for i, _ in cyls], dtype=np.intp
         )
-        self._b_center = np.array([o.center_ne for _, o in boxes], dtype=np.float64).reshape(-1, 2)
-        self._b_half = np.array([o.size_m for _, o in boxes], dtype=np.float64).reshape(-1, 2) / 2
-        yaw = np.array([o.yaw_rad for _, o in boxes], dtype=np.float64)
-        self._b_cos, self._b_sin = np.cos(yaw), np.sin(yaw)
-        self._b_height = np.array([o.height_m for _, o in boxes], dtype=np.float64)
-        self._c_center = np.array([o.center_ne for _, o in cyls], dtype=np.float64).reshape(-1, 2)
-        self._c_radius = np.array([o.radius_m for _, o in cyls], dtype=np.float64)
-        self._c_height = np.array([o.height_m for _, o in cyls], dtype=np.float64)
-        # Bounding spheres (internal order) for culling: centre at half height.
-        centers = np.concatenate([self._b_center, self._c_center])
-        heights = np.concatenate([self._b_height, self._c_height])
-        horiz = np.concatenate([np.hypot(self._b_half[:, 0], self._b_half[:, 1]), self._c_radius])
-        self._bound_center = np.column_stack([centers, -heights / 2.0]).reshape(-1, 3)
-        self._bound_radius = np.hypot(horiz, heights / 2.0)
+        self._n_boxes = len(boxes)
+        # Unified per-solid arrays in internal order (cylinders: cos 1, sin 0, half = radius).
+        self._center = np.array(
+            [o.center_ne for _, o in boxes] + [o.center_ne for _, o in cyls], dtype=np.float64
+        ).reshape(-1, 2)
+        self._half = np.array(
+            [(o.size_m[0] / 2.0, o.size_m[1] / 2.0) for _, o in boxes]
+            + [(o.radius_m, o.radius_m) for _, o in cyls],
+            dtype=np.float64,
+        ).reshape(-1, 2)
+        yaw = np.array([o.yaw_rad for _, o in boxes] + [0.0] * len(cyls), dtype=np.float64)
+        self._cos, self._sin = np.cos(yaw), np.sin(yaw)
+        self._height = np.array([o.height_m for _, o in boxes] + [o.height_m for _, o in cyls])
+        # Radius of the footprint's circumscribed circle (box half diagonal, cylinder radius).
+        self._radius_h = np.concatenate(
+            [np.hypot(self._half[: self._n_boxes, 0], self._half[: self._n_boxes, 1]),
+             self._half[self._n_boxes :, 0]]
+        )  # fmt: skip
+        self._is_box = np.arange(len(self._order)) < self._n_boxes
         for arr in (
             self._order,
-            self._b_center,
-            self._b_half,
-            self._b_cos,
-            self._b_sin,
-            self._b_height,
-            self._c_center,
-            self._c_radius,
-            self._c_height,
-            self._bound_center,
-            self._bound_radius,
+            self._center,
+            self._half,
+            self._cos,
+            self._sin,
+            self._height,
+            self._radius_h,
+            self._is_box,
         ):
-            arr.flags.writeable = False
+            arr.flags.writeable = False  # fmt: skip
 
     # -- container protocol ------------------------------------------------------------------
 
@@ -116,32 +114,24 @@ class World:
 
     # -- point queries -----------------------------------------------------------------------
 
-    def _box_local(self, points_ne: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Points (N, 2) in each box's frame: (x, y) arrays of shape (N, B)."""
-        dn = points_ne[:, 0:1] - self._b_center[:, 0]
-        de = points_ne[:, 1:2] - self._b_center[:, 1]
-        return self._b_cos * dn + self._b_sin * de, -self._b_sin * dn + self._b_cos * de
-
     def _excess(self, points_ned: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Per point and solid (internal order): horizontal and vertical distance outside.
 
         Both (N, M), 0 where the point is within the footprint / within the height range.
         """
-        pts = points_ned
-        bx, by = self._box_local(pts[:, :2])
-        qx = np.maximum(np.abs(bx) - self._b_half[:, 0], 0.0)
-        qy = np.maximum(np.abs(by) - self._b_half[:, 1], 0.0)
-        box_h = np.hypot(qx, qy)
-        cyl_h = np.maximum(
-            np.hypot(pts[:, 0:1] - self._c_center[:, 0], pts[:, 1:2] - self._c_center[:, 1])
-            - self._c_radius,
-            0.0,
-        )
-        heights = np.concatenate([self._b_height, self._c_height])
-        down = pts[:, 2:3]
+        dn = points_ned[:, 0:1] - self._center[:, 0]
+        de = points_ned[:, 1:2] - self._center[:, 1]
+        nb = self._n_boxes
+        c, s = self._cos[:nb], self._sin[:nb]
+        # Box: distance outside the rectangle in the box's own frame.
+        qx = np.maximum(np.abs(c * dn[:, :nb] + s * de[:, :nb]) - self._half[:nb, 0], 0.0)
+        qy = np.maximum(np.abs(-s * dn[:, :nb] + c * de[:, :nb]) - self._half[:nb, 1], 0.0)
+        cyl = np.maximum(np.hypot(dn[:, nb:], de[:, nb:]) - self._radius_h[nb:], 0.0)
+        horiz = np.concatenate([np.hypot(qx, qy), cyl], axis=1)
+        down = points_ned[:, 2:3]
         # Outside the slab -height <= down <= 0 by how much.
-        vert = np.maximum(np.maximum(down, -heights - down), 0.0)
-        return np.concatenate([box_h, cyl_h], axis=1), vert
+        vert = np.maximum(np.maximum(down, -self._height - down), 0.0)
+        return horiz, vert
 
     def contains_index(self, points_ned: ArrayLike) -> IntArray:
         """For points (N, 3) NED: index into ``obstacles`` of the first solid containing each
@@ -202,9 +192,9 @@ class World:
     ) -> FloatArray:
         """Distance (m) along each ray to the first solid it enters, inf for no hit.
 
-        ``origins_ned``: (3,) shared by all rays, or (N, 3). ``dirs_ned``: (N, 3) unit vectors
-        (not re-normalised: distances are in units of |dir|). Hits beyond ``max_range_m`` and
-        solids behind the origin are not hits; an origin inside a solid gives 0.
+        ``origins_ned``: (3,) shared by all rays, or (N, 3). ``dirs_ned``: (N, 3) or (3,) unit
+        vectors. Hits beyond ``max_range_m`` and solids behind the origin are not hits; an
+        origin inside a solid gives 0. A ray grazing exactly along a face plane is a miss.
         """
         return self.raycast_hits(origins_ned, dirs_ned, max_range_m)[0]
 
@@ -219,117 +209,188 @@ class World:
         single = origins.shape == (3,)
         if not single and origins.shape != (n_rays, 3):
             raise ValueError(f"origins must be (3,) or ({n_rays}, 3), got {origins.shape}")
-        no_hit = (np.full(n_rays, np.inf), np.full(n_rays, -1, dtype=np.intp))
         if not self.obstacles or n_rays == 0 or not max_range_m > 0.0:
-            return no_hit
-        if single:
-            keep = self._cull(origins, dirs, max_range_m)
-            if not keep.any():
-                return no_hit
-            o = origins.reshape(1, 3)
-        else:
-            keep = np.ones(len(self.obstacles), dtype=bool)
-            o = origins
-        n_boxes = self._b_height.shape[0]
-        kb = keep[:n_boxes]
-        kc = keep[n_boxes:]
-        parts: list[FloatArray] = []
-        if kb.any():
-            parts.append(self._ray_boxes(o, dirs, kb))
-        if kc.any():
-            parts.append(self._ray_cylinders(o, dirs, kc))
-        t = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        k = np.argmin(t, axis=1)
-        dist = t[np.arange(n_rays), k]
-        hit = dist <= max_range_m
-        internal = np.flatnonzero(keep)[k]
-        idx = np.where(hit, self._order[internal], -1).astype(np.intp)
-        return np.where(hit, dist, np.inf), idx
+            return np.full(n_rays, np.inf), np.full(n_rays, -1, dtype=np.intp)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if single:
+                ray, solid, t = self._pairs_single_origin(origins, dirs, max_range_m)
+            else:
+                ray, solid, t = self._pairs_dense(origins, dirs)
+        hit = t <= max_range_m
+        ray, solid, t = ray[hit], solid[hit], t[hit]
+        # Nearest hit per ray: sort by (ray, t) and keep the first entry of each ray.
+        order = np.lexsort((t, ray))
+        ray_sorted = ray[order]
+        first = np.ones(ray_sorted.shape[0], dtype=bool)
+        first[1:] = ray_sorted[1:] != ray_sorted[:-1]
+        sel = order[first]
+        dist = np.full(n_rays, np.inf)
+        index = np.full(n_rays, -1, dtype=np.intp)
+        dist[ray[sel]] = t[sel]
+        index[ray[sel]] = self._order[solid[sel]]
+        return dist, index
 
-    def _cull(self, origin: FloatArray, dirs: FloatArray, max_range_m: float) -> NDArray[np.bool_]:
-        """Solids (internal order) whose bounding sphere some ray within range might reach.
+    def _pairs_single_origin(
+        self, origin: FloatArray, dirs: FloatArray, max_range_m: float
+    ) -> tuple[IntArray, IntArray, FloatArray]:
+        """Candidate (ray, solid) pairs for one origin and their entry distances.
 
-        A sphere is dropped when it lies wholly beyond range, or wholly outside the cone around
-        the mean ray direction that contains every ray (angle test with a small margin).
+        Solids whose footprint circle is beyond range are dropped; then a ray is a candidate
+        for a solid only if its horizontal line passes within the footprint's circumscribed
+        circle, heading towards it (one matrix product for all rays x solids). The exact
+        tests run on the surviving pairs only, which is what keeps big images cheap.
         """
-        rel = self._bound_center - origin
-        dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-        radius = self._bound_radius
-        keep = dist - radius <= max_range_m
-        mean = dirs.sum(axis=0)
-        norm = float(np.linalg.norm(mean))
-        if norm > 1e-9:
-            mean /= norm
-            lengths = np.linalg.norm(dirs, axis=1)
-            cone = float(np.arccos(np.clip((dirs @ mean / lengths).min(), -1.0, 1.0)))
-            outside = dist > radius
-            cos_c = np.clip((rel @ mean) / np.where(dist > 0, dist, 1.0), -1.0, 1.0)
-            half = np.arcsin(np.clip(radius / np.where(outside, dist, 1.0), 0.0, 1.0))
-            seen = np.arccos(cos_c) <= cone + half + 1e-6
-            keep &= ~outside | seen
-        return np.asarray(keep)
+        rel = self._center - origin[:2]  # (M, 2) footprint centre minus origin
+        dist_h = np.hypot(rel[:, 0], rel[:, 1])
+        radius = self._radius_h + 1e-6  # margin so rounding never drops a true hit
+        kept = np.flatnonzero(dist_h - radius <= max_range_m)
+        k = kept.shape[0]
+        if k == 0:
+            return _NO_PAIRS
+        rk = rel[kept]
+        # Columns: cross(u_h, rel), dot(u_h, rel), and the box-frame x and y of u.
+        cols = np.zeros((3, 4 * k))
+        cols[0, :k], cols[1, :k] = rk[:, 1], -rk[:, 0]
+        cols[0, k : 2 * k], cols[1, k : 2 * k] = rk[:, 0], rk[:, 1]
+        cos_k, sin_k = self._cos[kept], self._sin[kept]
+        cols[0, 2 * k : 3 * k], cols[1, 2 * k : 3 * k] = cos_k, sin_k
+        cols[0, 3 * k :], cols[1, 3 * k :] = -sin_k, cos_k
+        proj = dirs @ cols
+        speed_h = np.hypot(dirs[:, 0], dirs[:, 1])[:, None]
+        towards = (proj[:, k : 2 * k] >= 0.0) | (dist_h[kept] <= radius[kept])
+        cand = (np.abs(proj[:, :k]) <= radius[kept] * speed_h + 1e-9) & towards
+        ray, kk = np.nonzero(cand)
+        if ray.shape[0] == 0:
+            return _NO_PAIRS
+        solid = kept[kk]
+        t = np.empty(ray.shape[0])
+        is_box = solid < self._n_boxes
+        # Origin relative to each kept solid, in its own (yawed) frame: (k,) arrays.
+        ox = cos_k * -rk[:, 0] + sin_k * -rk[:, 1]
+        oy = -sin_k * -rk[:, 0] + cos_k * -rk[:, 1]
+        oz = origin[2]
+        b = np.flatnonzero(is_box)
+        if b.shape[0]:
+            kb, rb = kk[b], ray[b]
+            t[b] = _box_entry(
+                ox[kb], oy[kb], oz,
+                proj[rb, 2 * k + kb], proj[rb, 3 * k + kb], dirs[rb, 2],
+                self._half[solid[b], 0], self._half[solid[b], 1], self._height[solid[b]],
+            )  # fmt: skip
+        c = np.flatnonzero(~is_box)
+        if c.shape[0]:
+            kc, rc = kk[c], ray[c]
+            t[c] = _cylinder_entry(
+                -rk[kc, 0], -rk[kc, 1], oz,
+                dirs[rc, 0], dirs[rc, 1], dirs[rc, 2],
+                self._radius_h[solid[c]], self._height[solid[c]],
+            )  # fmt: skip
+        return ray, solid, t
 
-    def _ray_boxes(self, o: FloatArray, dirs: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
-        """Slab test: entry distance (N, B_kept), inf for no hit (behind or missing)."""
-        c, s = self._b_cos[keep], self._b_sin[keep]
-        half = self._b_half[keep]
-        height = self._b_height[keep]
-        center = self._b_center[keep]
-        rn = o[:, 0:1] - center[:, 0]  # (N|1, B)
-        re = o[:, 1:2] - center[:, 1]
-        ox = c * rn + s * re
-        oy = -s * rn + c * re
+    def _pairs_dense(
+        self, origins: FloatArray, dirs: FloatArray
+    ) -> tuple[IntArray, IntArray, FloatArray]:
+        """Every (ray, solid) pair for per-ray origins (N, 3): entry distances (N, M) flat."""
+        n, m = dirs.shape[0], self._center.shape[0]
+        rel_n = origins[:, 0:1] - self._center[:, 0]  # (N, M): origin minus centre
+        rel_e = origins[:, 1:2] - self._center[:, 1]
         dn, de, dd = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
-        dx = _nonzero(c * dn + s * de)  # (N, B)
-        dy = _nonzero(-s * dn + c * de)
-        inv_x, inv_y, inv_z = 1.0 / dx, 1.0 / dy, 1.0 / _nonzero(dd)
-        tx1 = (-half[:, 0] - ox) * inv_x
-        tx2 = (half[:, 0] - ox) * inv_x
-        ty1 = (-half[:, 1] - oy) * inv_y
-        ty2 = (half[:, 1] - oy) * inv_y
-        oz = o[:, 2:3]
-        tz1 = (-height - oz) * inv_z
-        tz2 = -oz * inv_z
-        t_near = np.maximum(
-            np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2)), np.minimum(tz1, tz2)
-        )
-        t_far = np.minimum(
-            np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2)), np.maximum(tz1, tz2)
-        )
-        hit = (t_near <= t_far) & (t_far >= 0.0)
-        return np.where(hit, np.maximum(t_near, 0.0), np.inf)
-
-    def _ray_cylinders(
-        self, o: FloatArray, dirs: FloatArray, keep: NDArray[np.bool_]
-    ) -> FloatArray:
-        """Quadratic for the side, slab for the caps: entry distance (N, C_kept), inf no hit."""
-        center = self._c_center[keep]
-        radius = self._c_radius[keep]
-        height = self._c_height[keep]
-        pn = o[:, 0:1] - center[:, 0]
-        pe = o[:, 1:2] - center[:, 1]
-        dn, de, dd = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
-        # |p + t d|^2 = r^2 in the horizontal plane: a t^2 + 2 h t + k = 0 (h = b/2).
-        a = np.maximum(dn * dn + de * de, 1e-30)  # a vertical ray gives +-huge t: the limit
-        h = dn * pn + de * pe
-        k = pn * pn + pe * pe - radius * radius
-        disc = h * h - a * k
-        root = np.sqrt(np.maximum(disc, 0.0))
-        t1 = (-h - root) / a
-        t2 = (-h + root) / a
-        inv_z = 1.0 / _nonzero(dd)
-        oz = o[:, 2:3]
-        tz1 = (-height - oz) * inv_z
-        tz2 = -oz * inv_z
-        t_near = np.maximum(t1, np.minimum(tz1, tz2))
-        t_far = np.minimum(t2, np.maximum(tz1, tz2))
-        hit = (disc >= 0.0) & (t_near <= t_far) & (t_far >= 0.0)
-        return np.where(hit, np.maximum(t_near, 0.0), np.inf)
+        t = np.full((n, m), np.inf)
+        nb = self._n_boxes
+        if nb:
+            c, s = self._cos[:nb], self._sin[:nb]
+            t[:, :nb] = _box_entry(
+                c * rel_n[:, :nb] + s * rel_e[:, :nb],
+                -s * rel_n[:, :nb] + c * rel_e[:, :nb],
+                origins[:, 2:3],
+                c * dn + s * de,
+                -s * dn + c * de,
+                dd,
+                self._half[:nb, 0], self._half[:nb, 1], self._height[:nb],
+            )  # fmt: skip
+        if m > nb:
+            t[:, nb:] = _cylinder_entry(
+                rel_n[:, nb:], rel_e[:, nb:], origins[:, 2:3], dn, de, dd,
+                self._radius_h[nb:], self._height[nb:],
+            )  # fmt: skip
+        ray, solid = np.divmod(np.arange(n * m, dtype=np.intp), m)
+        return ray, solid, t.reshape(-1)
 
 
-def _nonzero(x: FloatArray) -> FloatArray:
-    """x with components of magnitude below _TINY replaced by +-_TINY (sign kept)."""
-    return np.where(np.abs(x) < _TINY, np.where(x < 0.0, -_TINY, _TINY), x)
+_NO_PAIRS: tuple[IntArray, IntArray, FloatArray] = (
+    np.zeros(0, dtype=np.intp),
+    np.zeros(0, dtype=np.intp),
+    np.zeros(0),
+)
+
+
+def _box_entry(
+    ox: _Num,
+    oy: _Num,
+    oz: _Num,
+    dx: _Num,
+    dy: _Num,
+    dz: _Num,
+    half_x: _Num,
+    half_y: _Num,
+    height: _Num,
+) -> FloatArray:
+    """Slab test in the box frame (elementwise, broadcasting): entry distance or inf.
+
+    Origin (ox, oy, oz) and direction (dx, dy, dz) in the box frame (x along the yawed north
+    extent, z down); the box is |x| <= half_x, |y| <= half_y, -height <= z <= 0. Division by
+    a zero direction component gives +-inf, which is the right slab interval; 0/0 (an origin
+    exactly on a face plane, ray parallel to it) gives NaN and so a miss. Call under
+    ``np.errstate(divide="ignore", invalid="ignore")``.
+    """
+    hx, hy, h = half_x, half_y, height
+    tx1 = (-hx - ox) / dx
+    tx2 = (hx - ox) / dx
+    ty1 = (-hy - oy) / dy
+    ty2 = (hy - oy) / dy
+    tz1 = (-h - oz) / dz
+    tz2 = (0.0 - oz) / dz
+    t_near = np.maximum(
+        np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2)), np.minimum(tz1, tz2)
+    )
+    t_far = np.minimum(np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2)), np.maximum(tz1, tz2))
+    hit = (t_near <= t_far) & (t_far >= 0.0)
+    return np.where(hit, np.maximum(t_near, 0.0), np.inf)
+
+
+def _cylinder_entry(
+    pn: _Num,
+    pe: _Num,
+    oz: _Num,
+    dn: _Num,
+    de: _Num,
+    dz: _Num,
+    radius: _Num,
+    height: _Num,
+) -> FloatArray:
+    """Vertical cylinder, elementwise: entry distance or inf.
+
+    (pn, pe): origin minus axis (north, east); the side is the quadratic
+    |p + t d_h|^2 = r^2, the caps the slab -height <= z <= 0, and the solid their overlap
+    (so a ray through the top cap enters at the cap). Same errstate as ``_box_entry``.
+    """
+    pn_, pe_, dn_, de_ = pn, pe, dn, de
+    a = dn_ * dn_ + de_ * de_
+    half_b = dn_ * pn_ + de_ * pe_
+    c = pn_ * pn_ + pe_ * pe_ - radius * radius
+    disc = half_b * half_b - a * c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    vertical = a <= 0.0
+    # A vertical ray is inside the side for all t if it starts within the circle, else never.
+    a_safe = np.where(vertical, 1.0, a)
+    t1 = np.where(vertical, np.where(c <= 0.0, -np.inf, np.inf), (-half_b - root) / a_safe)
+    t2 = np.where(vertical, np.where(c <= 0.0, np.inf, -np.inf), (-half_b + root) / a_safe)
+    tz1 = (-height - oz) / dz
+    tz2 = (0.0 - oz) / dz
+    t_near = np.maximum(t1, np.minimum(tz1, tz2))
+    t_far = np.minimum(t2, np.maximum(tz1, tz2))
+    hit = (disc >= 0.0) & (t_near <= t_far) & (t_far >= 0.0)
+    return np.where(hit, np.maximum(t_near, 0.0), np.inf)
 
 
 def _as_points(values: ArrayLike, dim: int) -> FloatArray:
