@@ -106,7 +106,8 @@ class DepthMap:
             raise InvalidInputError(f"DepthMap.focal_px must be > 0, got {self.focal_px}")
         if self.airspeed_mps <= 0.0:
             raise InvalidInputError(
-                f"DepthMap.airspeed_mps must be > 0 (range = TTC x airspeed), got {self.airspeed_mps}"
+                "DepthMap.airspeed_mps must be > 0 (range = TTC x airspeed), got"
+                f" {self.airspeed_mps}"
             )
 
     @property

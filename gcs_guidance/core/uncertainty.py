@@ -44,9 +44,7 @@ class SweetSpotModel:
         """R of eq. (3): 2x2 covariance of (range_m, bearing_rad)."""
         return np.diag([float(self.range_var_m2(range_m)), float(self.bearing_var_rad2(range_m))])
 
-    def sample(
-        self, range_m: ArrayLike, rng: np.random.Generator
-    ) -> tuple[FloatArray, FloatArray]:
+    def sample(self, range_m: ArrayLike, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
         """Draw (range noise m, bearing noise rad) for each range, same shape as ``range_m``."""
         r = np.asarray(range_m, dtype=np.float64)
         sr = np.sqrt(self.range_var_m2(r))

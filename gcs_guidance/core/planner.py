@@ -1,0 +1,297 @@
+"""Risk-weighted Dijkstra on a body-frame map and path smoothing (Sec. III, Algorithm 2).
+
+Graph (built once per map geometry, only weights change per cycle): nodes are the cells,
+plus the MAV's position (start, linked to the innermost cells in the forward sector) and a
+goal node. Edge u -> v costs J(u, v) = rm(v) + w * dist(u, v) with the paper's risk measure
+
+    rm(x) = (d_max - min_y ||x - y||) / d_max   for free cells x, 1 for occupied ones,
+
+y ranging over occupied cell centres and d_max the largest such distance over the map
+(no obstacles: rm = 0 everywhere, so the plan is the shortest one).
+
+Departure from the paper: occupied cells are not entered at all (their edges weigh inf), and
+neither is any edge whose straight centre-to-centre segment crosses an occupied cell. The
+paper's finite cost of 1 for occupied cells can route a path through an obstacle when the
+detour is long; we promise collision-free paths, so a blocked goal gives "no path" instead.
+
+Goal rule: the goal (next mission waypoint in the body frame) inside the map links from its
+own cell at no extra cost. Outside the map, the plan ends on the outer ring: every free outer
+cell facing the goal (centre within ``goal_exit_half_angle_rad``, default 90 deg, of the
+goal's bearing) links to the goal node with the cost-to-go w * ||goal - centre||, the
+straight-line length still to fly, weighted like every other length. Leaving the map on the
+far side would let the risk term, which the paper charges per cell, buy a path that flies
+away from the goal through a few large, low-risk cells. If the goal's own cell is occupied, every
+free cell links to the goal node at w * ||goal - centre|| + 1 (the plan gets as close as it
+safely can, paying one full unit of risk). The goal point itself closes the raw path when
+the straight segment to it crosses no occupied cell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import dijkstra
+
+from gcs_guidance.core.polar_map import MapGeometry
+from gcs_guidance.errors import InvalidInputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+PlanStatus = Literal["ok", "no_path", "at_goal"]
+
+
+class Footprint(Protocol):
+    """Anything with body-frame points (P, 2) and a 2x2 position covariance (m^2)."""
+
+    @property
+    def points_xy(self) -> FloatArray: ...
+
+    @property
+    def cov_xy(self) -> FloatArray: ...
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerConfig:
+    """``w``: length weight of J (paper: 0.005). A cell is occupied when an obstacle point's
+    disk of radius ``safety_margin_m`` + ``k_sigma`` x (largest standard deviation of the
+    obstacle's sweet-spot ellipse) overlaps it; the disk bounds the k-sigma ellipse."""
+
+    w: float = 0.005
+    k_sigma: float = 2.0
+    safety_margin_m: float = 5.0
+    at_goal_m: float = 1.0
+    goal_exit_half_angle_rad: float = math.radians(90.0)
+    risk_cap_m: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in (
+            "w",
+            "k_sigma",
+            "safety_margin_m",
+            "at_goal_m",
+            "goal_exit_half_angle_rad",
+            "risk_cap_m",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0) and name != "risk_cap_m":
+                raise InvalidInputError(f"PlannerConfig.{name} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    """One plan in the unrolled body frame (metres, radians).
+
+    ``path_xy``: Dijkstra's waypoints, the MAV's position (0, 0) first, then cell centres,
+    then the goal when it can be reached in a straight line. ``smoothed_xy``: Algorithm 2's
+    output. ``heading_rad``: bearing of the first smoothed segment or, for ``no_path``, the
+    least-risk heading (toward the forward cell farthest from every obstacle point).
+    """
+
+    status: PlanStatus
+    path_xy: FloatArray = field(repr=False)
+    smoothed_xy: FloatArray
+    cells: IntArray = field(repr=False)
+    cost: float
+    heading_rad: float
+    goal_xy: FloatArray
+    goal_in_map: bool
+    occupied: BoolArray = field(repr=False)
+    risk: FloatArray = field(repr=False)
+
+    @property
+    def occupied_count(self) -> int:
+        return int(self.occupied.sum())
+
+    @property
+    def length_m(self) -> float:
+        d = np.diff(self.smoothed_xy, axis=0)
+        return float(np.hypot(d[:, 0], d[:, 1]).sum())
+
+
+def risk_measure(
+    centres_xy: FloatArray, occupied: BoolArray, d_cap_m: float = math.inf
+) -> FloatArray:
+    """rm of every cell (paper Sec. III); 0 everywhere when nothing is occupied.
+
+    ``d_cap_m`` caps d_max (free cells farther than it from every occupied cell get rm = 0);
+    with the default inf this is exactly the paper's measure."""
+    n = centres_xy.shape[0]
+    if not np.any(occupied):
+        return np.zeros(n)
+    occ_xy = centres_xy[occupied]
+    if n * occ_xy.shape[0] <= 400_000:
+        d = centres_xy[:, None, :] - occ_xy[None, :, :]
+        dmin = np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d), axis=1))
+    else:
+        from scipy.spatial import cKDTree
+
+        dmin = cKDTree(occ_xy).query(centres_xy)[0]
+    d_max = min(float(dmin.max()), d_cap_m)
+    if d_max <= 0.0:
+        return np.ones(n)
+    rm = np.clip((d_max - dmin) / d_max, 0.0, 1.0)
+    rm[occupied] = 1.0
+    return np.asarray(rm, dtype=np.float64)
+
+
+class Planner:
+    """Dijkstra over one map geometry; the CSR graph is built here once."""
+
+    def __init__(self, geometry: MapGeometry, config: PlannerConfig | None = None) -> None:
+        self.geometry = geometry
+        self.config = config or PlannerConfig()
+        g = geometry
+        n = g.n_cells
+        self.start_node, self.goal_node = n, n + 1
+        self._n_start = g.start_cells.size
+        rows = np.concatenate([g.edge_u, np.full(self._n_start, n), np.arange(n)])
+        cols = np.concatenate([g.edge_v, g.start_cells, np.full(n, n + 1)])
+        slot = np.arange(rows.size, dtype=np.float64) + 1.0
+        graph = sp.csr_matrix((slot, (rows, cols)), shape=(n + 2, n + 2))
+        # Where each of our edges sits in the CSR data array, so a cycle only assigns data.
+        self._order = graph.data.astype(np.int64) - 1
+        self._graph = graph
+        self._start_len = np.hypot(g.centres_xy[g.start_cells, 0], g.centres_xy[g.start_cells, 1])
+        self._inner_cells = g.start_cells
+
+    def occupancy(self, obstacles: Sequence[Footprint]) -> BoolArray:
+        """Cells overlapped by an obstacle's points grown by margin + k-sigma."""
+        if not obstacles:
+            return np.zeros(self.geometry.n_cells, dtype=bool)
+        pts, rho = [], []
+        for ob in obstacles:
+            sigma = math.sqrt(max(float(np.linalg.eigvalsh(ob.cov_xy)[-1]), 0.0))
+            pts.append(ob.points_xy)
+            rho.append(
+                np.full(
+                    ob.points_xy.shape[0], self.config.safety_margin_m + self.config.k_sigma * sigma
+                )
+            )
+        return self.geometry.occupancy(np.concatenate(pts), np.concatenate(rho))
+
+    def plan(self, obstacles: Sequence[Footprint], goal_xy: ArrayLike) -> PlanResult:
+        """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres)."""
+        goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)
+        if goal.shape != (2,) or not np.all(np.isfinite(goal)):
+            raise InvalidInputError(f"goal must be a finite (x, y) pair in metres, got {goal_xy!r}")
+        occupied = self.occupancy(obstacles)
+        return self.plan_on(occupied, goal, obstacles)
+
+    def plan_on(
+        self, occupied: BoolArray, goal: FloatArray, obstacles: Sequence[Footprint] = ()
+    ) -> PlanResult:
+        """Plan on a given occupancy (N,) bool array; see ``plan``."""
+        g, cfg = self.geometry, self.config
+        n = g.n_cells
+        risk = risk_measure(g.centres_xy, occupied, cfg.risk_cap_m)
+        empty_path = np.zeros((1, 2))
+        goal_range = float(np.hypot(goal[0], goal[1]))
+        goal_in_map = goal_range < g.radius_m
+        if goal_range <= cfg.at_goal_m:
+            return PlanResult(
+                "at_goal",
+                empty_path,
+                empty_path,
+                np.zeros(0, np.int64),
+                0.0,
+                0.0,
+                goal,
+                goal_in_map,
+                occupied,
+                risk,
+            )
+
+        occ_f = occupied.astype(np.float64)
+        blocked = (g.edge_cells @ occ_f) > 0.0
+        w_cell = np.where(blocked, np.inf, risk[g.edge_v] + cfg.w * g.edge_len_m)
+        sc = g.start_cells
+        w_start = np.where(occupied[sc], np.inf, risk[sc] + cfg.w * self._start_len)
+        to_goal = np.hypot(g.centres_xy[:, 0] - goal[0], g.centres_xy[:, 1] - goal[1])
+        w_goal = np.full(n, np.inf)
+        goal_cell = int(g.locate(goal)) if goal_in_map else -1
+        if goal_cell >= 0 and not occupied[goal_cell]:
+            w_goal[goal_cell] = 0.0
+        elif goal_cell >= 0:
+            free = ~occupied
+            w_goal[free] = cfg.w * to_goal[free] + 1.0
+        else:
+            outer = g.outer_cells
+            bearing = np.arctan2(g.centres_xy[outer, 1], g.centres_xy[outer, 0])
+            off = np.abs(
+                np.mod(bearing - math.atan2(goal[1], goal[0]) + math.pi, 2 * math.pi) - math.pi
+            )
+            outer = outer[~occupied[outer] & (off <= cfg.goal_exit_half_angle_rad + 1e-9)]
+            w_goal[outer] = cfg.w * to_goal[outer]
+        weights = np.concatenate([w_cell, w_start, w_goal])
+        self._graph.data[:] = weights[self._order]
+        dist, pred = dijkstra(
+            self._graph, directed=True, indices=self.start_node, return_predecessors=True
+        )
+        cost = float(dist[self.goal_node])
+        if not math.isfinite(cost):
+            heading = self._least_risk_heading(obstacles, occupied)
+            return PlanResult(
+                "no_path",
+                empty_path,
+                empty_path,
+                np.zeros(0, np.int64),
+                math.inf,
+                heading,
+                goal,
+                goal_in_map,
+                occupied,
+                risk,
+            )
+        cells = []
+        node = int(pred[self.goal_node])
+        while node != self.start_node:
+            cells.append(node)
+            node = int(pred[node])
+        cells_arr = np.array(cells[::-1], dtype=np.int64)
+        path = np.concatenate([np.zeros((1, 2)), g.centres_xy[cells_arr]])
+        if g.segments_clear(path[-1], goal, occupied)[0]:
+            path = np.concatenate([path, goal[None, :]])
+        smoothed = smooth_path(g, path, occupied)
+        heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
+        return PlanResult(
+            "ok", path, smoothed, cells_arr, cost, heading, goal, goal_in_map, occupied, risk
+        )
+
+    def _least_risk_heading(self, obstacles: Sequence[Footprint], occupied: BoolArray) -> float:
+        cand = self._inner_cells
+        centres = self.geometry.centres_xy[cand]
+        if obstacles:
+            pts = np.concatenate([ob.points_xy for ob in obstacles])
+            d = centres[:, None, :] - pts[None, :, :]
+            clearance = np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d), axis=1))
+        else:
+            clearance = np.where(occupied[cand], 0.0, 1.0)
+        best = int(np.argmax(clearance))
+        return float(np.arctan2(centres[best, 1], centres[best, 0]))
+
+
+def smooth_path(geometry: MapGeometry, path_xy: FloatArray, occupied: BoolArray) -> FloatArray:
+    """Algorithm 2: from the current waypoint jump to the farthest waypoint whose straight
+    segment crosses no occupied cell. The next raw waypoint is taken when none is clear.
+
+    Each step tests all the remaining waypoints from the current one in one vectorised call.
+    """
+    n = path_xy.shape[0]
+    if n <= 2:
+        return path_xy.copy()
+    out = [0]
+    cur = 0
+    while cur < n - 1:
+        cand = path_xy[cur + 1 :]
+        ok = np.flatnonzero(geometry.segments_clear(path_xy[cur], cand, occupied))
+        cur = cur + 1 + int(ok.max()) if ok.size else cur + 1
+        out.append(cur)
+    return np.asarray(path_xy[out], dtype=np.float64)

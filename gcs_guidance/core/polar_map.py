@@ -1,0 +1,567 @@
+"""Body-frame maps: the multi-resolution polar map of Section II-C (Fig. 2) and two baselines.
+
+All maps live in the horizontal plane of the unrolled body frame (x along the heading, y to
+the right, metres), centred on the MAV. A map is a fixed *geometry* (cells, neighbour graph,
+which cells a straight segment crosses) built once; per planning cycle only the occupancy
+and the edge weights change (see ``planner``).
+
+Cells are numbered 0..N-1. Polar maps number level by level from the centre outwards, ring
+by ring, sector by sector; sector k of a level spans bearings [k, k+1) x its sector angle
+(bearing 0 = straight ahead, positive to the right).
+
+Default multi-resolution layout (``PolarMapConfig()``), reaching 320 m >= 300 m:
+
+==========  ============  ==========  =====  =============
+level       sector angle  ring width  rings  radial span
+==========  ============  ==========  =====  =============
+0 (finest)  11.25 deg      8 m         4      0 - 32 m
+1           22.5 deg      16 m         4      32 - 96 m
+2           45 deg        32 m         7      96 - 320 m
+==========  ============  ==========  =====  =============
+
+Why these ring counts: the finest level covers one turn radius of the paper's MAV
+(13 m/s at 30 deg bank: V^2 / (g tan 30 deg) = 30 m), where the next manoeuvre happens and
+the sweet-spot model is most accurate (sigma_r < 1 m). The middle level reaches 96 m, about
+7 s of flight, the horizon within which an avoidance turn must start. The coarse level then
+takes the map past the camera's 300 m maximum range (the scenario default), so every
+detection lands in a cell and the goal direction is planned beyond what is seen. This is
+248 cells against 1280 for the finest polar resolution over the same radius.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_guidance.errors import InvalidInputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+_TWO_PI = 2.0 * math.pi
+# Sub-intervals of a segment shorter than this (parameter units) are crossing points, not
+# stretches inside a cell; ignoring them makes a diagonal move through a shared corner
+# touch only its two end cells.
+_T_EPS = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class LevelSpec:
+    """One resolution level: sector angle (rad), ring width (m) and number of rings."""
+
+    sector_rad: float
+    ring_m: float
+    rings: int
+
+    @property
+    def sectors(self) -> int:
+        return round(_TWO_PI / self.sector_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class PolarMapConfig:
+    """Levels from the centre outwards. Defaults: the paper's Section IV values (see module)."""
+
+    levels: tuple[LevelSpec, ...] = (
+        LevelSpec(math.radians(11.25), 8.0, 4),
+        LevelSpec(math.radians(22.5), 16.0, 4),
+        LevelSpec(math.radians(45.0), 32.0, 7),
+    )
+    forward_sector_rad: float = math.radians(90.0)
+
+    def __post_init__(self) -> None:
+        if not self.levels:
+            raise InvalidInputError("PolarMapConfig.levels: at least one level is needed")
+        finest = self.levels[0].sectors
+        for idx, lvl in enumerate(self.levels):
+            n = _TWO_PI / lvl.sector_rad
+            if not (lvl.sector_rad > 0 and abs(n - round(n)) < 1e-6 and round(n) >= 4):
+                raise InvalidInputError(
+                    f"PolarMapConfig.levels[{idx}].sector_rad: 360 deg must hold a whole number"
+                    f" (>= 4) of sectors, got {math.degrees(lvl.sector_rad):.4g} deg"
+                )
+            if finest % lvl.sectors != 0:
+                raise InvalidInputError(
+                    f"PolarMapConfig.levels[{idx}].sector_rad: sector borders must align with"
+                    " the finest level (its sector count must divide the finest one's)"
+                )
+            if not (lvl.ring_m > 0 and math.isfinite(lvl.ring_m)) or lvl.rings < 1:
+                raise InvalidInputError(
+                    f"PolarMapConfig.levels[{idx}]: need ring_m > 0 and rings >= 1, got"
+                    f" {lvl.ring_m}, {lvl.rings}"
+                )
+        if finest % 2:
+            raise InvalidInputError("PolarMapConfig: the finest level needs an even sector count")
+        if not 0.0 < self.forward_sector_rad <= math.pi:
+            raise InvalidInputError("PolarMapConfig.forward_sector_rad must be in (0, 180] deg")
+
+    @property
+    def radius_m(self) -> float:
+        return float(sum(lvl.ring_m * lvl.rings for lvl in self.levels))
+
+    @staticmethod
+    def uniform(sector_rad: float, ring_m: float, radius_m: float) -> PolarMapConfig:
+        """A single-level polar map of the given resolution reaching at least ``radius_m``."""
+        return PolarMapConfig(levels=(LevelSpec(sector_rad, ring_m, math.ceil(radius_m / ring_m)),))
+
+
+def _segment_params(a: FloatArray, d: FloatArray, roots: FloatArray) -> FloatArray:
+    """Sorted crossing parameters in [0, 1] with 0 and 1 added; invalid roots are NaN."""
+    roots = np.where((roots > 0.0) & (roots < 1.0), roots, np.nan)
+    s = a.shape[0]
+    ends = np.broadcast_to(np.array([0.0, 1.0]), (s, 2))
+    return np.sort(np.concatenate([ends, roots], axis=1), axis=1)
+
+
+class MapGeometry:
+    """A fixed cell decomposition of the body-frame disk with its neighbour graph.
+
+    Attributes (all read-only after construction):
+    - ``centres_xy`` (N, 2): cell centres, metres, unrolled body frame.
+    - ``edge_u``, ``edge_v``, ``edge_len_m`` (E,): directed cell-to-cell edges (both directions
+      stored), sorted by ``edge_u``.
+    - ``edge_cells``: CSR (E x N) incidence of the cells each edge's straight segment crosses
+      (end cells included), so an edge is blocked when any of them is occupied.
+    - ``start_cells``: cells linked to the MAV's position; ``outer_cells``: the outermost ring.
+    """
+
+    kind: str = "abstract"
+    # Grid neighbours share a side or a corner, so their centre-to-centre segment never
+    # enters a third cell; polar cells are curved and need the general computation.
+    _edges_cross_only_end_cells: bool = False
+    centres_xy: FloatArray
+    radius_m: float
+    start_cells: IntArray
+    outer_cells: IntArray
+    edge_u: IntArray
+    edge_v: IntArray
+    edge_len_m: FloatArray
+    edge_cells: sp.csr_matrix
+    cell_bound_m: FloatArray
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.centres_xy.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edge_u.shape[0])
+
+    # -- per-geometry primitives ----------------------------------------------------------
+    def locate(self, xy: ArrayLike) -> IntArray:
+        """Cell index of each point (..., 2); -1 outside the map."""
+        raise NotImplementedError
+
+    def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
+        """Parameters t of segment a + t d where it crosses a cell border, shape (S, T)."""
+        raise NotImplementedError
+
+    def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
+        """Superset of the cells within ``inflate_m`` of some point (bounding rectangles)."""
+        raise NotImplementedError
+
+    def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
+        """Exact distance (len(cells), P) from each point to each cell's area."""
+        raise NotImplementedError
+
+    # -- shared algorithms ----------------------------------------------------------------
+    def occupancy(self, points_xy: ArrayLike, inflate_m: ArrayLike) -> BoolArray:
+        """Cells that some point's disk of radius ``inflate_m`` (scalar or (P,)) overlaps."""
+        pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+        occ = np.zeros(self.n_cells, dtype=bool)
+        if pts.shape[0] == 0:
+            return occ
+        rho = np.broadcast_to(np.asarray(inflate_m, dtype=np.float64), (pts.shape[0],))
+        cand = np.flatnonzero(self._candidates(pts, rho))
+        if cand.size == 0:
+            return occ
+        dist = self._distance(cand, pts)
+        occ[cand[np.any(dist <= rho[None, :], axis=1)]] = True
+        return occ
+
+    def _segment_cells_dense(self, a_xy: ArrayLike, b_xy: ArrayLike) -> tuple[IntArray, BoolArray]:
+        """Cells crossed by segments a -> b as (S, T) cell indices and a (S, T) validity mask.
+
+        Every border crossing splits a segment; the midpoint of each piece lies in exactly one
+        cell, so locating the midpoints lists the cells the segment passes through."""
+        a = np.atleast_2d(np.asarray(a_xy, dtype=np.float64))
+        b = np.atleast_2d(np.asarray(b_xy, dtype=np.float64))
+        a, b = np.broadcast_arrays(a, b)
+        d = b - a
+        t = _segment_params(a, d, self._crossing_roots(a, d))
+        lo, hi = t[:, :-1], t[:, 1:]
+        # NaN (no crossing) sorts last, so comparisons with it are False and drop out here.
+        valid = hi - lo > _T_EPS
+        # Segments of zero length still sit in the cell of their point.
+        valid[:, 0] |= ~np.any(valid, axis=1)
+        rows, cols = np.nonzero(valid)
+        mid = 0.5 * (lo[rows, cols] + hi[rows, cols])
+        cells = np.full(valid.shape, -1, dtype=np.int64)
+        cells[rows, cols] = self.locate(a[rows] + mid[:, None] * d[rows])
+        return cells, cells >= 0
+
+    def segments_cells(self, a_xy: ArrayLike, b_xy: ArrayLike) -> sp.csr_matrix:
+        """CSR incidence (S x N) of the cells crossed by the straight segments a -> b."""
+        cells, keep = self._segment_cells_dense(a_xy, b_xy)
+        rows = np.broadcast_to(np.arange(cells.shape[0])[:, None], keep.shape)[keep]
+        mat = sp.csr_matrix(
+            (np.ones(rows.shape[0]), (rows, cells[keep])), shape=(cells.shape[0], self.n_cells)
+        )
+        mat.sum_duplicates()
+        mat.data[:] = 1.0
+        return mat
+
+    def segments_clear(self, a_xy: ArrayLike, b_xy: ArrayLike, occupied: BoolArray) -> BoolArray:
+        """For each segment a -> b: True when it crosses no occupied cell."""
+        a = np.atleast_2d(np.asarray(a_xy, dtype=np.float64))
+        b = np.atleast_2d(np.asarray(b_xy, dtype=np.float64))
+        a, b = np.broadcast_arrays(a, b)
+        clear = np.ones(a.shape[0], dtype=bool)
+        occ = np.flatnonzero(occupied)
+        if occ.size == 0:
+            return clear
+        # Only segments passing within an occupied cell's bounding circle can cross it; the
+        # exact (trigonometric) test runs on those alone.
+        c = self.centres_xy[occ]
+        d = b - a
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)[:, None]
+        t = np.clip(
+            ((c[None, :, 0] - a[:, 0:1]) * d[:, 0:1] + (c[None, :, 1] - a[:, 1:2]) * d[:, 1:2])
+            / dd,
+            0.0,
+            1.0,
+        )
+        gx = a[:, 0:1] + t * d[:, 0:1] - c[None, :, 0]
+        gy = a[:, 1:2] + t * d[:, 1:2] - c[None, :, 1]
+        near = np.any(gx * gx + gy * gy <= (self.cell_bound_m[occ] ** 2)[None, :], axis=1)
+        if np.any(near):
+            cells, keep = self._segment_cells_dense(a[near], b[near])
+            clear[near] = ~np.any(keep & occupied[cells], axis=1)
+        return clear
+
+    def _finish(self, pairs: list[tuple[IntArray, IntArray]]) -> None:
+        """Symmetrise, deduplicate and sort the cell edges; build the crossing incidence."""
+        u = np.concatenate([p[0] for p in pairs])
+        v = np.concatenate([p[1] for p in pairs])
+        u, v = np.concatenate([u, v]), np.concatenate([v, u])
+        keep = u != v
+        uv = np.unique(np.stack([u[keep], v[keep]], axis=1), axis=0)
+        self.edge_u = uv[:, 0].astype(np.int64)
+        self.edge_v = uv[:, 1].astype(np.int64)
+        diff = self.centres_xy[self.edge_v] - self.centres_xy[self.edge_u]
+        self.edge_len_m = np.hypot(diff[:, 0], diff[:, 1])
+        if self._edges_cross_only_end_cells:
+            e = np.arange(self.edge_u.shape[0])
+            self.edge_cells = sp.csr_matrix(
+                (
+                    np.ones(2 * e.size),
+                    (np.concatenate([e, e]), np.concatenate([uv[:, 0], uv[:, 1]])),
+                ),
+                shape=(e.size, self.n_cells),
+            )
+        else:
+            self.edge_cells = self.segments_cells(
+                self.centres_xy[self.edge_u], self.centres_xy[self.edge_v]
+            )
+        for arr in (self.centres_xy, self.edge_u, self.edge_v, self.edge_len_m):
+            arr.flags.writeable = False
+
+
+class PolarGeometry(MapGeometry):
+    """Multi-resolution (or single-level) polar map, Fig. 2 of the paper."""
+
+    def __init__(self, config: PolarMapConfig | None = None) -> None:
+        self.config = config or PolarMapConfig()
+        self.kind = "multires" if len(self.config.levels) > 1 else "uniform_polar"
+        levels = self.config.levels
+        self._n_sec = np.array([lvl.sectors for lvl in levels], dtype=np.int64)
+        self._dtheta = _TWO_PI / self._n_sec
+        self._ring_m = np.array([lvl.ring_m for lvl in levels])
+        self._rings = np.array([lvl.rings for lvl in levels], dtype=np.int64)
+        spans = self._ring_m * self._rings
+        self._r_outer = np.cumsum(spans)
+        self._r_inner = self._r_outer - spans
+        self._base = np.concatenate([[0], np.cumsum(self._rings * self._n_sec)])
+        self.radius_m = float(self._r_outer[-1])
+
+        lv, ring, sec = [], [], []
+        for li, lvl in enumerate(levels):
+            rr, ss = np.meshgrid(np.arange(lvl.rings), np.arange(lvl.sectors), indexing="ij")
+            lv.append(np.full(rr.size, li))
+            ring.append(rr.ravel())
+            sec.append(ss.ravel())
+        self.cell_level = np.concatenate(lv).astype(np.int64)
+        self.cell_ring = np.concatenate(ring).astype(np.int64)
+        self.cell_sector = np.concatenate(sec).astype(np.int64)
+        lvl_idx = self.cell_level
+        self.cell_r0 = self._r_inner[lvl_idx] + self.cell_ring * self._ring_m[lvl_idx]
+        self.cell_r1 = self.cell_r0 + self._ring_m[lvl_idx]
+        self.cell_b0 = self.cell_sector * self._dtheta[lvl_idx]
+        self.cell_b1 = self.cell_b0 + self._dtheta[lvl_idx]
+        r_mid = 0.5 * (self.cell_r0 + self.cell_r1)
+        b_mid = 0.5 * (self.cell_b0 + self.cell_b1)
+        self.cell_b_mid = np.arctan2(np.sin(b_mid), np.cos(b_mid))
+        self.centres_xy = np.stack([r_mid * np.cos(b_mid), r_mid * np.sin(b_mid)], axis=1)
+        # Radius of a circle about the centre holding the whole cell: the farthest point is
+        # a corner or the middle of the outer arc.
+        far = [(self.cell_r1, b_mid)] + [
+            (r, ang) for r in (self.cell_r0, self.cell_r1) for ang in (self.cell_b0, self.cell_b1)
+        ]
+        self.cell_bound_m = (
+            np.max(
+                [
+                    np.hypot(
+                        r * np.cos(ang) - self.centres_xy[:, 0],
+                        r * np.sin(ang) - self.centres_xy[:, 1],
+                    )
+                    for r, ang in far
+                ],
+                axis=0,
+            )
+            + 1e-9
+        )
+
+        inner = np.flatnonzero((self.cell_level == 0) & (self.cell_ring == 0))
+        fwd = np.abs(self.cell_b_mid[inner]) <= self.config.forward_sector_rad + 1e-9
+        self.start_cells = inner[fwd]
+        last = len(levels) - 1
+        self.outer_cells = np.flatnonzero(
+            (self.cell_level == last) & (self.cell_ring == self._rings[last] - 1)
+        )
+        # Crossing borders: every ring circle and every finest-level sector line (coarser
+        # sector borders are a subset of the finest ones, so extra splits are harmless).
+        self._circles = np.unique(np.concatenate([self._r_inner[1:], self.cell_r1]))
+        n_fine = int(self._n_sec[0])
+        phis = np.arange(n_fine // 2) * self._dtheta[0]
+        self._line_normals = np.stack([-np.sin(phis), np.cos(phis)], axis=1)
+        self._finish(self._neighbour_pairs())
+
+    def cell_index(self, level: int, ring: int | IntArray, sector: int | IntArray) -> IntArray:
+        n = self._n_sec[level]
+        return np.asarray(self._base[level] + np.asarray(ring) * n + np.asarray(sector) % n)
+
+    def _neighbour_pairs(self) -> list[tuple[IntArray, IntArray]]:
+        pairs: list[tuple[IntArray, IntArray]] = []
+        for li, lvl in enumerate(self.config.levels):
+            n = lvl.sectors
+            r2d, s2d = np.meshgrid(np.arange(lvl.rings), np.arange(n), indexing="ij")
+            rr, ss = r2d.ravel(), s2d.ravel()
+            me = self.cell_index(li, rr, ss)
+            # 8-way inside the level, wrapping in azimuth.
+            for dr, ds in ((0, 1), (1, -1), (1, 0), (1, 1)):
+                ok = rr + dr < lvl.rings
+                pairs.append((me[ok], self.cell_index(li, rr[ok] + dr, ss[ok] + ds)))
+            if li + 1 < len(self.config.levels):
+                # Across the level border: the outer ring of this level meets the inner ring
+                # of the next wherever their closed angular spans touch (overlap or corner).
+                nxt = self.config.levels[li + 1]
+                m = nxt.sectors
+                ratio = n // m
+                s_fine = np.arange(n)
+                outer = self.cell_index(li, lvl.rings - 1, s_fine)
+                own = s_fine // ratio
+                for coarse in (own, (s_fine - 1) // ratio, (s_fine + 1) // ratio):
+                    pairs.append((outer, self.cell_index(li + 1, 0, coarse % m)))
+        return pairs
+
+    def locate(self, xy: ArrayLike) -> IntArray:
+        p = np.asarray(xy, dtype=np.float64)
+        r = np.hypot(p[..., 0], p[..., 1])
+        b = np.mod(np.arctan2(p[..., 1], p[..., 0]), _TWO_PI)
+        lvl = np.searchsorted(self._r_outer, r, side="right")
+        inside = lvl < len(self._r_outer)
+        lvl_c = np.minimum(lvl, len(self._r_outer) - 1)
+        ring = np.floor((r - self._r_inner[lvl_c]) / self._ring_m[lvl_c]).astype(np.int64)
+        ring = np.clip(ring, 0, self._rings[lvl_c] - 1)
+        n = self._n_sec[lvl_c]
+        sec = np.floor(b / self._dtheta[lvl_c]).astype(np.int64) % n
+        idx = self._base[lvl_c] + ring * n + sec
+        return np.where(inside, idx, -1).astype(np.int64)
+
+    def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
+        dd = np.einsum("ij,ij->i", d, d)[:, None]
+        ad = np.einsum("ij,ij->i", a, d)[:, None]
+        aa = np.einsum("ij,ij->i", a, a)[:, None]
+        r2 = (self._circles**2)[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disc = ad**2 - dd * (aa - r2)
+            sq = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
+            t1 = (-ad - sq) / dd
+            t2 = (-ad + sq) / dd
+            na = a @ self._line_normals.T
+            nd = d @ self._line_normals.T
+            t3 = -na / nd
+        return np.concatenate([t1, t2, t3], axis=1)
+
+    def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
+        r = np.hypot(points_xy[:, 0], points_xy[:, 1])
+        b = np.mod(np.arctan2(points_xy[:, 1], points_xy[:, 0]), _TWO_PI)
+        with np.errstate(invalid="ignore"):
+            half = np.where(r > inflate_m, np.arcsin(np.minimum(inflate_m / r, 1.0)), np.pi)
+        mask = np.zeros(self.n_cells, dtype=bool)
+        for li in range(len(self._r_outer)):
+            rings, n = int(self._rings[li]), int(self._n_sec[li])
+            lo = r - inflate_m - self._r_inner[li]
+            hi = r + inflate_m - self._r_inner[li]
+            sel = (hi >= 0.0) & (lo < rings * self._ring_m[li])
+            if not np.any(sel):
+                continue
+            i0 = np.clip(np.floor(lo[sel] / self._ring_m[li]), 0, rings - 1).astype(np.int64)
+            i1 = np.clip(np.floor(hi[sel] / self._ring_m[li]), 0, rings - 1).astype(np.int64)
+            dth = self._dtheta[li]
+            j0 = np.floor((b[sel] - half[sel]) / dth).astype(np.int64)
+            j1 = np.floor((b[sel] + half[sel]) / dth).astype(np.int64)
+            length = j1 - j0 + 1
+            full = (length >= n) | (half[sel] >= np.pi)
+            start = np.where(full, 0, j0 % n)
+            grid = _paint_wrapped(rings, n, i0, i1, start, np.where(full, n, length))
+            mask[self._base[li] : self._base[li + 1]] = grid.ravel()
+        return mask
+
+    def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
+        px, py = points_xy[:, 0][None, :], points_xy[:, 1][None, :]
+        r = np.hypot(px, py)
+        b = np.arctan2(py, px)
+        r0, r1 = self.cell_r0[cells][:, None], self.cell_r1[cells][:, None]
+        bc = 0.5 * (self.cell_b0[cells] + self.cell_b1[cells])[:, None]
+        hw = 0.5 * (self.cell_b1[cells] - self.cell_b0[cells])[:, None]
+        delta = np.abs(np.mod(b - bc + np.pi, _TWO_PI) - np.pi)
+        radial = np.maximum(np.maximum(r0 - r, r - r1), 0.0)
+        # Outside the wedge the nearest point lies on one of the two straight borders.
+        best = np.full(radial.shape, np.inf)
+        for sign in (-1.0, 1.0):
+            ang = bc + sign * hw
+            ux, uy = np.cos(ang), np.sin(ang)
+            t = np.clip(px * ux + py * uy, r0, r1)
+            best = np.minimum(best, np.hypot(px - t * ux, py - t * uy))
+        return np.where(delta <= hw, radial, best)
+
+    def cell_polygons(self, points_per_arc: int = 8) -> list[FloatArray]:
+        """Outline of each cell as an (M, 2) polygon, for plotting."""
+        polys = []
+        for c in range(self.n_cells):
+            ang = np.linspace(self.cell_b0[c], self.cell_b1[c], points_per_arc)
+            outer = np.stack([self.cell_r1[c] * np.cos(ang), self.cell_r1[c] * np.sin(ang)], 1)
+            inner = np.stack([self.cell_r0[c] * np.cos(ang), self.cell_r0[c] * np.sin(ang)], 1)
+            polys.append(np.concatenate([outer, inner[::-1]]))
+        return polys
+
+
+def _paint_wrapped(
+    rows: int, cols: int, i0: IntArray, i1: IntArray, j0: IntArray, length: IntArray
+) -> BoolArray:
+    """OR of rectangles rows i0..i1 x columns j0..j0+length-1 (columns wrap). A wrapping
+    rectangle is split in two at the last column."""
+    end = j0 + length - 1
+    wrap = end >= cols
+    ii0 = np.concatenate([i0, i0[wrap]])
+    ii1 = np.concatenate([i1, i1[wrap]])
+    jj0 = np.concatenate([j0, np.zeros(int(wrap.sum()), dtype=np.int64)])
+    jj1 = np.concatenate([np.minimum(end, cols - 1), end[wrap] - cols])
+    return _paint(rows, cols, ii0, ii1, jj0, jj1)
+
+
+def _paint(
+    rows: int, cols: int, i0: IntArray, i1: IntArray, j0: IntArray, j1: IntArray
+) -> BoolArray:
+    """OR of the rectangles rows i0..i1 x columns j0..j1 (inclusive) on a rows x cols grid,
+    via a 2-D difference array: O(rectangles + cells), not O(rectangles x cells)."""
+    width = cols + 1
+    flat = np.concatenate(
+        [i0 * width + j0, i0 * width + j1 + 1, (i1 + 1) * width + j0, (i1 + 1) * width + j1 + 1]
+    )
+    sign = np.repeat(np.array([1.0, -1.0, -1.0, 1.0]), i0.size)
+    diff = np.bincount(flat, weights=sign, minlength=(rows + 1) * width).reshape(rows + 1, width)
+    return np.asarray(diff.cumsum(axis=0).cumsum(axis=1)[:rows, :cols] > 0.5)
+
+
+class GridGeometry(MapGeometry):
+    """Uniform Cartesian grid of square cells over the same disk (the benchmark baseline)."""
+
+    kind = "uniform_grid"
+    _edges_cross_only_end_cells = True
+
+    def __init__(
+        self, cell_m: float = 8.0, radius_m: float = 320.0, forward_sector_rad: float = math.pi / 2
+    ) -> None:
+        if not (cell_m > 0 and radius_m > cell_m):
+            raise InvalidInputError("GridGeometry needs 0 < cell_m < radius_m")
+        self.cell_m = float(cell_m)
+        self.radius_m = float(radius_m)
+        self._half = math.ceil(radius_m / cell_m)
+        k = np.arange(-self._half, self._half)
+        ix, iy = np.meshgrid(k, k, indexing="ij")
+        cx, cy = (ix + 0.5) * cell_m, (iy + 0.5) * cell_m
+        inside = np.hypot(cx, cy) <= radius_m
+        self._lookup = np.full(ix.shape, -1, dtype=np.int64)
+        self._lookup[inside] = np.arange(int(inside.sum()))
+        self.cell_ix = ix[inside].astype(np.int64)
+        self.cell_iy = iy[inside].astype(np.int64)
+        self.centres_xy = np.stack([cx[inside], cy[inside]], axis=1)
+        self.cell_bound_m = np.full(self.centres_xy.shape[0], cell_m * math.sqrt(0.5) + 1e-9)
+        rc = np.hypot(self.centres_xy[:, 0], self.centres_xy[:, 1])
+        bc = np.arctan2(self.centres_xy[:, 1], self.centres_xy[:, 0])
+        self.start_cells = np.flatnonzero(
+            (rc <= 1.5 * cell_m) & (np.abs(bc) <= forward_sector_rad + 1e-9)
+        )
+        # Outer cells: those with a missing 4-neighbour (the rim of the disk).
+        rim = np.zeros(self.centres_xy.shape[0], dtype=bool)
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            rim |= self._cell_at(self.cell_ix + dx, self.cell_iy + dy) < 0
+        self.outer_cells = np.flatnonzero(rim)
+        lines = np.arange(-self._half, self._half + 1) * cell_m
+        self._lines = lines
+        pairs = []
+        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            nb = self._cell_at(self.cell_ix + dx, self.cell_iy + dy)
+            ok = nb >= 0
+            pairs.append((np.flatnonzero(ok).astype(np.int64), nb[ok]))
+        self._finish(pairs)
+
+    def _cell_at(self, ix: IntArray, iy: IntArray) -> IntArray:
+        n = self._lookup.shape[0]
+        jx, jy = ix + self._half, iy + self._half
+        ok = (jx >= 0) & (jx < n) & (jy >= 0) & (jy < n)
+        out = np.full(np.shape(ix), -1, dtype=np.int64)
+        out[ok] = self._lookup[jx[ok], jy[ok]]
+        return out
+
+    def locate(self, xy: ArrayLike) -> IntArray:
+        p = np.asarray(xy, dtype=np.float64)
+        ix = np.floor(p[..., 0] / self.cell_m).astype(np.int64)
+        iy = np.floor(p[..., 1] / self.cell_m).astype(np.int64)
+        return self._cell_at(ix, iy)
+
+    def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = (self._lines[None, :] - a[:, 0:1]) / d[:, 0:1]
+            ty = (self._lines[None, :] - a[:, 1:2]) / d[:, 1:2]
+        return np.concatenate([tx, ty], axis=1)
+
+    def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
+        n = self._lookup.shape[0]
+        lo = np.floor((points_xy - inflate_m[:, None]) / self.cell_m).astype(np.int64) + self._half
+        hi = np.floor((points_xy + inflate_m[:, None]) / self.cell_m).astype(np.int64) + self._half
+        lo = np.clip(lo, 0, n - 1)
+        hi = np.clip(hi, 0, n - 1)
+        painted = _paint(n, n, lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1])
+        mask = np.zeros(self.n_cells, dtype=bool)
+        inside = self._lookup >= 0
+        mask[self._lookup[inside]] = painted[inside]
+        return mask
+
+    def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
+        c = self.centres_xy[cells]
+        dx = np.maximum(np.abs(points_xy[None, :, 0] - c[:, 0:1]) - self.cell_m / 2, 0.0)
+        dy = np.maximum(np.abs(points_xy[None, :, 1] - c[:, 1:2]) - self.cell_m / 2, 0.0)
+        return np.asarray(np.hypot(dx, dy))
+
+    def cell_polygons(self, points_per_arc: int = 2) -> list[FloatArray]:
+        h = self.cell_m / 2
+        sq = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
+        return [c + sq for c in self.centres_xy]

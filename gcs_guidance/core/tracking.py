@@ -1,0 +1,269 @@
+"""Obstacle memory and data association in the body frame (Sec. II-D, eq. 5, Algorithm 1).
+
+The memory holds obstacles in the unrolled body frame of the last pose it was updated at.
+Each cycle it is (1) propagated into the current body frame with eq. (5), so obstacles that
+left the camera's field of view are still avoided, (2) merged with the new detections by
+Algorithm 1, and (3) pruned.
+
+Association (Algorithm 1's "distance ... less than a threshold"): the distance between a
+detection and a remembered obstacle is the smallest distance between their point sets,
+and the threshold is ``gate_m`` plus three standard deviations of their combined position
+uncertainty. Algorithm 1 takes the first remembered obstacle under the threshold; we take
+the closest one, which is the same when obstacles are further apart than the gate and
+better when they are not.
+
+Fusion: the centroid estimate is updated with a Kalman (covariance-weighted) step, so the
+uncertainty ellipse shrinks as the MAV closes in and the sweet-spot variance falls. The
+shape is refreshed from the new detection, keeping remembered points the camera cannot see
+now (outside its horizontal field of view), so the part of an obstacle that slid out of view
+during a turn is not forgotten.
+
+Forgetting rule (documented, configurable): an obstacle is dropped when every one of its
+points is more than ``forget_behind_m`` behind the MAV (it can no longer be reached without a
+half turn, and it would be seen again then), when its nearest point is beyond
+``forget_range_m``, when it has not been seen for ``max_age_s``, or when the camera looked
+straight at it, unoccluded and well within range, ``max_misses`` frames in a row without
+seeing it (it was removed or was a false detection).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_guidance.core.geometry import cart_to_polar, polar_to_cart, propagate_polar
+from gcs_guidance.core.perception import Detection, thin_points
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """Horizontal pose of the MAV: NED position (m), heading (rad), vehicle time (s)."""
+
+    north_m: float
+    east_m: float
+    yaw_rad: float
+    time_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class FieldOfView:
+    """What the camera covers in the plane: half horizontal FOV (rad) and max range (m)."""
+
+    half_azimuth_rad: float
+    max_range_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    gate_m: float = 10.0
+    forget_behind_m: float = 40.0
+    forget_range_m: float = 450.0
+    max_age_s: float = 120.0
+    max_misses: int = 5
+    max_points: int = 600
+    voxel_m: float = 1.0
+    # Position uncertainty added per metre travelled, for dead-reckoning error between the
+    # telemetry poses used by eq. (5) (m^2 per m).
+    process_var_m2_per_m: float = 0.002
+
+
+@dataclass(frozen=True, slots=True)
+class TrackedObstacle:
+    """A remembered obstacle in the current unrolled body frame (metres)."""
+
+    id: int
+    points_xy: FloatArray = field(repr=False)
+    centroid_xy: FloatArray
+    cov_xy: FloatArray = field(repr=False)
+    first_seen_s: float
+    last_seen_s: float
+    hits: int = 1
+    misses: int = 0
+
+    @property
+    def range_m(self) -> float:
+        return float(np.hypot(*self.centroid_xy))
+
+    @property
+    def sigma_max_m(self) -> float:
+        return float(np.sqrt(max(np.linalg.eigvalsh(self.cov_xy)[-1], 0.0)))
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleMemory:
+    """The memory value; ``pose`` is the frame its obstacles are expressed in."""
+
+    pose: Pose2D | None = None
+    obstacles: tuple[TrackedObstacle, ...] = ()
+    next_id: int = 0
+
+
+def _rot2(angle_rad: float) -> FloatArray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    a.flags.writeable = False
+    return a
+
+
+def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> ObstacleMemory:
+    """Eq. (5): express every remembered obstacle in the body frame of ``pose``."""
+    if memory.pose is None:
+        return replace(memory, pose=pose)
+    old = memory.pose
+    dn, de = pose.north_m - old.north_m, pose.east_m - old.east_m
+    rot = _rot2(old.yaw_rad - pose.yaw_rad)
+    grow = config.process_var_m2_per_m * math.hypot(dn, de) * np.eye(2)
+    moved = []
+    for ob in memory.obstacles:
+        r1, b1 = cart_to_polar(ob.points_xy)
+        r2, b2 = propagate_polar(r1, b1, dn, de, old.yaw_rad, pose.yaw_rad)
+        rc, bc = cart_to_polar(ob.centroid_xy)
+        rc2, bc2 = propagate_polar(rc, bc, dn, de, old.yaw_rad, pose.yaw_rad)
+        moved.append(
+            replace(
+                ob,
+                points_xy=_frozen(polar_to_cart(r2, b2)),
+                centroid_xy=_frozen(polar_to_cart(rc2, bc2)),
+                cov_xy=_frozen(rot @ ob.cov_xy @ rot.T + grow),
+            )
+        )
+    return replace(memory, pose=pose, obstacles=tuple(moved))
+
+
+def _set_distance(a: FloatArray, b: FloatArray) -> float:
+    d = a[:, None, :] - b[None, :, :]
+    return float(np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d))))
+
+
+def _in_view(ob: TrackedObstacle, fov: FieldOfView, detections: tuple[Detection, ...]) -> bool:
+    """The camera should have seen ``ob`` this frame: centred in view, in range, unoccluded."""
+    rc, bc = (
+        float(np.hypot(*ob.centroid_xy)),
+        float(np.arctan2(ob.centroid_xy[1], ob.centroid_xy[0])),
+    )
+    if not (abs(bc) < 0.7 * fov.half_azimuth_rad and rc < 0.8 * fov.max_range_m):
+        return False
+    for det in detections:
+        lo, hi = det.bearing_extent_rad
+        if lo - 0.05 <= bc <= hi + 0.05 and det.range_extent_m[0] < rc:
+            return False  # something nearer on that bearing may hide it
+    return True
+
+
+def associate(
+    memory: ObstacleMemory,
+    detections: tuple[Detection, ...],
+    time_s: float,
+    config: TrackerConfig,
+    fov: FieldOfView | None = None,
+) -> ObstacleMemory:
+    """Algorithm 1: fuse each detection into the closest remembered obstacle under the
+    threshold, or store it as new. ``memory`` must already be in the current body frame."""
+    obstacles = list(memory.obstacles)
+    matched = [False] * len(obstacles)
+    next_id = memory.next_id
+    for det in detections:
+        best, best_d = -1, math.inf
+        for j, ob in enumerate(obstacles):
+            sig = math.sqrt(max(np.linalg.eigvalsh(ob.cov_xy + det.cov_xy)[-1], 0.0))
+            gate = config.gate_m + 3.0 * sig
+            # Cheap rejection on centroids before the point-set distance.
+            reach_ob = float(np.max(np.linalg.norm(ob.points_xy - ob.centroid_xy, axis=1)))
+            reach_det = float(np.max(np.linalg.norm(det.points_xy - det.centroid_xy, axis=1)))
+            if np.linalg.norm(ob.centroid_xy - det.centroid_xy) > gate + reach_ob + reach_det:
+                continue
+            d = _set_distance(ob.points_xy, det.points_xy)
+            if d < gate and d < best_d:
+                best, best_d = j, d
+        if best < 0:
+            obstacles.append(
+                TrackedObstacle(
+                    id=next_id,
+                    points_xy=det.points_xy,
+                    centroid_xy=det.centroid_xy,
+                    cov_xy=det.cov_xy,
+                    first_seen_s=time_s,
+                    last_seen_s=time_s,
+                )
+            )
+            matched.append(True)
+            next_id += 1
+            continue
+        obstacles[best] = _fuse(obstacles[best], det, time_s, config, fov)
+        matched[best] = True
+    if fov is not None:
+        for j, ob in enumerate(obstacles):
+            if not matched[j]:
+                misses = ob.misses + 1 if _in_view(ob, fov, detections) else ob.misses
+                obstacles[j] = replace(ob, misses=misses)
+    return replace(memory, obstacles=tuple(obstacles), next_id=next_id)
+
+
+def _fuse(
+    ob: TrackedObstacle,
+    det: Detection,
+    time_s: float,
+    config: TrackerConfig,
+    fov: FieldOfView | None,
+) -> TrackedObstacle:
+    p, r = ob.cov_xy, det.cov_xy
+    gain = p @ np.linalg.inv(p + r)
+    centroid = ob.centroid_xy + gain @ (det.centroid_xy - ob.centroid_xy)
+    cov = (np.eye(2) - gain) @ p
+    cov = 0.5 * (cov + cov.T)
+    if fov is not None:
+        bearing = np.arctan2(ob.points_xy[:, 1], ob.points_xy[:, 0])
+        keep = ob.points_xy[np.abs(bearing) > fov.half_azimuth_rad]
+    else:
+        keep = ob.points_xy[:0]
+    pts = thin_points(np.concatenate([det.points_xy, keep]), config.voxel_m)
+    if pts.shape[0] > config.max_points:
+        # Keep the nearest points: they bound the free space the planner can use.
+        pts = pts[np.argsort(np.hypot(pts[:, 0], pts[:, 1]))[: config.max_points]]
+    return replace(
+        ob,
+        points_xy=_frozen(pts),
+        centroid_xy=_frozen(centroid),
+        cov_xy=_frozen(cov),
+        last_seen_s=time_s,
+        hits=ob.hits + 1,
+        misses=0,
+    )
+
+
+def prune(memory: ObstacleMemory, config: TrackerConfig) -> ObstacleMemory:
+    """Apply the forgetting rule of the module docstring."""
+    now = memory.pose.time_s if memory.pose is not None else 0.0
+    kept = []
+    for ob in memory.obstacles:
+        behind = bool(np.all(ob.points_xy[:, 0] < -config.forget_behind_m))
+        too_far = float(np.min(np.hypot(ob.points_xy[:, 0], ob.points_xy[:, 1]))) > (
+            config.forget_range_m
+        )
+        stale = now - ob.last_seen_s > config.max_age_s
+        if not (behind or too_far or stale or ob.misses >= config.max_misses):
+            kept.append(ob)
+    return replace(memory, obstacles=tuple(kept))
+
+
+def update_memory(
+    memory: ObstacleMemory,
+    pose: Pose2D,
+    detections: tuple[Detection, ...],
+    config: TrackerConfig | None = None,
+    fov: FieldOfView | None = None,
+) -> ObstacleMemory:
+    """One cycle: propagate (eq. 5), associate (Algorithm 1), prune."""
+    cfg = config or TrackerConfig()
+    mem = propagate(memory, pose, cfg)
+    mem = associate(mem, detections, pose.time_s, cfg, fov)
+    return prune(mem, cfg)
