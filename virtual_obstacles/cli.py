@@ -1,13 +1,250 @@
-"""Command line of the virtual_obstacles package (placeholder until its issue lands)."""
+"""``gcs-obstacles``: check, list, render and plot scenarios; benchmark the camera.
+
+Exit status: 0 on success, 2 for an invalid scenario or invalid arguments (argparse's own
+convention), so scripts and CI can tell bad input from a crash.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from virtual_obstacles.camera import VirtualCamera
+from virtual_obstacles.errors import ObstaclesError, ScenarioError
+from virtual_obstacles.scenario import CameraConfig, Scenario, list_scenarios, load_scenario
+from virtual_obstacles.solids import Box
+
+EXIT_OK = 0
+EXIT_INVALID = 2
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers a,b,c, got {text!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers a,b,c, got {text!r}")
+    return values[0], values[1], values[2]
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gcs-obstacles",
+        description="Virtual obstacle scenarios and the synthetic TTC camera.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("check", help="validate scenario files or shipped names")
+    p.add_argument(
+        "scenarios",
+        nargs="*",
+        metavar="FILE_OR_NAME",
+        help="scenario files or shipped names (default: every shipped scenario)",
+    )
+
+    sub.add_parser("list", help="list the shipped scenarios")
+
+    p = sub.add_parser("render", help="render the depth map seen from a pose")
+    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE")
+    p.add_argument("--at", type=_triple, metavar="N,E,D",
+                   help="camera position, NED metres (default: the scenario's start)")  # fmt: skip
+    p.add_argument("--attitude", type=_triple, metavar="ROLL,PITCH,YAW",
+                   help="degrees (default: level, the scenario's start heading)")  # fmt: skip
+    p.add_argument("--airspeed", type=_positive, metavar="MPS",
+                   help="m/s for TTC = range / airspeed (default: the scenario's)")  # fmt: skip
+    p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=None,
+                   help="sweet-spot noise (default: the scenario's camera.noise)")  # fmt: skip
+    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's camera.seed)")
+    p.add_argument("--png", type=Path, metavar="FILE", help="write the depth map image (Fig. 1)")
+    p.add_argument("--json", action="store_true",
+                   help='print {"ttc_s": [[...]], "pixels": [rx, ry], "focal_px": f}')  # fmt: skip
+
+    p = sub.add_parser("plot", help="plot a scenario from above")
+    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE")
+    p.add_argument("--png", type=Path, required=True, metavar="FILE")
+
+    p = sub.add_parser("bench", help="time the camera (prints figures; asserts nothing)")
+    p.add_argument("--repeat", type=int, default=2000, help="renders per case (default 2000)")
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="gcs-obstacles")
-    parser.parse_args(argv)
-    parser.print_help()
-    return 0
+    """Entry point of ``gcs-obstacles``; returns the exit status."""
+    args = _build_parser().parse_args(argv)
+    try:
+        if args.command == "check":
+            return _check(args.scenarios or list_scenarios(), sys.stdout, sys.stderr)
+        if args.command == "list":
+            return _list(sys.stdout)
+        if args.command == "render":
+            return _render(args)
+        if args.command == "plot":
+            return _plot(args)
+        return _bench(max(1, args.repeat), sys.stdout)
+    except ObstaclesError as exc:
+        lines = exc.problems if isinstance(exc, ScenarioError) else (str(exc),)
+        for line in lines:
+            print(line, file=sys.stderr)
+        return EXIT_INVALID
+
+
+def _check(names: Sequence[str], out: TextIO, err: TextIO) -> int:
+    status = EXIT_OK
+    for name in names:
+        try:
+            s = load_scenario(name)
+        except ScenarioError as exc:
+            for line in exc.problems:
+                print(line, file=err)
+            status = EXIT_INVALID
+            continue
+        print(f"{s.source}: ok: {s.name!r}, {len(s.obstacles)} obstacles, "
+              f"{len(s.waypoints_ned)} waypoints", file=out)  # fmt: skip
+    return status
+
+
+def _list(out: TextIO) -> int:
+    names = list_scenarios()
+    width = max(len(n) for n in names)
+    for name in names:
+        print(f"{name:<{width}}  {load_scenario(name).description}", file=out)
+    return EXIT_OK
+
+
+def _render(args: argparse.Namespace) -> int:
+    s = load_scenario(args.scenario)
+    pos = args.at if args.at is not None else s.vehicle.start_ned
+    if args.attitude is not None:
+        roll, pitch, yaw = (math.radians(v) for v in args.attitude)
+    else:
+        roll, pitch, yaw = 0.0, 0.0, s.vehicle.heading_rad
+    airspeed = args.airspeed if args.airspeed is not None else s.vehicle.airspeed_mps
+    cfg = s.camera
+    config = CameraConfig(
+        cfg.pixels, cfg.fov_rad, cfg.max_range_m, cfg.rate_hz,
+        cfg.noise if args.noise is None else args.noise,
+        cfg.seed if args.seed is None else args.seed,
+    )  # fmt: skip
+    cam = VirtualCamera(config)
+    dm = cam.render(s.world, pos, roll, pitch, yaw, airspeed)
+    if args.png is not None:
+        _depth_png(dm.ttc_s, args.png, f"{s.name} at {list(pos)} (TTC, s)")
+    if args.json:
+        ttc = [[float(v) if math.isfinite(v) else None for v in row] for row in dm.ttc_s]
+        print(json.dumps({"ttc_s": ttc, "pixels": list(dm.pixels), "focal_px": dm.focal_px}))
+    elif args.png is None:
+        _depth_text(dm.ttc_s, sys.stdout)
+    return EXIT_OK
+
+
+def _depth_text(ttc_s: np.ndarray, out: TextIO) -> None:
+    """The depth map as text: TTC in whole seconds per pixel, '.' where nothing is seen."""
+    for row in ttc_s:
+        print(" ".join(f"{v:3.0f}" if math.isfinite(v) else "  ." for v in row), file=out)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; never open a window
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _depth_png(ttc_s: np.ndarray, path: Path, title: str) -> None:
+    """Fig. 1 style: gray pixels give TTC (darker is sooner), white where nothing is seen."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    masked = np.ma.masked_invalid(ttc_s)
+    cmap = plt.get_cmap("gray").with_extremes(bad="white")
+    ry, rx = ttc_s.shape
+    im = ax.imshow(masked, cmap=cmap, interpolation="nearest",
+                   extent=(0.5, rx + 0.5, ry + 0.5, 0.5))  # fmt: skip
+    ax.set_xlabel("column i")
+    ax.set_ylabel("row j")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax, label="time to collision (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    s = load_scenario(args.scenario)
+    _scenario_png(s, args.png)
+    return EXIT_OK
+
+
+def _scenario_png(s: Scenario, path: Path) -> None:
+    """Top view, east to the right and north up; start as a square, waypoints as plus signs."""
+    plt = _pyplot()
+    from matplotlib.patches import Circle, Polygon
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for o in s.obstacles:
+        if isinstance(o, Box):
+            corners = [(e, n) for n, e in o.corners_ne()]
+            ax.add_patch(Polygon(corners, closed=True, color="0.4"))
+        else:
+            ax.add_patch(Circle((o.center_ne[1], o.center_ne[0]), o.radius_m, color="0.4"))
+        ax.annotate(o.id, (o.center_ne[1], o.center_ne[0]), xytext=(0, 7),
+                    textcoords="offset points", fontsize=6, ha="center")  # fmt: skip
+    path_ne = [s.vehicle.start_ned[:2], *[w[:2] for w in s.waypoints_ned]]
+    ax.plot([p[1] for p in path_ne], [p[0] for p in path_ne], "--", color="tab:blue", lw=1)
+    ax.plot(s.vehicle.start_ned[1], s.vehicle.start_ned[0], "s", color="tab:green",
+            label="start")  # fmt: skip
+    ax.plot([w[1] for w in s.waypoints_ned], [w[0] for w in s.waypoints_ned], "P",
+            color="tab:red", label="waypoints")  # fmt: skip
+    arrow = 0.08 * max(50.0, _extent(s))
+    h = s.vehicle.heading_rad
+    ax.arrow(s.vehicle.start_ned[1], s.vehicle.start_ned[0], arrow * math.sin(h),
+             arrow * math.cos(h), width=arrow * 0.05, color="tab:green")  # fmt: skip
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(f"{s.name}: {s.description}", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _extent(s: Scenario) -> float:
+    pts = [s.vehicle.start_ned[:2], *[w[:2] for w in s.waypoints_ned]]
+    pts += [o.center_ne for o in s.obstacles]
+    arr = np.array(pts)
+    return float(np.max(arr.max(axis=0) - arr.min(axis=0)))
+
+
+def _bench(repeat: int, out: TextIO) -> int:
+    from virtual_obstacles.bench import run_camera_bench
+
+    for line in run_camera_bench(repeat):
+        print(line, file=out)
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
