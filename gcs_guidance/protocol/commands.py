@@ -10,8 +10,9 @@ ArduPlane behaviour these encoders rely on (ArduPlane/GCS_Mavlink.cpp, mode_guid
   ATTITUDE_IGNORE bit *set*, a cleared BODY_ROLL_RATE_IGNORE bit means "take the roll *angle*
   from the quaternion" (likewise pitch, yaw); with ATTITUDE_IGNORE clear it forces roll,
   pitch *and* yaw from the quaternion. A cleared THROTTLE_IGNORE bit forces throttle to
-  ``thrust * 100`` %. Each forced axis is held for 3 s (``GUID_TIMEOUT`` in newer firmware)
-  after the last message, then the normal navigation controller takes over again.
+  ``thrust * 100`` %. Each forced axis is held for 3 s after the last message (parameter
+  ``GUIDED_TIMEOUT`` in newer firmware), then GUIDED's own navigation takes over again:
+  a loiter around the point where GUIDED was entered (or the last DO_REPOSITION target).
   :func:`roll_target` therefore sends mask 0b1100_0110 (roll only): pitch and throttle stay
   with TECS, which keeps height and airspeed while we bank.
 - ``MAV_CMD_DO_REPOSITION`` must be a COMMAND_INT (newer ArduPilot refuses it as

@@ -125,6 +125,10 @@ class VehicleState:
     battery_voltage_v: float | None = None
     battery_remaining_pct: int | None = None
     sensors_health: int | None = None
+    # HOME_POSITION (ArduPilot sends it when home is set/changed and on MAV_CMD_REQUEST_MESSAGE)
+    home_lat_deg: float | None = None
+    home_lon_deg: float | None = None
+    home_alt_amsl_m: float | None = None
     # newest vehicle time seen in any time-stamped message
     time_boot_s: float | None = None
     last_message_wall_s: float | None = None
@@ -453,6 +457,15 @@ class VehicleTracker:
             "sensors_health": int(msg.onboard_control_sensors_health),
         }
 
+    def _on_home_position(
+        self, msg: MavMessage, now_s: float, events: list[VehicleEvent]
+    ) -> dict[str, Any]:
+        return {
+            "home_lat_deg": msg.latitude * 1e-7,
+            "home_lon_deg": msg.longitude * 1e-7,
+            "home_alt_amsl_m": msg.altitude * 1e-3,
+        }
+
     _HANDLERS: ClassVar[Mapping[str, Any]] = {
         "HEARTBEAT": _on_heartbeat,
         "GLOBAL_POSITION_INT": _on_global_position_int,
@@ -461,6 +474,7 @@ class VehicleTracker:
         "MISSION_CURRENT": _on_mission_current,
         "LOCAL_POSITION_NED": _on_local_position_ned,
         "SYS_STATUS": _on_sys_status,
+        "HOME_POSITION": _on_home_position,
     }
 
 

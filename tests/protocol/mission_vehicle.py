@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+import asyncio
+from typing import Any, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from tests.protocol.helpers import Peer
 
 HOME = (-35.3632621, 149.1652374, 584.0)
 WAYPOINTS = [(-35.3600, 149.1650, 100.0), (-35.3590, 149.1680, 100.0), (-35.3610, 149.1700, 120.0)]
@@ -108,3 +111,21 @@ class MissionResponder:
         if kind == "MISSION_ACK":
             self.acks.append(int(msg.type))
         return []
+
+
+class UdpVehicle(asyncio.DatagramProtocol):
+    """The responder behind a real UDP socket; replies go to whoever asked."""
+
+    def __init__(self, responder: MissionResponder) -> None:
+        self.peer = Peer(1, 1)
+        self.responder = responder
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        assert self.transport is not None
+        for msg in self.peer.parse(data):
+            for reply in self.responder.handle(msg):
+                self.transport.sendto(self.peer.pack(reply), addr)

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from typing import Any, cast
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.mission import DownloadState, MissionDownloader
 from tests.protocol.helpers import Peer
-from tests.protocol.mission_vehicle import HOME, WAYPOINTS, MissionResponder
+from tests.protocol.mission_vehicle import HOME, WAYPOINTS, MissionResponder, UdpVehicle
 
 
 class Harness:
@@ -147,22 +147,6 @@ def test_messages_from_other_systems_and_duplicates_ignored() -> None:
 
 
 # -- real loopback UDP against a pymavlink vehicle ----------------------------------------------
-
-
-class UdpVehicle(asyncio.DatagramProtocol):
-    def __init__(self, responder: MissionResponder) -> None:
-        self.peer = Peer(1, 1)
-        self.responder = responder
-        self.transport: asyncio.DatagramTransport | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.DatagramTransport, transport)
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        assert self.transport is not None
-        for msg in self.peer.parse(data):
-            for reply in self.responder.handle(msg):
-                self.transport.sendto(self.peer.pack(reply), addr)
 
 
 class UdpGcs(asyncio.DatagramProtocol):

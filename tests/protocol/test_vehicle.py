@@ -121,6 +121,20 @@ def test_telemetry_updates_with_units() -> None:
     assert st.has_position and st.has_attitude
 
 
+def test_home_position() -> None:
+    tr = VehicleTracker()
+    tr.on_message(hb(), 0.0)
+    home = mavlink2.MAVLink_home_position_message(
+        -353_632_621, 1_491_652_374, 584_000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+    )
+    tr.on_message(through_wire(home), 0.1)
+    st = tr.state
+    assert st is not None
+    assert (st.home_lat_deg, st.home_lon_deg, st.home_alt_amsl_m) == pytest.approx(
+        (-35.3632621, 149.1652374, 584.0)
+    )
+
+
 def test_mode_armed_and_mission_events() -> None:
     tr = VehicleTracker()
     tr.on_message(hb(custom_mode=10, armed=False), 0.0)
