@@ -6,8 +6,9 @@ which cells a straight segment crosses) built once; per planning cycle only the 
 and the edge weights change (see ``planner``).
 
 Cells are numbered 0..N-1. Polar maps number level by level from the centre outwards, ring
-by ring, sector by sector; sector k of a level spans bearings [k, k+1) x its sector angle
-(bearing 0 = straight ahead, positive to the right).
+by ring, sector by sector; sector k of a level spans bearings offset + [k, k+1) x its sector
+angle (bearing 0 = straight ahead, positive to the right; the offset defaults to half a
+finest sector so that straight ahead is never on a border).
 
 Default multi-resolution layout (``PolarMapConfig()``), reaching 320 m >= 300 m:
 
@@ -73,6 +74,10 @@ class PolarMapConfig:
         LevelSpec(math.radians(45.0), 32.0, 7),
     )
     forward_sector_rad: float = math.radians(90.0)
+    # Bearing of the first sector border; None = half a finest sector, so that straight
+    # ahead lies inside a cell at every level rather than on a border (sector borders of
+    # all levels are finest-level borders, so no offset can centre every level on 0).
+    bearing_offset_rad: float | None = None
 
     def __post_init__(self) -> None:
         if not self.levels:
@@ -288,6 +293,8 @@ class PolarGeometry(MapGeometry):
         self._r_inner = self._r_outer - spans
         self._base = np.concatenate([[0], np.cumsum(self._rings * self._n_sec)])
         self.radius_m = float(self._r_outer[-1])
+        off = self.config.bearing_offset_rad
+        self._offset = float(self._dtheta[0] / 2 if off is None else off)
 
         lv, ring, sec = [], [], []
         for li, lvl in enumerate(levels):
@@ -301,7 +308,7 @@ class PolarGeometry(MapGeometry):
         lvl_idx = self.cell_level
         self.cell_r0 = self._r_inner[lvl_idx] + self.cell_ring * self._ring_m[lvl_idx]
         self.cell_r1 = self.cell_r0 + self._ring_m[lvl_idx]
-        self.cell_b0 = self.cell_sector * self._dtheta[lvl_idx]
+        self.cell_b0 = self._offset + self.cell_sector * self._dtheta[lvl_idx]
         self.cell_b1 = self.cell_b0 + self._dtheta[lvl_idx]
         r_mid = 0.5 * (self.cell_r0 + self.cell_r1)
         b_mid = 0.5 * (self.cell_b0 + self.cell_b1)
@@ -327,7 +334,9 @@ class PolarGeometry(MapGeometry):
         )
 
         inner = np.flatnonzero((self.cell_level == 0) & (self.cell_ring == 0))
-        fwd = np.abs(self.cell_b_mid[inner]) <= self.config.forward_sector_rad + 1e-9
+        # Whole cells inside the forward sector, so no first step starts behind the wing.
+        half_w = 0.5 * self._dtheta[0]
+        fwd = np.abs(self.cell_b_mid[inner]) + half_w <= self.config.forward_sector_rad + 1e-9
         self.start_cells = inner[fwd]
         last = len(levels) - 1
         self.outer_cells = np.flatnonzero(
@@ -337,7 +346,7 @@ class PolarGeometry(MapGeometry):
         # sector borders are a subset of the finest ones, so extra splits are harmless).
         self._circles = np.unique(np.concatenate([self._r_inner[1:], self.cell_r1]))
         n_fine = int(self._n_sec[0])
-        phis = np.arange(n_fine // 2) * self._dtheta[0]
+        phis = self._offset + np.arange(n_fine // 2) * self._dtheta[0]
         self._line_normals = np.stack([-np.sin(phis), np.cos(phis)], axis=1)
         self._finish(self._neighbour_pairs())
 
@@ -372,7 +381,7 @@ class PolarGeometry(MapGeometry):
     def locate(self, xy: ArrayLike) -> IntArray:
         p = np.asarray(xy, dtype=np.float64)
         r = np.hypot(p[..., 0], p[..., 1])
-        b = np.mod(np.arctan2(p[..., 1], p[..., 0]), _TWO_PI)
+        b = np.mod(np.arctan2(p[..., 1], p[..., 0]) - self._offset, _TWO_PI)
         lvl = np.searchsorted(self._r_outer, r, side="right")
         inside = lvl < len(self._r_outer)
         lvl_c = np.minimum(lvl, len(self._r_outer) - 1)
@@ -400,19 +409,22 @@ class PolarGeometry(MapGeometry):
 
     def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
         r = np.hypot(points_xy[:, 0], points_xy[:, 1])
-        b = np.mod(np.arctan2(points_xy[:, 1], points_xy[:, 0]), _TWO_PI)
-        with np.errstate(invalid="ignore"):
+        b = np.mod(np.arctan2(points_xy[:, 1], points_xy[:, 0]) - self._offset, _TWO_PI)
+        with np.errstate(invalid="ignore", divide="ignore"):
             half = np.where(r > inflate_m, np.arcsin(np.minimum(inflate_m / r, 1.0)), np.pi)
+        # Slack so that a disk touching a border also lists the cell beyond it (see grid).
+        half = half + 1e-9
         mask = np.zeros(self.n_cells, dtype=bool)
         for li in range(len(self._r_outer)):
             rings, n = int(self._rings[li]), int(self._n_sec[li])
             lo = r - inflate_m - self._r_inner[li]
             hi = r + inflate_m - self._r_inner[li]
-            sel = (hi >= 0.0) & (lo < rings * self._ring_m[li])
+            sel = (hi >= 0.0) & (lo <= rings * self._ring_m[li])
             if not np.any(sel):
                 continue
-            i0 = np.clip(np.floor(lo[sel] / self._ring_m[li]), 0, rings - 1).astype(np.int64)
-            i1 = np.clip(np.floor(hi[sel] / self._ring_m[li]), 0, rings - 1).astype(np.int64)
+            ring_m = self._ring_m[li]
+            i0 = np.clip(np.floor(lo[sel] / ring_m - 1e-9), 0, rings - 1).astype(np.int64)
+            i1 = np.clip(np.floor(hi[sel] / ring_m + 1e-9), 0, rings - 1).astype(np.int64)
             dth = self._dtheta[li]
             j0 = np.floor((b[sel] - half[sel]) / dth).astype(np.int64)
             j1 = np.floor((b[sel] + half[sel]) / dth).astype(np.int64)
@@ -545,8 +557,11 @@ class GridGeometry(MapGeometry):
 
     def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
         n = self._lookup.shape[0]
-        lo = np.floor((points_xy - inflate_m[:, None]) / self.cell_m).astype(np.int64) + self._half
-        hi = np.floor((points_xy + inflate_m[:, None]) / self.cell_m).astype(np.int64) + self._half
+        # The small slack makes a disk that only touches a border count the cell beyond it
+        # as a candidate (the exact distance test then decides, with closed cells).
+        lo = np.floor((points_xy - inflate_m[:, None]) / self.cell_m - 1e-9).astype(np.int64)
+        hi = np.floor((points_xy + inflate_m[:, None]) / self.cell_m + 1e-9).astype(np.int64)
+        lo, hi = lo + self._half, hi + self._half
         lo = np.clip(lo, 0, n - 1)
         hi = np.clip(hi, 0, n - 1)
         painted = _paint(n, n, lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1])

@@ -1,0 +1,186 @@
+import itertools
+import math
+from types import SimpleNamespace
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_guidance.core.planner import Planner, PlannerConfig, risk_measure
+from gcs_guidance.core.polar_map import GridGeometry, PolarGeometry
+from gcs_guidance.errors import InvalidInputError
+
+GEO = PolarGeometry()
+PLANNER = Planner(GEO)
+SMALL_GRID = Planner(GridGeometry(cell_m=16.0, radius_m=160.0))
+
+
+def blob(x: float, y: float, half_m: float = 5.0, sigma_m: float = 1.0) -> SimpleNamespace:
+    """A square obstacle outline (points every metre) with isotropic sigma."""
+    s = np.linspace(-half_m, half_m, int(2 * half_m) + 1)
+    pts = np.concatenate(
+        [
+            np.stack([x + s, np.full_like(s, y - half_m)], 1),
+            np.stack([x + s, np.full_like(s, y + half_m)], 1),
+            np.stack([np.full_like(s, x - half_m), y + s], 1),
+            np.stack([np.full_like(s, x + half_m), y + s], 1),
+        ]
+    )
+    return SimpleNamespace(points_xy=pts, cov_xy=np.eye(2) * sigma_m**2)
+
+
+def inflation(ob: SimpleNamespace, cfg: PlannerConfig | None = None) -> float:
+    cfg = cfg or PlannerConfig()
+    return cfg.safety_margin_m + cfg.k_sigma * math.sqrt(np.linalg.eigvalsh(ob.cov_xy)[-1])
+
+
+def min_clearance(path: np.ndarray, obstacles: list[SimpleNamespace], radius_m: float) -> float:
+    """Smallest distance from the polyline (inside the map) to any obstacle point."""
+    pts = np.concatenate([ob.points_xy for ob in obstacles])
+    best = math.inf
+    for a, b in itertools.pairwise(path):
+        t = np.linspace(0, 1, 2001)[:, None]
+        samples = a + t * (b - a)
+        samples = samples[np.hypot(samples[:, 0], samples[:, 1]) < radius_m]
+        if samples.size:
+            d = np.hypot(
+                samples[:, None, 0] - pts[None, :, 0], samples[:, None, 1] - pts[None, :, 1]
+            )
+            best = min(best, float(d.min()))
+    return best
+
+
+def test_risk_measure_hand_case() -> None:
+    centres = np.array([[0.0, 0.0], [10.0, 0.0], [30.0, 0.0]])
+    rm = risk_measure(centres, np.array([True, False, False]))
+    # d_max = 30: rm = (30 - 10) / 30 for the middle cell, 0 for the farthest, 1 occupied.
+    assert np.allclose(rm, [1.0, 2.0 / 3.0, 0.0])
+    assert np.allclose(risk_measure(centres, np.zeros(3, bool)), 0.0)
+
+
+def test_no_obstacles_heads_straight_at_the_goal() -> None:
+    for goal in ([500.0, 0.0], [100.0, 40.0], [250.0, -200.0]):
+        res = PLANNER.plan([], goal)
+        assert res.status == "ok"
+        assert np.allclose(res.smoothed_xy, [[0.0, 0.0], goal])
+        assert math.isclose(res.heading_rad, math.atan2(goal[1], goal[0]), abs_tol=1e-12)
+
+
+@pytest.mark.parametrize("ahead_m", [40.0, 70.0, 150.0])
+def test_obstacle_dead_ahead_is_avoided(ahead_m: float) -> None:
+    ob = blob(ahead_m, 0.0)
+    res = PLANNER.plan([ob], [500.0, 0.0])
+    assert res.status == "ok"
+    assert abs(res.heading_rad) > math.radians(3)  # it leaves the straight line
+    assert min_clearance(res.smoothed_xy, [ob], GEO.radius_m) > inflation(ob)
+    assert min_clearance(res.path_xy, [ob], GEO.radius_m) > inflation(ob)
+
+
+def test_obstacle_off_to_the_side_leaves_the_straight_path() -> None:
+    res = PLANNER.plan([blob(100.0, 60.0)], [500.0, 0.0])
+    assert np.allclose(res.smoothed_xy, [[0.0, 0.0], [500.0, 0.0]])
+
+
+def test_goal_at_the_mav_and_bad_goals() -> None:
+    assert PLANNER.plan([], [0.0, 0.0]).status == "at_goal"
+    with pytest.raises(InvalidInputError, match="goal"):
+        PLANNER.plan([], [float("nan"), 0.0])
+    with pytest.raises(InvalidInputError, match="goal"):
+        PLANNER.plan([], [1.0, 2.0, 3.0])
+
+
+def test_surrounded_gives_no_path_with_a_heading() -> None:
+    ring = [blob(14 * math.cos(a), 14 * math.sin(a), 2.0) for a in np.linspace(0, 2 * math.pi, 12)]
+    ring.append(blob(5.0, 30.0, 1.0))
+    res = PLANNER.plan(ring, [500.0, 0.0])
+    assert res.status == "no_path"
+    assert math.isfinite(res.heading_rad)
+    assert abs(res.heading_rad) <= math.pi / 2
+
+
+obstacle_sets = st.lists(
+    st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(1.0, 15.0), st.floats(0.2, 6)),
+    min_size=1,
+    max_size=6,
+)
+goals = st.tuples(st.floats(-700, 700), st.floats(-700, 700)).filter(lambda g: math.hypot(*g) > 5.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(obstacle_sets, goals)
+def test_paths_never_enter_occupied_cells(
+    obs: list[tuple[float, float, float, float]], goal: tuple[float, float]
+) -> None:
+    obstacles = [blob(x, y, h, s) for x, y, h, s in obs if math.hypot(x, y) > h + 20]
+    for planner in (PLANNER, SMALL_GRID):
+        res = planner.plan(obstacles, goal)
+        if res.status != "ok":
+            continue
+        geo = planner.geometry
+        occ = res.occupied
+        assert not occ[res.cells].any()
+        for path in (res.path_xy, res.smoothed_xy):
+            t = np.linspace(0, 1, 1501)[:, None]
+            for a, b in itertools.pairwise(path):
+                cells = geo.locate(a + t * (b - a))
+                assert not occ[cells[cells >= 0]].any()
+        if obstacles:
+            need = min(inflation(ob) for ob in obstacles)
+            assert min_clearance(res.smoothed_xy, obstacles, geo.radius_m) > need - 1e-6
+
+
+@settings(max_examples=40, deadline=None)
+@given(goals)
+def test_no_obstacles_smoothed_is_one_segment(goal: tuple[float, float]) -> None:
+    res = PLANNER.plan([], goal)
+    assert res.status == "ok"
+    assert res.smoothed_xy.shape == (2, 2)
+    assert np.allclose(res.smoothed_xy[-1], goal)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), goals)
+def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, float]) -> None:
+    """Random occupancy; the oracle rebuilds J(u, v) from the paper's formulas itself."""
+    rng = np.random.default_rng(seed)
+    occ = rng.random(GEO.n_cells) < 0.15
+    occ[GEO.start_cells[:4]] = False
+    cfg = PLANNER.config
+    res = PLANNER.plan_on(occ, np.array(goal))
+    c = GEO.centres_xy
+    # Risk by brute force.
+    if occ.any():
+        dmin = np.min(np.hypot(c[:, None, 0] - c[None, occ, 0], c[:, None, 1] - c[None, occ, 1]), 1)
+        rm = np.where(occ, 1.0, (dmin.max() - dmin) / dmin.max())
+    else:
+        rm = np.zeros(GEO.n_cells)
+    graph = nx.DiGraph()
+    for u, v, length in zip(GEO.edge_u, GEO.edge_v, GEO.edge_len_m, strict=True):
+        crossed = GEO.segments_cells(c[u], c[v]).indices
+        if not occ[crossed].any():
+            graph.add_edge(int(u), int(v), weight=rm[v] + cfg.w * length)
+    for v in GEO.start_cells:
+        if not occ[v]:
+            graph.add_edge("S", int(v), weight=rm[v] + cfg.w * math.hypot(*c[v]))
+    g = np.array(goal)
+    gc = int(GEO.locate(g)) if math.hypot(*g) < GEO.radius_m else -1
+    if gc >= 0 and not occ[gc]:
+        graph.add_edge(gc, "G", weight=0.0)
+    elif gc >= 0:
+        for v in np.flatnonzero(~occ):
+            graph.add_edge(int(v), "G", weight=cfg.w * math.hypot(*(g - c[v])) + 1.0)
+    else:
+        gb = math.atan2(g[1], g[0])
+        for v in GEO.outer_cells:
+            off = abs((math.atan2(c[v, 1], c[v, 0]) - gb + math.pi) % (2 * math.pi) - math.pi)
+            if not occ[v] and off <= cfg.goal_exit_half_angle_rad + 1e-9:
+                graph.add_edge(int(v), "G", weight=cfg.w * math.hypot(*(g - c[v])))
+    try:
+        expected = nx.dijkstra_path_length(graph, "S", "G")
+    except (nx.NetworkXNoPath, nx.NodeNotFound):
+        assert res.status == "no_path"
+        return
+    assert res.status == "ok"
+    assert math.isclose(res.cost, expected, rel_tol=1e-9, abs_tol=1e-9)

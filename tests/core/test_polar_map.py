@@ -1,0 +1,163 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_guidance.core.polar_map import GridGeometry, LevelSpec, PolarGeometry, PolarMapConfig
+from gcs_guidance.errors import InvalidInputError
+
+MULTI = PolarGeometry()
+GRID = GridGeometry(cell_m=16.0, radius_m=160.0)
+
+
+def test_default_layout_is_the_papers() -> None:
+    cfg = PolarMapConfig()
+    assert [math.degrees(lv.sector_rad) for lv in cfg.levels] == [11.25, 22.5, 45.0]
+    assert [lv.ring_m for lv in cfg.levels] == [8.0, 16.0, 32.0]
+    assert cfg.radius_m >= 300.0
+    assert MULTI.n_cells == 32 * 4 + 16 * 4 + 8 * 7
+
+
+def test_locate_hand_cases() -> None:
+    # Sector borders start at half a finest sector (5.625 deg) so straight ahead is inside
+    # a cell: 5 m dead ahead is in level 0, ring 0, the last sector (-5.625..5.625 deg).
+    assert MULTI.locate([5.0, 0.0]) == MULTI.cell_index(0, 0, 31)
+    # 5 m at bearing +10 deg: sector 0 (5.625..16.875 deg).
+    p10 = 5.0 * np.array([math.cos(math.radians(10)), math.sin(math.radians(10))])
+    assert MULTI.locate(p10) == MULTI.cell_index(0, 0, 0)
+    # 40 m at bearing 30 deg: level 1 (32-96 m), ring 0, sector 1 (28.125-50.625 deg).
+    p = 40.0 * np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
+    assert MULTI.locate(p) == MULTI.cell_index(1, 0, 1)
+    # 100 m behind: level 2 (96-320 m), ring 0, bearing 180 deg -> sector 3 (140.6-185.6).
+    assert MULTI.locate([-100.0, 0.0]) == MULTI.cell_index(2, 0, 3)
+    assert MULTI.locate([0.0, 400.0]) == -1
+
+
+def test_centres_locate_to_their_cells() -> None:
+    for geo in (MULTI, GRID):
+        assert np.array_equal(geo.locate(geo.centres_xy), np.arange(geo.n_cells))
+
+
+def _edges(geo: PolarGeometry | GridGeometry) -> set[tuple[int, int]]:
+    return set(zip(geo.edge_u.tolist(), geo.edge_v.tolist(), strict=True))
+
+
+configs = st.builds(
+    lambda fine, levels, ring, rings: PolarMapConfig(
+        levels=tuple(
+            LevelSpec(2 * math.pi / (fine // 2**k), ring * 2**k, rings) for k in range(levels)
+        )
+    ),
+    st.sampled_from([16, 32]),
+    st.integers(1, 3),
+    st.floats(2.0, 20.0),
+    st.integers(1, 4),
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(configs)
+def test_links_are_symmetric(cfg: PolarMapConfig) -> None:
+    geo = PolarGeometry(cfg)
+    edges = _edges(geo)
+    assert all((v, u) in edges for u, v in edges)
+    assert all(u != v for u, v in edges)
+
+
+def test_cross_level_links() -> None:
+    lv0_outer = MULTI.cell_index(0, 3, np.arange(32))
+    edges = _edges(MULTI)
+    for s in range(32):
+        coarse = {v for u, v in edges if u == lv0_outer[s] and MULTI.cell_level[v] == 1}
+        # The coarse cell it lies against, and the one whose corner it touches.
+        own = int(MULTI.cell_index(1, 0, s // 2))
+        corner = int(MULTI.cell_index(1, 0, (s - 1) // 2 if s % 2 == 0 else (s + 1) // 2))
+        assert coarse == {own, corner}
+    for k in range(16):
+        c = int(MULTI.cell_index(1, 0, k))
+        fine = {v for u, v in edges if u == c and MULTI.cell_level[v] == 0}
+        overlapping = {
+            v
+            for v in fine
+            if MULTI.cell_b0[v] >= MULTI.cell_b0[c] - 1e-9
+            and MULTI.cell_b1[v] <= MULTI.cell_b1[c] + 1e-9
+        }
+        assert len(overlapping) == 2  # each coarse cell borders two finer ones
+        assert len(fine) == 4  # plus the two touching its corners
+
+
+def test_eight_way_inside_a_level_wraps_in_azimuth() -> None:
+    edges = _edges(MULTI)
+    c = int(MULTI.cell_index(0, 1, 0))
+    nbrs = {v for u, v in edges if u == c}
+    expected = {int(MULTI.cell_index(0, r, s)) for r in (0, 1, 2) for s in (31, 0, 1)} - {c}
+    assert nbrs == expected
+    # A cell of the outer level, wrapping the other way.
+    c = int(MULTI.cell_index(2, 3, 7))
+    nbrs = {v for u, v in edges if u == c}
+    expected = {int(MULTI.cell_index(2, r, s)) for r in (2, 3, 4) for s in (6, 7, 0)} - {c}
+    assert nbrs == expected
+
+
+def test_start_links_only_forward() -> None:
+    b0, b1 = MULTI.cell_b0[MULTI.start_cells], MULTI.cell_b1[MULTI.start_cells]
+    wrapped = np.mod(np.stack([b0, b1]) + math.pi, 2 * math.pi) - math.pi
+    assert np.all(np.abs(wrapped) <= math.pi / 2 + 1e-9)
+    # Cells centred on 0, +-11.25, ..., +-78.75 deg: 15 of the 32 innermost cells.
+    assert MULTI.start_cells.size == 15
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(-330, 330), st.floats(-330, 330), st.floats(0.0, 25.0)),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_occupancy_equals_brute_force(points: list[tuple[float, float, float]]) -> None:
+    pts = np.array([p[:2] for p in points])
+    rho = np.array([p[2] for p in points])
+    for geo in (MULTI, GRID):
+        brute = np.any(geo._distance(np.arange(geo.n_cells), pts) <= rho[None, :], axis=1)
+        assert np.array_equal(geo.occupancy(pts, rho), brute)
+
+
+def _dense_cells(geo: PolarGeometry | GridGeometry, a: np.ndarray, b: np.ndarray) -> set[int]:
+    t = np.linspace(0.0, 1.0, 4001)[:, None]
+    cells = geo.locate(a + t * (b - a))
+    return set(cells[cells >= 0].tolist())
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.tuples(*[st.floats(-340, 340)] * 4))
+def test_segment_cells_match_dense_sampling(coords: tuple[float, float, float, float]) -> None:
+    # An irrational offset keeps hypothesis' favourite values (0, integers) off the cell
+    # borders, where a point belongs to two cells and sampling and crossing disagree.
+    a = np.array(coords[:2]) + [math.pi / 10, math.e / 10]
+    b = np.array(coords[2:]) + [math.sqrt(2) / 10, math.sqrt(3) / 10]
+    for geo in (MULTI, GRID):
+        exact = set(geo.segments_cells(a, b).indices.tolist())
+        sampled = _dense_cells(geo, a, b)
+        # Every sampled cell is found; the exact set may add cells clipped between samples.
+        assert sampled <= exact
+        if exact - sampled:
+            # Anything extra must really be touched: within a sample step of the segment.
+            step = float(np.hypot(*(b - a))) / 4000
+            extra = np.array(sorted(exact - sampled))
+            seg_pts = a + np.linspace(0, 1, 4001)[:, None] * (b - a)
+            d = geo._distance(extra, seg_pts).min(axis=1)
+            assert np.all(d <= step + 1e-6)
+
+
+def test_bad_configs_rejected() -> None:
+    with pytest.raises(InvalidInputError, match="whole number"):
+        PolarMapConfig(levels=(LevelSpec(math.radians(50), 8, 2),))
+    with pytest.raises(InvalidInputError, match="align"):
+        PolarMapConfig(
+            levels=(LevelSpec(math.radians(45), 8, 2), LevelSpec(math.radians(30), 8, 2))
+        )
+    with pytest.raises(InvalidInputError, match="rings"):
+        PolarMapConfig(levels=(LevelSpec(math.radians(45), 8, 0),))
