@@ -1,13 +1,137 @@
-"""Command line of the sitl package (placeholder until its issue lands)."""
+"""Command line: ``gcs-sitl [run] ...`` runs the vehicle; ``gcs-sitl bench`` measures it.
+
+    gcs-sitl --scenario flight-test --out udp:127.0.0.1:14550 [--master tcpin:0.0.0.0:5760]
+             [--speedup 1] [--sysid 1] [--param NAME=VALUE ...] [--duration S]
+
+runs until interrupted (SIGINT/SIGTERM stop it cleanly) or for ``--duration`` simulated seconds.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import sys
 from collections.abc import Sequence
+
+from sitl.errors import SitlError
+from sitl.shell.endpoint import SitlConfig, SitlStats, run_sitl
+
+
+def _speedup(text: str) -> float:
+    if text in ("max", "inf"):
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
+
+
+def run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gcs-sitl",
+        description="MAVLink fixed-wing SITL stub with ArduPlane conventions. "
+        "'gcs-sitl bench --help' for the benchmark.",
+    )
+    p.add_argument("--scenario", help="virtual_obstacles scenario name or TOML file")
+    p.add_argument(
+        "--out",
+        action="append",
+        default=[],
+        metavar="CONN",
+        help="send to a ground station: udp:HOST:PORT (repeatable; also udpin:, tcp:, tcpin:)",
+    )
+    p.add_argument(
+        "--master", metavar="CONN", help="listen for ground stations, e.g. tcpin:0.0.0.0:5760"
+    )
+    p.add_argument(
+        "--speedup", type=_speedup, default=1.0, help="simulated s per wall s ('max': no pacing)"
+    )
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--physics-hz", type=float, default=50.0, help="fixed physics rate")
+    p.add_argument("--seed", type=int, default=0, help="seed of the (optional) gust model")
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="initial parameter value (repeatable)",
+    )
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("-v", "--verbose", action="store_true", help="log links and warnings")
+    return p
+
+
+def _summary(stats: SitlStats) -> str:
+    hits = ", ".join(f"{c.obstacle_id}@{c.time_s:.1f}s" for c in stats.collisions) or "none"
+    return (
+        f"gcs-sitl: packets in {stats.packets_in} out {stats.packets_out}, dropped "
+        f"{stats.dropped} (bad {stats.bad_data}, unknown {stats.unknown_messages}, other target "
+        f"{stats.other_target}), collisions: {hits}"
+    )
+
+
+async def _run(config: SitlConfig) -> SitlStats:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    try:
+        return await run_sitl(config, stop)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(sig)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="gcs-sitl")
-    parser.parse_args(argv)
-    parser.print_help()
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "bench":
+        from sitl.bench import main as bench_main
+
+        return bench_main(args_list[1:])
+    if args_list and args_list[0] == "run":
+        args_list = args_list[1:]
+    args = run_parser().parse_args(args_list)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    try:
+        config = SitlConfig(
+            scenario=args.scenario,
+            outs=tuple(args.out),
+            master=args.master,
+            speedup=args.speedup,
+            sysid=args.sysid,
+            physics_hz=args.physics_hz,
+            seed=args.seed,
+            params=dict(args.param),
+            duration_s=args.duration,
+        )
+        stats = asyncio.run(_run(config))
+    except SitlError as err:
+        print(f"gcs-sitl: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(_summary(stats), file=sys.stderr)
     return 0

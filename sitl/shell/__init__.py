@@ -1,0 +1,1 @@
+"""Imperative shell: asyncio sockets, the simulated clock, the command line."""

@@ -1,0 +1,427 @@
+"""The asyncio endpoint: real sockets around the sans-I/O vehicle, paced by a simulated clock.
+
+Usage from asyncio code (tests, the ``sim`` command)::
+
+    async with SitlEndpoint(SitlConfig(scenario="flight-test", outs=("udp:127.0.0.1:14550",),
+                                       speedup=10)) as sitl:
+        await sitl.wait_sim_time(60.0)
+        print(sitl.vehicle_state.pos_ned, sitl.stats.collisions)
+
+Simulated time advances in fixed physics steps; step ``k`` is due at wall time
+``start + k * dt / speedup`` (``speedup=math.inf``: as fast as possible). Messages that arrive
+are handled at once, at the current simulated time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from sitl.core.autopilot import Autopilot, Collision, Mode
+from sitl.core.params import Parameters
+from sitl.core.setup import SimSetup, load_setup
+from sitl.errors import SitlConfigError
+from sitl.protocol.codec import CodecCounters, LinkCodec, Message
+from sitl.protocol.vehicle import Outbound, VehicleProtocol
+from sitl.shell.links import ConnectionSpec, Sender, Transports, parse_connection
+
+log = logging.getLogger(__name__)
+
+#: Physics steps run back to back before the loop is given a chance to do I/O.
+_MAX_BATCH = 50
+#: When the wall clock runs this far (s) ahead of what the simulation could keep up with,
+#: the clock is re-anchored instead of trying to catch up.
+_MAX_LAG_S = 0.5
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """How to run the SITL. Validated at construction (SitlConfigError names the field).
+
+    - ``scenario``: virtual_obstacles scenario name or TOML path (None: default setup);
+      ``setup`` overrides it with a ready SimSetup (for tests).
+    - ``outs``: connection strings to send to (``udp:HOST:PORT`` = udpout), ``master``: one
+      more to listen on (``tcpin:0.0.0.0:5760``, ``udpin:...``); port 0 picks a free port
+      (see ``SitlEndpoint.local_addresses``).
+    - ``speedup``: simulated seconds per wall second (``math.inf``: as fast as possible).
+    - ``params``: initial parameter values by name; ``duration_s``: stop after this much
+      simulated time (``run_sitl`` returns); ``physics_hz``: fixed step rate.
+    """
+
+    scenario: str | None = None
+    outs: tuple[str, ...] = ()
+    master: str | None = None
+    speedup: float = 1.0
+    sysid: int = 1
+    compid: int = 1
+    physics_hz: float = 50.0
+    seed: int = 0
+    params: Mapping[str, float] = field(default_factory=dict)
+    duration_s: float | None = None
+    setup: SimSetup | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.outs, str):
+            raise SitlConfigError("outs: a tuple of connection strings, not one string")
+        if not self.speedup > 0.0:
+            raise SitlConfigError(f"speedup: must be > 0, got {self.speedup}")
+        if not 1 <= self.sysid <= 255:
+            raise SitlConfigError(f"sysid: must be 1..255, got {self.sysid}")
+        if not 1 <= self.compid <= 255:
+            raise SitlConfigError(f"compid: must be 1..255, got {self.compid}")
+        if not 1.0 <= self.physics_hz <= 1000.0:
+            raise SitlConfigError(f"physics_hz: must be 1..1000, got {self.physics_hz}")
+        if self.duration_s is not None and not self.duration_s >= 0.0:
+            raise SitlConfigError(f"duration_s: must be >= 0, got {self.duration_s}")
+        self.connection_specs()  # raises on a bad connection string
+        try:
+            Parameters(self.params)
+        except ValueError as err:
+            raise SitlConfigError(f"params: {err}") from err
+
+    def connection_specs(self) -> list[ConnectionSpec]:
+        """The parsed ``outs`` then ``master``."""
+        specs = [parse_connection(text, option="--out") for text in self.outs]
+        if self.master is not None:
+            specs.append(parse_connection(self.master, option="--master"))
+        return specs
+
+
+@dataclass(frozen=True)
+class SitlStats:
+    """Traffic and collision counters (a snapshot)."""
+
+    packets_in: int
+    packets_out: int
+    bytes_in: int
+    bytes_out: int
+    bad_data: int
+    unknown_messages: int
+    other_target: int
+    from_self: int
+    ignored: int
+    paused_dropped: int
+    collisions: tuple[Collision, ...]
+    links: int
+
+    @property
+    def dropped(self) -> int:
+        """Everything received and thrown away: bad data, unknown ids, other targets, paused."""
+        return (
+            self.bad_data
+            + self.unknown_messages
+            + self.other_target
+            + self.from_self
+            + self.paused_dropped
+        )
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """True state of the simulated vehicle (a snapshot). NED metres from home, radians, m/s."""
+
+    time_s: float
+    pos_ned: tuple[float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    airspeed_mps: float
+    groundspeed_mps: float
+    heading_rad: float
+    course_rad: float
+    roll_rad: float
+    pitch_rad: float
+    climb_mps: float
+    mode: Mode
+    armed: bool
+    mission_current: int
+    mission_count: int
+    mission_complete: bool
+    roll_target_active: bool
+    failsafe_active: bool
+
+
+@dataclass(slots=True)
+class _Link:
+    link_id: int
+    spec: ConnectionSpec
+    sender: Sender
+    codec: LinkCodec
+    datagram: bool
+    active: bool
+
+
+class SitlEndpoint:
+    """A running SITL vehicle on real sockets; an async context manager.
+
+    Test hooks: ``pause_link(seconds)`` simulates link loss (no bytes in or out for that much
+    *simulated* time), ``wait_sim_time``/``wait_for`` wait on the simulation, ``autopilot`` and
+    ``protocol`` expose the core.
+    """
+
+    def __init__(self, config: SitlConfig) -> None:
+        self.config = config
+        setup = config.setup if config.setup is not None else load_setup(config.scenario)
+        params = Parameters(config.params)
+        self.autopilot = Autopilot(setup, params, dt_s=1.0 / config.physics_hz, seed=config.seed)
+        self.protocol = VehicleProtocol(self.autopilot, config.sysid, config.compid)
+        self._counters = CodecCounters()
+        self._links: dict[int, _Link] = {}
+        self._next_link = 0
+        self._bytes_in = 0
+        self._paused_dropped = 0
+        self._pauses: dict[str | None, float] = {}
+        self._transports = Transports(self._open_link, self._receive, self._close_link)
+        self._task: asyncio.Task[None] | None = None
+        self._done: asyncio.Event | None = None
+        self._step_hooks: list[Callable[[], None]] = []
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Open every connection and start the simulation."""
+        self._done = asyncio.Event()
+        try:
+            for spec in self.config.connection_specs():
+                await self._transports.open(spec)
+        except BaseException:
+            await self._transports.close()
+            raise
+        self._dispatch(self.protocol.poll(self.autopilot.time_s))
+        self._task = asyncio.create_task(self._run(), name="sitl-physics")
+
+    async def stop(self) -> None:
+        """Stop the simulation and close every socket."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        await self._transports.close()
+
+    async def __aenter__(self) -> SitlEndpoint:
+        await self.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.stop()
+
+    async def wait_done(self) -> None:
+        """Return when ``duration_s`` of simulated time has run (never without one)."""
+        assert self._done is not None, "start() first"
+        await self._done.wait()
+
+    # -- test hooks and views ----------------------------------------------------------------
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.autopilot.time_s
+
+    @property
+    def local_addresses(self) -> dict[str, tuple[str, int]]:
+        """Bound local (host, port) of each connection string (udpout: its source port)."""
+        return dict(self._transports.local_addresses)
+
+    def pause_link(self, seconds: float, link: str | None = None) -> None:
+        """Simulate link loss: drop all bytes in and out for ``seconds`` of simulated time.
+
+        ``link`` is one of the configured connection strings (None: every link).
+        """
+        self._pauses[link] = self.autopilot.time_s + seconds
+
+    def resume_link(self, link: str | None = None) -> None:
+        """End a ``pause_link`` early."""
+        self._pauses.pop(link, None)
+
+    def _paused(self, link: _Link) -> bool:
+        if not self._pauses:
+            return False
+        now = self.autopilot.time_s
+        return now < self._pauses.get(None, -1.0) or now < self._pauses.get(link.spec.text, -1.0)
+
+    @property
+    def stats(self) -> SitlStats:
+        c, p = self._counters, self.protocol.counters
+        return SitlStats(
+            packets_in=c.messages_in,
+            packets_out=c.messages_out,
+            bytes_in=self._bytes_in,
+            bytes_out=c.bytes_out,
+            bad_data=c.bad_data,
+            unknown_messages=c.unknown,
+            other_target=p.other_target,
+            from_self=p.from_self,
+            ignored=p.ignored,
+            paused_dropped=self._paused_dropped,
+            collisions=tuple(self.autopilot.collisions),
+            links=sum(1 for link in self._links.values() if link.active),
+        )
+
+    @property
+    def vehicle_state(self) -> VehicleState:
+        ap = self.autopilot
+        m = ap.model
+        lat, lon, alt = ap.origin.ned_to_geodetic(*m.pos_ned)
+        return VehicleState(
+            time_s=ap.time_s,
+            pos_ned=m.pos_ned,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_amsl_m=alt,
+            airspeed_mps=m.airspeed_mps,
+            groundspeed_mps=m.groundspeed_mps,
+            heading_rad=m.heading_rad,
+            course_rad=m.course_rad,
+            roll_rad=m.roll_rad,
+            pitch_rad=m.pitch_rad,
+            climb_mps=m.climb_mps,
+            mode=ap.mode,
+            armed=ap.armed,
+            mission_current=ap.mission_current,
+            mission_count=len(ap.mission),
+            mission_complete=ap.mission_complete,
+            roll_target_active=ap.roll_target_active,
+            failsafe_active=ap.failsafe_active,
+        )
+
+    def on_step(self, hook: Callable[[], None]) -> None:
+        """Call ``hook()`` after every physics step (e.g. to record the true trajectory)."""
+        self._step_hooks.append(hook)
+
+    async def wait_sim_time(self, time_s: float, timeout_s: float = 60.0) -> None:
+        """Wait until simulated time reaches ``time_s`` (TimeoutError after ``timeout_s`` wall)."""
+        await self.wait_for(lambda: self.autopilot.time_s >= time_s, timeout_s)
+
+    async def wait_for(self, predicate: Callable[[], bool], timeout_s: float = 60.0) -> None:
+        """Wait until ``predicate()`` holds, checked every few milliseconds of wall time."""
+        async with asyncio.timeout(timeout_s):
+            while not predicate():
+                await asyncio.sleep(0.005)
+
+    # -- links -------------------------------------------------------------------------------
+
+    def _open_link(self, sender: Sender, spec: ConnectionSpec) -> int:
+        link_id = self._next_link
+        self._next_link += 1
+        codec = LinkCodec(self.config.sysid, self.config.compid, self._counters)
+        datagram = spec.kind in ("udpout", "udpin")
+        # A listening UDP socket learns a peer from its first packet: stream to it only once
+        # that packet turns out to be MAVLink.
+        active = spec.kind != "udpin"
+        self._links[link_id] = _Link(link_id, spec, sender, codec, datagram, active)
+        if active:
+            self.protocol.add_link(link_id, self.autopilot.time_s)
+        log.info("link %d open: %s", link_id, sender.describe)
+        return link_id
+
+    def _close_link(self, link_id: int) -> None:
+        link = self._links.pop(link_id, None)
+        if link is not None:
+            self.protocol.remove_link(link_id)
+            log.info("link %d closed: %s", link_id, link.sender.describe)
+
+    def _receive(self, link_id: int, data: bytes) -> None:
+        link = self._links.get(link_id)
+        if link is None:
+            return
+        self._bytes_in += len(data)
+        if self._paused(link):
+            self._paused_dropped += 1
+            return
+        msgs = link.codec.parse(data, datagram=link.datagram)
+        if not msgs:
+            return
+        now = self.autopilot.time_s
+        if not link.active:
+            link.active = True
+            self.protocol.add_link(link_id, now)
+        handle = self.protocol.handle
+        for msg in msgs:
+            out = handle(link_id, msg, now)
+            if out:
+                self._dispatch(out)
+
+    def _dispatch(self, out: list[Outbound]) -> None:
+        links = self._links
+        for link_id, msg in out:
+            if link_id is None:
+                for link in links.values():
+                    if link.active:
+                        self._send(link, msg)
+            else:
+                one = links.get(link_id)
+                if one is not None:
+                    self._send(one, msg)
+
+    def _send(self, link: _Link, msg: Message) -> None:
+        if self._pauses and self._paused(link):
+            self._paused_dropped += 1
+            return
+        link.sender.send(link.codec.pack(msg))
+
+    # -- simulation loop ---------------------------------------------------------------------
+
+    def _step(self) -> None:
+        ap = self.autopilot
+        ap.step()
+        out = self.protocol.poll(ap.time_s)
+        if out:
+            self._dispatch(out)
+        for hook in self._step_hooks:
+            hook()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        ap = self.autopilot
+        dt = ap.dt_s
+        speed = self.config.speedup
+        end = self.config.duration_s
+        anchor_wall, anchor_sim = loop.time(), ap.time_s
+        try:
+            while end is None or ap.time_s < end - 1e-9:
+                if math.isinf(speed):
+                    n = _MAX_BATCH
+                else:
+                    lag_s = anchor_sim + (loop.time() - anchor_wall) * speed - ap.time_s
+                    n = int(lag_s / dt + 1e-9)
+                    if n <= 0:
+                        wait = (ap.time_s + dt - anchor_sim) / speed - (loop.time() - anchor_wall)
+                        await asyncio.sleep(max(wait, 0.0))
+                        continue
+                    if lag_s / speed > _MAX_LAG_S:
+                        log.warning("simulation %.2f s behind the wall clock: skipping", lag_s)
+                        anchor_wall, anchor_sim = loop.time(), ap.time_s
+                        n = 1
+                if end is not None:
+                    n = min(n, max(1, round((end - ap.time_s) / dt)))
+                for _ in range(min(n, _MAX_BATCH)):
+                    self._step()
+                if n >= _MAX_BATCH:
+                    await asyncio.sleep(0)
+        finally:
+            if self._done is not None:
+                self._done.set()
+
+
+async def run_sitl(config: SitlConfig, stop: asyncio.Event | None = None) -> SitlStats:
+    """Run a SITL until ``stop`` is set or ``config.duration_s`` has run; returns its stats."""
+    async with SitlEndpoint(config) as sitl:
+        waits: list[asyncio.Future[object]] = [asyncio.ensure_future(sitl.wait_done())]
+        if stop is not None:
+            waits.append(asyncio.ensure_future(stop.wait()))
+        try:
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waits:
+                w.cancel()
+        return sitl.stats
