@@ -218,16 +218,13 @@ class World:
                 ray, solid, t = self._pairs_dense(origins, dirs)
         hit = t <= max_range_m
         ray, solid, t = ray[hit], solid[hit], t[hit]
-        # Nearest hit per ray: sort by (ray, t) and keep the first entry of each ray.
-        order = np.lexsort((t, ray))
-        ray_sorted = ray[order]
-        first = np.ones(ray_sorted.shape[0], dtype=bool)
-        first[1:] = ray_sorted[1:] != ray_sorted[:-1]
-        sel = order[first]
+        # Nearest hit per ray (an unbuffered minimum; ties between touching solids go to
+        # either one).
         dist = np.full(n_rays, np.inf)
+        np.minimum.at(dist, ray, t)
+        winner = t == dist[ray]
         index = np.full(n_rays, -1, dtype=np.intp)
-        dist[ray[sel]] = t[sel]
-        index[ray[sel]] = self._order[solid[sel]]
+        index[ray[winner]] = self._order[solid[winner]]
         return dist, index
 
     def _pairs_single_origin(
@@ -237,53 +234,60 @@ class World:
 
         Solids whose footprint circle is beyond range are dropped; then a ray is a candidate
         for a solid only if its horizontal line passes within the footprint's circumscribed
-        circle, heading towards it (one matrix product for all rays x solids). The exact
-        tests run on the surviving pairs only, which is what keeps big images cheap.
+        circle, heading towards it (two matrix products for all rays x solids, in float32
+        with a generous margin: it is only a filter). The exact float64 tests run on the
+        surviving pairs only, which is what keeps big images cheap.
         """
         rel = self._center - origin[:2]  # (M, 2) footprint centre minus origin
         dist_h = np.hypot(rel[:, 0], rel[:, 1])
-        radius = self._radius_h + 1e-6  # margin so rounding never drops a true hit
-        kept = np.flatnonzero(dist_h - radius <= max_range_m)
+        kept = np.flatnonzero(dist_h - self._radius_h <= max_range_m)
         k = kept.shape[0]
         if k == 0:
             return _NO_PAIRS
         rk = rel[kept]
-        # Columns: cross(u_h, rel), dot(u_h, rel), and the box-frame x and y of u.
-        cols = np.zeros((3, 4 * k))
-        cols[0, :k], cols[1, :k] = rk[:, 1], -rk[:, 0]
-        cols[0, k : 2 * k], cols[1, k : 2 * k] = rk[:, 0], rk[:, 1]
-        cos_k, sin_k = self._cos[kept], self._sin[kept]
-        cols[0, 2 * k : 3 * k], cols[1, 2 * k : 3 * k] = cos_k, sin_k
-        cols[0, 3 * k :], cols[1, 3 * k :] = -sin_k, cos_k
-        proj = dirs @ cols
-        speed_h = np.hypot(dirs[:, 0], dirs[:, 1])[:, None]
-        towards = (proj[:, k : 2 * k] >= 0.0) | (dist_h[kept] <= radius[kept])
-        cand = (np.abs(proj[:, :k]) <= radius[kept] * speed_h + 1e-9) & towards
-        ray, kk = np.nonzero(cand)
+        # Margin covers float32 rounding (~1e-7 relative) many times over.
+        radius = self._radius_h[kept] + 0.05 + 1e-5 * dist_h[kept]
+        # Within 1 m of the circle the heading test is skipped (all rays are candidates), so
+        # elsewhere |dot| is far from zero and its sign is safe in float32.
+        near = dist_h[kept] <= radius + 1.0
+        cross_cols = np.zeros((3, k), dtype=np.float32)
+        cross_cols[0], cross_cols[1] = rk[:, 1], -rk[:, 0]
+        dot_cols = np.zeros((3, k), dtype=np.float32)
+        dot_cols[0], dot_cols[1] = rk[:, 0], rk[:, 1]
+        dirs32 = dirs.astype(np.float32)
+        cross = dirs32 @ cross_cols  # (N, k): |u_h| x perpendicular distance of the centre
+        np.abs(cross, out=cross)
+        speed_h = np.hypot(dirs32[:, 0], dirs32[:, 1])[:, None]
+        cand = cross <= speed_h * radius.astype(np.float32)
+        cand &= ((dirs32 @ dot_cols) >= 0.0) | near
+        ray, kk = np.divmod(np.flatnonzero(cand), k)
         if ray.shape[0] == 0:
             return _NO_PAIRS
         solid = kept[kk]
         t = np.empty(ray.shape[0])
         is_box = solid < self._n_boxes
         # Origin relative to each kept solid, in its own (yawed) frame: (k,) arrays.
+        cos_k, sin_k = self._cos[kept], self._sin[kept]
         ox = cos_k * -rk[:, 0] + sin_k * -rk[:, 1]
         oy = -sin_k * -rk[:, 0] + cos_k * -rk[:, 1]
         oz = origin[2]
         b = np.flatnonzero(is_box)
         if b.shape[0]:
-            kb, rb = kk[b], ray[b]
+            kb, rb, sb = kk[b], ray[b], solid[b]
+            c, s = cos_k[kb], sin_k[kb]
+            dn, de = dirs[rb, 0], dirs[rb, 1]
             t[b] = _box_entry(
                 ox[kb], oy[kb], oz,
-                proj[rb, 2 * k + kb], proj[rb, 3 * k + kb], dirs[rb, 2],
-                self._half[solid[b], 0], self._half[solid[b], 1], self._height[solid[b]],
+                c * dn + s * de, -s * dn + c * de, dirs[rb, 2],
+                self._half[sb, 0], self._half[sb, 1], self._height[sb],
             )  # fmt: skip
-        c = np.flatnonzero(~is_box)
-        if c.shape[0]:
-            kc, rc = kk[c], ray[c]
-            t[c] = _cylinder_entry(
+        c_idx = np.flatnonzero(~is_box)
+        if c_idx.shape[0]:
+            kc, rc, sc = kk[c_idx], ray[c_idx], solid[c_idx]
+            t[c_idx] = _cylinder_entry(
                 -rk[kc, 0], -rk[kc, 1], oz,
                 dirs[rc, 0], dirs[rc, 1], dirs[rc, 2],
-                self._radius_h[solid[c]], self._height[solid[c]],
+                self._radius_h[sc], self._height[sc],
             )  # fmt: skip
         return ray, solid, t
 
