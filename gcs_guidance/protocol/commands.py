@@ -31,7 +31,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 from gcs_guidance.protocol.codec import MavMessage, mavlink
@@ -310,6 +313,52 @@ def arm_disarm(
     )
 
 
+#: Streams the guidance service needs, with suggested rates in Hz (MAVLink message ids:
+#: GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD, MISSION_CURRENT, SYS_STATUS). HEARTBEAT is always
+#: 1 Hz. ArduPilot keeps intervals set this way until reboot, per link.
+DEFAULT_TELEMETRY_RATES_HZ: Mapping[int, float] = MappingProxyType(
+    {
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+        mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    }
+)
+
+
+def telemetry_requests(
+    target_system: int,
+    target_component: int,
+    rates_hz: Mapping[int, float] = DEFAULT_TELEMETRY_RATES_HZ,
+) -> list[MavMessage]:
+    """One SET_MESSAGE_INTERVAL per stream (submit them all: the tracker queues them)."""
+    return [
+        set_message_rate(target_system, target_component, msg_id, rate)
+        for msg_id, rate in rates_hz.items()
+    ]
+
+
+def rejoin_mission(target_system: int, target_component: int, seq: int) -> list[MavMessage]:
+    """Hand the vehicle back to AUTO heading for mission item ``seq``: send in this order.
+
+    1. MAV_CMD_DO_SET_MISSION_CURRENT(seq) while still in GUIDED: ArduPilot's mission is
+       not running, so it only moves the current nav command to ``seq`` ("so that if the
+       user resumes the mission it will begin at the specified index", AP_Mission).
+    2. MAV_CMD_DO_SET_MODE AUTO: AUTO resumes at that item, flying straight to it.
+
+    Wait for the first ACK before sending the second. Then check MISSION_CURRENT == seq: with
+    MIS_RESTART=1 entering AUTO restarts the mission, and DO_SET_MISSION_CURRENT must be sent
+    again (in AUTO it takes effect at once).
+    """
+    if seq < 1:
+        raise InvalidCommandError(f"rejoin seq must be >= 1 (0 is home), got {seq}")
+    return [
+        set_mission_current(target_system, target_component, seq),
+        set_mode(target_system, target_component, "AUTO"),
+    ]
+
+
 # -- COMMAND_ACK tracking ----------------------------------------------------------------------
 
 
@@ -317,7 +366,8 @@ class CommandOutcome(enum.Enum):
     ACCEPTED = "accepted"
     REFUSED = "refused"  #: any final MAV_RESULT other than ACCEPTED; see result_name
     TIMED_OUT = "timed_out"  #: no final ACK after all retries
-    SUPERSEDED = "superseded"  #: a newer submit of the same command to the same target
+    SUPERSEDED = "superseded"  #: replaced by a newer submit(..., supersede=True)
+    CANCELLED = "cancelled"  #: dropped by cancel_all() (e.g. link lost)
 
 
 @dataclass(frozen=True)
@@ -329,10 +379,10 @@ class CommandResult:
     target_system: int
     target_component: int
     outcome: CommandOutcome
-    result: int | None  #: MAV_RESULT, None for timeout/superseded
+    result: int | None  #: MAV_RESULT; None when no final ACK came
     result_name: str | None
-    attempts: int  #: transmissions made (1 = no retry)
-    submitted_s: float
+    attempts: int  #: transmissions made (1 = no retry, 0 = never sent)
+    submitted_s: float  #: when submit() was called (queued commands wait before sending)
     finished_s: float
     tag: str | None = None
     result_param2: int = 0  #: command-specific extra error info from the ACK
@@ -396,14 +446,17 @@ _Key = tuple[int, int, int]
 class CommandTracker:
     """Send COMMAND_LONG / COMMAND_INT, match COMMAND_ACK, retry, and report results.
 
-    Follows the MAVLink command protocol: one outstanding command per (target, MAV_CMD);
-    on timeout the command is resent (COMMAND_LONG with ``confirmation`` incremented, so the
-    vehicle can tell a retransmission from a new command; COMMAND_INT has no such field and is
-    resent as is); MAV_RESULT_IN_PROGRESS stops retransmission and waits up to
-    ``in_progress_timeout_s`` since the last progress ACK for the final result.
+    Follows the MAVLink command protocol: COMMAND_ACK names only the MAV_CMD, so at most one
+    command per (target, MAV_CMD) is in flight; further submits of the same command wait in
+    a FIFO and go out when the previous one finishes (e.g. several SET_MESSAGE_INTERVALs),
+    unless ``supersede=True`` (e.g. mode changes: only the newest matters). On timeout a
+    command is resent: COMMAND_LONG with ``confirmation`` incremented, so the vehicle can
+    tell a retransmission from a new command; COMMAND_INT has no such field and is resent as
+    is. MAV_RESULT_IN_PROGRESS stops retransmission and waits up to ``in_progress_timeout_s``
+    after the last progress ACK for the final result.
 
-    ``src_system``/``src_component`` are our own ids: ACKs addressed to another GCS
-    (non-zero ``target_system`` that is not ours) are ignored.
+    ``src_system`` is our own system id: ACKs addressed to another GCS (non-zero
+    ``target_system`` that is not ours) are ignored.
     """
 
     def __init__(
@@ -429,6 +482,7 @@ class CommandTracker:
         self.src_system = src_system
         self.src_component = src_component
         self._pending: dict[_Key, _Pending] = {}
+        self._queued: dict[_Key, deque[_Pending]] = {}
         self._stats: dict[str, int] = dict.fromkeys(CommandTrackerStats.__dataclass_fields__, 0)
 
     @property
@@ -437,7 +491,13 @@ class CommandTracker:
 
     @property
     def pending_count(self) -> int:
+        """Commands in flight (sent, awaiting their ACK)."""
         return len(self._pending)
+
+    @property
+    def queued_count(self) -> int:
+        """Commands waiting for an earlier command of the same MAV_CMD to finish."""
+        return sum(len(q) for q in self._queued.values())
 
     def is_pending(self, command: int, target_system: int, target_component: int) -> bool:
         return (target_system, target_component, command) in self._pending
@@ -448,34 +508,49 @@ class CommandTracker:
             return None
         return min(p.deadline_s for p in self._pending.values())
 
-    def submit(self, msg: MavMessage, now_s: float, *, tag: str | None = None) -> CommandStep:
-        """Start tracking ``msg`` (a COMMAND_LONG or COMMAND_INT) and send it.
+    def submit(
+        self,
+        msg: MavMessage,
+        now_s: float,
+        *,
+        tag: str | None = None,
+        supersede: bool = False,
+    ) -> CommandStep:
+        """Track ``msg`` (a COMMAND_LONG or COMMAND_INT); send it now or queue it.
 
-        A command already in flight with the same MAV_CMD and target is superseded (its
-        result is reported as :attr:`CommandOutcome.SUPERSEDED`) because the newest request
-        is the one the caller means, e.g. the latest mode change.
+        With ``supersede``, any in-flight or queued command with the same MAV_CMD and target
+        is dropped (reported as :attr:`CommandOutcome.SUPERSEDED`) and ``msg`` goes out now.
         """
         kind = msg.get_type()
         if kind not in ("COMMAND_LONG", "COMMAND_INT"):
             raise InvalidCommandError(f"CommandTracker tracks COMMAND_LONG/COMMAND_INT, not {kind}")
         key = (int(msg.target_system), int(msg.target_component), int(msg.command))
-        events: list[CommandEvent] = []
-        old = self._pending.pop(key, None)
-        if old is not None:
-            events.append(self._result(key, old, CommandOutcome.SUPERSEDED, None, now_s))
         if kind == "COMMAND_LONG" and msg.confirmation != 0:
             msg = _with_confirmation(msg, 0)
-        self._pending[key] = _Pending(msg, now_s, now_s + self.timeout_s, 1, tag)
         self._stats["submitted"] += 1
-        return CommandStep(send=(msg,), events=tuple(events))
+        entry = _Pending(msg, now_s, now_s + self.timeout_s, 0, tag)
+        events: list[CommandEvent] = []
+        if supersede:
+            old = self._pending.pop(key, None)
+            if old is not None:
+                events.append(self._result(key, old, CommandOutcome.SUPERSEDED, None, now_s))
+            for q in self._queued.pop(key, deque()):
+                events.append(self._result(key, q, CommandOutcome.SUPERSEDED, None, now_s))
+        elif key in self._pending:
+            self._queued.setdefault(key, deque()).append(entry)
+            return CommandStep()
+        return CommandStep(send=(self._launch(key, entry, now_s),), events=tuple(events))
 
     def cancel_all(self, now_s: float) -> CommandStep:
-        """Forget every pending command (e.g. on link loss), reporting each as timed out."""
+        """Forget every in-flight and queued command (e.g. on link loss), reporting each."""
         events = [
-            self._result(k, p, CommandOutcome.TIMED_OUT, None, now_s)
+            self._result(k, p, CommandOutcome.CANCELLED, None, now_s)
             for k, p in self._pending.items()
         ]
+        for k, q in self._queued.items():
+            events += [self._result(k, p, CommandOutcome.CANCELLED, None, now_s) for p in q]
         self._pending.clear()
+        self._queued.clear()
         return CommandStep(events=tuple(events))
 
     def on_message(self, msg: MavMessage, now_s: float) -> CommandStep:
@@ -507,24 +582,20 @@ class CommandTracker:
                     ),
                 )
             )
-        del self._pending[key]
         outcome = (
             CommandOutcome.ACCEPTED
             if result == mavlink.MAV_RESULT_ACCEPTED
             else CommandOutcome.REFUSED
         )
-        return CommandStep(
-            events=(
-                self._result(
-                    key,
-                    pending,
-                    outcome,
-                    result,
-                    now_s,
-                    result_param2=int(getattr(msg, "result_param2", 0) or 0),
-                ),
-            )
+        event = self._result(
+            key,
+            pending,
+            outcome,
+            result,
+            now_s,
+            result_param2=int(getattr(msg, "result_param2", 0) or 0),
         )
+        return CommandStep(send=self._finish(key, now_s), events=(event,))
 
     def poll(self, now_s: float) -> CommandStep:
         """Retransmit commands whose ACK is overdue; report the ones out of retries."""
@@ -534,8 +605,8 @@ class CommandTracker:
             if now_s < p.deadline_s:
                 continue
             if p.in_progress or p.attempts > self.retries:
-                del self._pending[key]
                 events.append(self._result(key, p, CommandOutcome.TIMED_OUT, None, now_s))
+                send += self._finish(key, now_s)
                 continue
             if p.msg.get_type() == "COMMAND_LONG":
                 p.msg = _with_confirmation(p.msg, min(p.attempts, 255))
@@ -544,6 +615,24 @@ class CommandTracker:
             self._stats["retransmissions"] += 1
             send.append(p.msg)
         return CommandStep(send=tuple(send), events=tuple(events))
+
+    def _launch(self, key: _Key, entry: _Pending, now_s: float) -> MavMessage:
+        entry.attempts = 1
+        entry.deadline_s = now_s + self.timeout_s
+        self._pending[key] = entry
+        return entry.msg
+
+    def _finish(self, key: _Key, now_s: float) -> tuple[MavMessage, ...]:
+        """Retire the in-flight command for ``key``; launch the next queued one, if any."""
+        del self._pending[key]
+        q = self._queued.get(key)
+        if not q:
+            self._queued.pop(key, None)
+            return ()
+        nxt = q.popleft()
+        if not q:
+            del self._queued[key]
+        return (self._launch(key, nxt, now_s),)
 
     def _match(self, ack: MavMessage) -> _Key | None:
         command = int(ack.command)

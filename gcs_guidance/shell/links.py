@@ -43,6 +43,7 @@ import enum
 import logging
 import os
 import socket
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -231,6 +232,10 @@ class Link:
 
     #: Backlog above which send() drops instead of buffering: stale guidance is worse than none.
     MAX_WRITE_BACKLOG_BYTES = 256 * 1024
+    #: Identical consecutive errors are reported at most this often (seconds).
+    ERROR_REPEAT_S = 5.0
+    #: TCP connect attempts give up after this long (a black-holed SYN can take minutes).
+    CONNECT_TIMEOUT_S = 5.0
 
     def __init__(
         self,
@@ -260,6 +265,9 @@ class Link:
         self._counts: dict[str, int] = dict.fromkeys(LinkStats.__dataclass_fields__, 0)
         self._closed = False
         self._started = False
+        self._last_error_key: tuple[str | None, str] | None = None
+        self._last_error_s = 0.0
+        self._suppressed_errors = 0
 
     # -- public API --------------------------------------------------------------------------
 
@@ -376,6 +384,18 @@ class Link:
             self._counts["disconnects"] += 1
         elif kind is LinkEventKind.ERROR:
             self._counts["errors"] += 1
+            # A dead UDP peer answers every send with ICMP unreachable and a missing TCP
+            # server fails every retry: report a repeating error once per ERROR_REPEAT_S,
+            # with the count of the ones held back (all are in stats.errors).
+            key = (peer, detail.split(";", 1)[0])
+            now = time.monotonic()
+            if key == self._last_error_key and now - self._last_error_s < self.ERROR_REPEAT_S:
+                self._suppressed_errors += 1
+                return
+            if self._suppressed_errors:
+                detail = f"{detail} ({self._suppressed_errors} similar suppressed)"
+            self._last_error_key, self._last_error_s = key, now
+            self._suppressed_errors = 0
         event = LinkEvent(kind, self.spec.canonical, peer, detail)
         if self._on_event is not None:
             try:
@@ -549,13 +569,16 @@ class TcpClientLink(Link):
         assert self.spec.host is not None and self.spec.port is not None
         while not self._closed:
             try:
-                _, proto = await loop.create_connection(
-                    lambda: _StreamProtocol(self), self.spec.host, self.spec.port
+                _, proto = await asyncio.wait_for(
+                    loop.create_connection(
+                        lambda: _StreamProtocol(self), self.spec.host, self.spec.port
+                    ),
+                    self.CONNECT_TIMEOUT_S,
                 )
-            except OSError as exc:
+            except (OSError, TimeoutError) as exc:
+                reason = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or exc
                 self._event(
-                    LinkEventKind.ERROR,
-                    f"connect failed ({exc.strerror or exc}); retry in {delay:.2f} s",
+                    LinkEventKind.ERROR, f"connect failed ({reason}); retry in {delay:.2f} s"
                 )
                 delay = await self._backoff_sleep(delay)
                 continue

@@ -126,6 +126,22 @@ def test_mission_current_and_arm() -> None:
     assert (req.command, req.param1) == (512, 242.0)
 
 
+def test_telemetry_requests_and_rejoin() -> None:
+    reqs = [wire_roundtrip(m) for m in cmd.telemetry_requests(1, 1)]
+    assert {(m.param1, m.param2) for m in reqs} == {
+        (33.0, 20_000.0),
+        (30.0, 20_000.0),
+        (74.0, 100_000.0),
+        (42.0, 500_000.0),
+        (1.0, 1_000_000.0),
+    }
+    first, second = (wire_roundtrip(m) for m in cmd.rejoin_mission(1, 1, 3))
+    assert (first.command, first.param1) == (mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, 3.0)
+    assert (second.command, second.param2) == (mavlink2.MAV_CMD_DO_SET_MODE, 10.0)
+    with pytest.raises(InvalidCommandError, match="0 is home"):
+        cmd.rejoin_mission(1, 1, 0)
+
+
 # -- CommandTracker -----------------------------------------------------------------------------
 
 
@@ -219,11 +235,46 @@ def test_tracker_in_progress_then_silence_times_out() -> None:
 def test_tracker_supersedes_same_command() -> None:
     tr = CommandTracker()
     tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
-    step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5)
-    (old,) = step.events
-    assert old.outcome is CommandOutcome.SUPERSEDED
+    tr.submit(cmd.set_mode(1, 1, "LOITER"), 0.1)  # queued behind GUIDED
+    step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5, supersede=True)
+    assert [e.outcome for e in step.events] == [CommandOutcome.SUPERSEDED] * 2
     assert wire_roundtrip(step.send[0]).param2 == 10.0
-    assert tr.pending_count == 1
+    assert (tr.pending_count, tr.queued_count) == (1, 0)
+
+
+def test_tracker_queues_same_command_until_previous_finishes() -> None:
+    tr = CommandTracker()
+    first = tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0, tag="gpi")
+    assert len(first.send) == 1
+    assert tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0, tag="att").send == ()
+    assert tr.submit(cmd.set_message_rate(1, 1, 74, 10), 0.0, tag="hud").send == ()
+    # a different command is independent
+    assert len(tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0).send) == 1
+    assert (tr.pending_count, tr.queued_count) == (2, 2)
+    step = tr.on_message(ack(511, 0), 0.1)
+    assert [e.tag for e in step.events] == ["gpi"]
+    assert wire_roundtrip(step.send[0]).param1 == 30.0  # the next one goes out at once
+    # the second one times out; the third is launched when it does
+    t = 0.1
+    sent = []
+    while not sent or wire_roundtrip(sent[-1]).param1 != 74.0:
+        t += 1.0
+        step = tr.poll(t)
+        sent += step.send
+    timed_out = [e for e in step.events if e.command == 511]
+    assert [(e.outcome, e.tag) for e in timed_out] == [(CommandOutcome.TIMED_OUT, "att")]
+    (res,) = tr.on_message(ack(511, 0), t + 0.1).events
+    assert res.tag == "hud" and res.accepted and res.submitted_s == 0.0
+
+
+def test_tracker_cancel_all() -> None:
+    tr = CommandTracker()
+    tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0)
+    tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0)
+    step = tr.cancel_all(1.0)
+    assert [e.outcome for e in step.events] == [CommandOutcome.CANCELLED] * 2
+    assert [e.attempts for e in step.events] == [1, 0]
+    assert (tr.pending_count, tr.queued_count, tr.next_deadline_s) == (0, 0, None)
 
 
 def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:

@@ -267,9 +267,11 @@ async def test_tcp_client_without_server_keeps_retrying_quietly() -> None:
         reconnect_min_s=0.01,
         reconnect_max_s=0.02,
     ) as link:
-        await until(lambda: len(events) >= 3, "retries")
+        await until(lambda: link.stats.errors >= 5, "retries")
         assert not link.connected
-    assert all(e.kind is LinkEventKind.ERROR for e in events)
+    # every failure is counted, but the repeating error is reported once
+    assert [e.kind for e in events] == [LinkEventKind.ERROR]
+    assert "connect failed" in events[0].detail
 
 
 async def test_tcpin_bind_failure_is_config_error() -> None:
@@ -321,8 +323,8 @@ async def test_serial_missing_device_is_reported_not_fatal() -> None:
         reconnect_min_s=0.01,
         reconnect_max_s=0.02,
     ) as link:
-        await until(lambda: len(events) >= 2, "open retries")
+        await until(lambda: link.stats.errors >= 3, "open retries")
         assert not link.connected
         assert link.send(b"x") is False
-    assert events[0].kind is LinkEventKind.ERROR
+    assert [e.kind for e in events] == [LinkEventKind.ERROR]
     assert "/dev/does-not-exist-gcs" in events[0].detail
