@@ -174,6 +174,18 @@ def quaternion_from_euler(
     )
 
 
+class AttitudeMaskStyle(enum.Enum):
+    """How :func:`roll_target` fills SET_ATTITUDE_TARGET's type_mask."""
+
+    #: ArduPlane's reading: ATTITUDE_IGNORE set, BODY_ROLL_RATE_IGNORE clear = "roll angle
+    #: from q only" (mask 198). Pitch and throttle stay with TECS. Use on a real ArduPlane.
+    ARDUPLANE_ROLL_ONLY = "arduplane_roll_only"
+    #: The MAVLink-standard reading: the whole quaternion is the target, body rates ignored
+    #: (mask 7, plus 64 unless throttle is given). On ArduPlane this also pins pitch (to
+    #: ``pitch_rad``, default 0) and yaw, overriding TECS: only for autopilots that need it.
+    FULL_ATTITUDE = "full_attitude"
+
+
 def roll_target(
     target_system: int,
     target_component: int,
@@ -182,6 +194,7 @@ def roll_target(
     pitch_rad: float | None = None,
     throttle: float | None = None,
     time_boot_ms: int = 0,
+    style: AttitudeMaskStyle = AttitudeMaskStyle.ARDUPLANE_ROLL_ONLY,
 ) -> MavMessage:
     """SET_ATTITUDE_TARGET commanding a bank angle (right wing down positive, radians).
 
@@ -189,18 +202,28 @@ def roll_target(
     pitch and throttle, so height and airspeed hold through the turn. ``pitch_rad`` also
     forces pitch; ``throttle`` (0..1) forces throttle to ``throttle * 100`` % (ArduPlane
     ignores it unless TRIM_THROTTLE > 1). Send at >= 1 Hz, well inside ArduPlane's 3 s hold.
-    ``time_boot_ms`` is the sender's boot time; ArduPlane ignores it.
+    ``time_boot_ms`` is the sender's boot time; ArduPlane ignores it. Yaw is always 0 in
+    the quaternion (ignored by ArduPlane in the default style).
     """
     roll = _finite("roll_rad", roll_rad)
     if abs(roll) >= math.pi / 2:
         raise InvalidCommandError(f"roll_rad must be within +-pi/2, got {roll_rad!r}")
-    mask = ROLL_ONLY_TYPE_MASK
+    if style is AttitudeMaskStyle.ARDUPLANE_ROLL_ONLY:
+        mask = ROLL_ONLY_TYPE_MASK
+    else:
+        mask = (
+            mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+            | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+        )
     pitch = 0.0
     if pitch_rad is not None:
         pitch = _finite("pitch_rad", pitch_rad)
         if abs(pitch) >= math.pi / 2:
             raise InvalidCommandError(f"pitch_rad must be within +-pi/2, got {pitch_rad!r}")
-        mask &= ~mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        if style is AttitudeMaskStyle.ARDUPLANE_ROLL_ONLY:
+            mask &= ~mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     thrust = 0.0
     if throttle is not None:
         thrust = _finite("throttle", throttle)

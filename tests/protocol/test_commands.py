@@ -84,6 +84,16 @@ def test_roll_target_with_pitch_and_throttle() -> None:
     assert forced["throttle"] == pytest.approx(60.0, abs=1e-4)
 
 
+def test_roll_target_full_attitude_style() -> None:
+    m = wire_roundtrip(cmd.roll_target(1, 1, 0.3, style=cmd.AttitudeMaskStyle.FULL_ATTITUDE))
+    assert m.type_mask == 0b0100_0111  # rates and throttle ignored, quaternion used
+    assert not m.type_mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+    # what a real ArduPlane would do with it: pins pitch and yaw too (hence not the default)
+    forced = arduplane_forced_axes(m.type_mask, list(m.q), m.thrust)
+    assert set(forced) == {"roll", "pitch", "yaw"}
+    assert forced["roll"] == pytest.approx(0.3, abs=1e-6) and forced["pitch"] == 0.0
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
