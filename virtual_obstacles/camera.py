@@ -12,9 +12,11 @@ Noise (sweet-spot model of eqs. (2)-(4), ``SweetSpotModel``), applied when
 ``config.noise`` is true:
 
 1. bearing: every pixel's ray is re-cast with its azimuth shifted by
-   ``db ~ N(0, sigma_b^2(r))``, where ``r`` is the clean range of that pixel (``max_range_m``
-   for a pixel that sees nothing, so edges can grow as well as shrink). The shift is a
-   rotation in the pinhole's azimuth, ``(1, tan(eta + db), tan(theta))``;
+   ``db ~ N(0, sigma_b^2(r))``, where ``r`` is the clean range of that pixel, or for a pixel
+   that sees nothing the clean range of the nearest hit in its row (``max_range_m`` if the
+   row has none), so an obstacle's edges grow as often, and by as much, as they shrink. The
+   shift is a rotation in the pinhole's azimuth, ``(1, tan(eta + db), tan(theta))``, so a
+   ray stays in its image row;
 2. range: the re-cast range gets ``dr ~ N(0, sigma_r^2(r'))`` at that range ``r'``, clipped at
    0 (a depth map has no negative TTC).
 
@@ -108,7 +110,7 @@ class VirtualCamera:
         rng: np.random.Generator,
     ) -> FloatArray:
         z_bearing, z_range = rng.standard_normal((2, clean_m.shape[0]))
-        ref_m = np.where(np.isfinite(clean_m), clean_m, self.config.max_range_m)
+        ref_m = self._reference_range_m(clean_m)
         d_bearing = z_bearing * np.sqrt(self.model.bearing_var_rad2(ref_m))
         dirs = np.column_stack(
             [np.ones_like(self._eta), np.tan(self._eta + d_bearing), self._tan_theta]
@@ -118,6 +120,28 @@ class VirtualCamera:
         hit = np.isfinite(shifted_m)
         sigma_r = np.sqrt(self.model.range_var_m2(np.where(hit, shifted_m, 0.0)))
         return np.where(hit, np.maximum(shifted_m + z_range * sigma_r, 0.0), np.inf)
+
+    def _reference_range_m(self, clean_m: FloatArray) -> FloatArray:
+        """Range whose sigma_b sets each pixel's bearing shift (flattened image order).
+
+        A hit uses its own range. A miss uses the nearest hit in its image row (the bearing
+        shift moves a ray along its row), so an edge grows by the same spread it shrinks by;
+        a row without hits uses ``max_range_m``.
+        """
+        ry, rx = self.shape
+        rows = clean_m.reshape(ry, rx)
+        hit = np.isfinite(rows)
+        if hit.all() or not hit.any():
+            return np.where(np.isfinite(clean_m), clean_m, self.config.max_range_m)
+        cols = np.arange(rx)
+        # Column of the nearest hit at or to the left / right of each pixel (-1 / rx: none).
+        left = np.maximum.accumulate(np.where(hit, cols, -1), axis=1)
+        right = np.minimum.accumulate(np.where(hit, cols, rx)[:, ::-1], axis=1)[:, ::-1]
+        use_left = (left >= 0) & ((right >= rx) | (cols - left <= right - cols))
+        nearest = np.where(use_left, left, right)
+        found = (nearest >= 0) & (nearest < rx)
+        picked = np.take_along_axis(rows, np.clip(nearest, 0, rx - 1), axis=1)
+        return np.where(found, picked, self.config.max_range_m).reshape(-1)
 
     def render(
         self,

@@ -181,6 +181,20 @@ class TestNoise:
         assert len(masks) > 1
 
 
+def test_bearing_noise_does_not_fatten_obstacles() -> None:
+    # Edges must grow as often as they shrink: over many frames the mean number of pixels
+    # that see a 30 m wide post at 100 m matches the clean count (160 columns: the bearing
+    # spread is ~2 pixels, so edges really move).
+    world = World([Box("P", (105.0, 0.0), (10.0, 30.0), 0.0, 300.0)])
+    pose = ((0.0, 0.0, -100.0), 0.0, 0.0, 0.0, 13.0)
+    clean_cam = VirtualCamera(CameraConfig.square((160, 4), FOV, noise=False))
+    clean = np.isfinite(clean_cam.render(world, *pose).ttc_s).sum()
+    cam = VirtualCamera(CameraConfig.square((160, 4), FOV, noise=True, seed=1))
+    counts = [np.isfinite(cam.render(world, *pose).ttc_s).sum() for _ in range(300)]
+    assert float(np.mean(counts)) == pytest.approx(clean, rel=0.03)
+    assert float(np.std(counts)) > 0.5
+
+
 # -- property: no-noise ranges are consistent with the true geometry -----------------------
 
 _box = st.builds(
