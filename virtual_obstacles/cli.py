@@ -117,8 +117,9 @@ def _check(names: Sequence[str], out: TextIO, err: TextIO) -> int:
                 print(line, file=err)
             status = EXIT_INVALID
             continue
-        print(f"{s.source}: ok: {s.name!r}, {len(s.obstacles)} obstacles, "
-              f"{len(s.waypoints_ned)} waypoints", file=out)  # fmt: skip
+        n_obs, n_wp = len(s.obstacles), len(s.waypoints_ned)
+        print(f"{s.source}: ok: {s.name!r}, {n_obs} obstacle{'s' * (n_obs != 1)}, "
+              f"{n_wp} waypoint{'s' * (n_wp != 1)}", file=out)  # fmt: skip
     return status
 
 

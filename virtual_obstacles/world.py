@@ -38,16 +38,15 @@ class World:
         "_cos",
         "_half",
         "_height",
-        "_is_box",
         "_n_boxes",
+        "_obstacles",
         "_order",
         "_radius_h",
         "_sin",
-        "obstacles",
     )
 
     def __init__(self, obstacles: Iterable[Obstacle] = ()) -> None:
-        self.obstacles: tuple[Obstacle, ...] = tuple(obstacles)
+        self._obstacles: tuple[Obstacle, ...] = tuple(obstacles)
         by_id: dict[str, Obstacle] = {}
         for obstacle in self.obstacles:
             if not isinstance(obstacle, Box | Cylinder):
@@ -80,7 +79,6 @@ class World:
             [np.hypot(self._half[: self._n_boxes, 0], self._half[: self._n_boxes, 1]),
              self._half[self._n_boxes :, 0]]
         )  # fmt: skip
-        self._is_box = np.arange(len(self._order)) < self._n_boxes
         for arr in (
             self._order,
             self._center,
@@ -89,9 +87,8 @@ class World:
             self._sin,
             self._height,
             self._radius_h,
-            self._is_box,
         ):
-            arr.flags.writeable = False  # fmt: skip
+            arr.flags.writeable = False
 
     # -- container protocol ------------------------------------------------------------------
 
@@ -103,6 +100,11 @@ class World:
 
     def __repr__(self) -> str:
         return f"World({len(self.obstacles)} obstacles: {', '.join(self.ids)})"
+
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The obstacles, in the order given."""
+        return self._obstacles
 
     @property
     def ids(self) -> tuple[str, ...]:
