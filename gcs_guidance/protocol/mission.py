@@ -136,7 +136,7 @@ class MissionDownloader:
         timeout_s: float = 1.5,
         retries: int = 5,
         use_int: bool = True,
-        float_fallback_after: int = 2,
+        float_fallback_after: int = 3,
     ) -> None:
         if not timeout_s > 0.0:
             raise ValueError(f"mission timeout_s must be > 0, got {timeout_s}")
@@ -148,6 +148,7 @@ class MissionDownloader:
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
         self._use_int = use_int
+        self._prefer_int = use_int
         self._float_fallback_after = float_fallback_after
         self._state = DownloadState.IDLE
         self._count: int | None = None
@@ -252,13 +253,13 @@ class MissionDownloader:
         req = self._last_request
         if (
             self._state is DownloadState.AWAIT_ITEM
-            and self._use_int
+            and self._prefer_int
             and not self._got_any_item
             and self._attempts >= self._float_fallback_after
         ):
-            # Never answered MISSION_REQUEST_INT: old firmware, try the float request.
-            self._use_int = False
-            self._stats["fell_back_to_float"] = True
+            # MISSION_REQUEST_INT unanswered so far: old firmware, or just a lossy link.
+            # Alternate the two request forms; the first item that comes back decides.
+            self._use_int = not self._use_int
             req = self._item_request(len(self._items))
         self._stats["retries"] += 1
         self._attempts += 1
@@ -320,6 +321,10 @@ class MissionDownloader:
         if seq > expected:
             self._stats["out_of_order_items"] += 1
             return []
+        if not self._got_any_item:
+            # The vehicle's answer fixes the form for the rest of the download.
+            self._use_int = msg.get_type() == "MISSION_ITEM_INT"
+            self._stats["fell_back_to_float"] = not self._use_int
         self._got_any_item = True
         self._items.append(MissionItem.from_message(msg))
         assert self._count is not None

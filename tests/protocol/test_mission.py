@@ -1,16 +1,25 @@
 from __future__ import annotations
 
 import asyncio
+import random
 import socket
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.mission import DownloadState, MissionDownloader
 from tests.protocol.helpers import Peer
-from tests.protocol.mission_vehicle import HOME, WAYPOINTS, MissionResponder, UdpVehicle
+from tests.protocol.mission_vehicle import (
+    HOME,
+    WAYPOINTS,
+    MissionResponder,
+    UdpVehicle,
+    arduplane_items,
+)
 
 
 class Harness:
@@ -202,3 +211,69 @@ async def test_download_over_loopback_udp_with_dropped_request() -> None:
     assert dl.stats.retries == 1
     assert responder.requests.count(("MISSION_REQUEST_INT", 1)) == 2
     assert responder.acks == [0]
+
+
+# -- lossy channel property -------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    loss=st.floats(0.0, 0.5),
+    dup=st.floats(0.0, 0.3),
+    n_items=st.integers(0, 12),
+)
+def test_lossy_duplicating_channel(seed: int, loss: float, dup: float, n_items: int) -> None:
+    """Random loss and duplication both ways: the download ends, and if it succeeds the
+    items are exactly the vehicle's, in order."""
+    rng = random.Random(seed)
+    items = (
+        arduplane_items()[:1]
+        + [
+            mavlink2.MAVLink_mission_item_int_message(
+                255, 190, i, 6, 16, 0, 1, 0, 0, 0, 0, 100 * i, -100 * i, float(i), 0
+            )
+            for i in range(1, n_items + 1)
+        ]
+        if n_items
+        else []
+    )
+    responder = MissionResponder(items=items)
+    gcs, vehicle = MavCodec(), Peer(1, 1)
+    dl = MissionDownloader(1, 1, timeout_s=1.0, retries=8)
+
+    def channel(msgs: list[Any]) -> list[Any]:
+        out: list[Any] = []
+        for m in msgs:
+            if rng.random() < loss:
+                continue
+            out.append(m)
+            if rng.random() < dup:
+                out.append(m)
+        return out
+
+    t = 0.0
+    outbox = dl.start(t)
+    for _ in range(10_000):
+        if dl.done:
+            break
+        replies: list[Any] = []
+        for m in channel(outbox):
+            for vm in vehicle.parse(gcs.encode(m)):
+                replies += responder.handle(vm)
+        outbox = []
+        for r in channel(replies):
+            for gm in gcs.feed(vehicle.pack(r)):
+                outbox += dl.on_message(gm, t)
+        if not outbox and not dl.done:
+            deadline = dl.next_deadline_s
+            assert deadline is not None
+            t = deadline
+            outbox = dl.poll(t)
+    assert dl.done
+    if dl.succeeded:
+        assert [i.seq for i in dl.items] == list(range(len(items)))
+        assert [i.lat_deg for i in dl.items] == pytest.approx([i.x * 1e-7 for i in items])
+        assert [i.alt_m for i in dl.items] == [i.z for i in items]
+    else:
+        assert dl.error is not None and "timed out" in dl.error
