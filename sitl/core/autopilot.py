@@ -219,7 +219,8 @@ class Autopilot:
         self._nav: _Nav | None = None
         # GUIDED state
         self._roll_target_rad = 0.0
-        self._roll_target_s: float | None = None
+        #: Simulated time of the last honoured SET_ATTITUDE_TARGET (None: none pending).
+        self.roll_target_time_s: float | None = None
         self._guided_target: _Orbit | None = None
         # AUTO state
         self._leg_start_ne: tuple[float, float] = (self.model.north_m, self.model.east_m)
@@ -245,8 +246,8 @@ class Autopilot:
         """True while a GUIDED SET_ATTITUDE_TARGET roll is being honoured."""
         return (
             self.mode == Mode.GUIDED
-            and self._roll_target_s is not None
-            and self.time_s - self._roll_target_s < self.params["GUIDED_TIMEOUT"]
+            and self.roll_target_time_s is not None
+            and self.time_s - self.roll_target_time_s < self.params["GUIDED_TIMEOUT"]
         )
 
     def _apply_params(self) -> None:
@@ -291,7 +292,7 @@ class Autopilot:
             return False
         lim = self.roll_limit_rad
         self._roll_target_rad = max(-lim, min(lim, roll_rad))
-        self._roll_target_s = self.time_s
+        self.roll_target_time_s = self.time_s
         return True
 
     def reposition(self, pos_ned: tuple[float, float, float], radius_m: float = 0.0) -> None:
@@ -303,7 +304,7 @@ class Autopilot:
         radius = abs(radius_m) or self.params["WP_LOITER_RAD"]
         direction = -1 if radius_m < 0 else 1
         self._guided_target = _Orbit((pos_ned[0], pos_ned[1]), radius, direction, -pos_ned[2])
-        self._roll_target_s = None
+        self.roll_target_time_s = None
         self._hold_up_m = -pos_ned[2]
 
     def set_altitude_target(self, up_m: float) -> None:
@@ -360,7 +361,7 @@ class Autopilot:
         m = self.model
         pos_ne = (m.north_m, m.east_m)
         self._hold_up_m = m.up_m
-        self._roll_target_s = None
+        self.roll_target_time_s = None
         self._guided_target = None
         if mode == Mode.LOITER:
             self._nav = _Orbit(pos_ne, self.params["WP_LOITER_RAD"], 1, m.up_m)
