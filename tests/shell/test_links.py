@@ -328,3 +328,21 @@ async def test_serial_missing_device_is_reported_not_fatal() -> None:
         assert link.send(b"x") is False
     assert [e.kind for e in events] == [LinkEventKind.ERROR]
     assert "/dev/does-not-exist-gcs" in events[0].detail
+
+
+async def test_serial_device_vanishing_is_reported_and_retried() -> None:
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    events: list[LinkEvent] = []
+    async with open_link(
+        f"{path},57600", on_event=events.append, reconnect_min_s=0.01, reconnect_max_s=0.02
+    ) as link:
+        assert await link.wait_connected(STEP_S)
+        # hang up the "adapter": the pty pair goes away under the open port
+        os.close(slave)
+        os.close(master)
+        await until(lambda: not link.connected, "disconnect")
+        await until(lambda: link.stats.errors >= 1, "reopen attempts")
+        assert link.send(b"x") is False
+    kinds = [e.kind for e in events]
+    assert kinds[:2] == [LinkEventKind.CONNECTED, LinkEventKind.DISCONNECTED]
