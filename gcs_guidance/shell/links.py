@@ -380,6 +380,7 @@ class Link:
     def _event(self, kind: LinkEventKind, detail: str, peer: str | None = None) -> None:
         if kind is LinkEventKind.CONNECTED:
             self._counts["connects"] += 1
+            self._last_error_key = None  # a fresh failure after a success is news again
         elif kind is LinkEventKind.DISCONNECTED:
             self._counts["disconnects"] += 1
         elif kind is LinkEventKind.ERROR:
