@@ -17,9 +17,5 @@ class UnknownModeError(ProtocolError, ValueError):
     """A flight-mode name is not in the ArduPlane mode table."""
 
 
-class CommandBusyError(ProtocolError):
-    """A command with the same MAV_CMD id is already in flight to the same target."""
-
-
 class InvalidCommandError(ProtocolError, ValueError):
     """A command argument is out of range or not finite (the message names it)."""
