@@ -16,7 +16,9 @@ Noise (sweet-spot model of eqs. (2)-(4), ``SweetSpotModel``), applied when
    that sees nothing the clean range of the nearest hit in its row (``max_range_m`` if the
    row has none), so an obstacle's edges grow as often, and by as much, as they shrink. The
    shift is a rotation in the pinhole's azimuth, ``(1, tan(eta + db), tan(theta))``, so a
-   ray stays in its image row;
+   ray stays in its image row. Only rays that land within one pixel of a pixel that saw
+   something in that row (or outside the image) are re-cast: elsewhere a shift could only
+   expose an obstacle thinner than the pixel spacing, which escapes clean frames as well;
 2. range: the re-cast range gets ``dr ~ N(0, sigma_r^2(r'))`` at that range ``r'``, clipped at
    0 (a depth map has no negative TTC).
 
@@ -41,6 +43,7 @@ from virtual_obstacles.scenario import CameraConfig
 from virtual_obstacles.world import World
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 _DEFAULT_MODEL = SweetSpotModel()
 
@@ -112,11 +115,15 @@ class VirtualCamera:
         z_bearing, z_range = rng.standard_normal((2, clean_m.shape[0]))
         ref_m = self._reference_range_m(clean_m)
         d_bearing = z_bearing * np.sqrt(self.model.bearing_var_rad2(ref_m))
-        dirs = np.column_stack(
-            [np.ones_like(self._eta), np.tan(self._eta + d_bearing), self._tan_theta]
-        )
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        shifted_m = world.raycast(pos, dirs @ rot_t, self.config.max_range_m)
+        tan_shifted = np.tan(self._eta + d_bearing)
+        recast = self._may_see_something(clean_m, tan_shifted)
+        shifted_m = np.full(clean_m.shape[0], np.inf)
+        if recast.any():
+            dirs = np.column_stack(
+                [np.ones(int(recast.sum())), tan_shifted[recast], self._tan_theta[recast]]
+            )
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+            shifted_m[recast] = world.raycast(pos, dirs @ rot_t, self.config.max_range_m)
         hit = np.isfinite(shifted_m)
         sigma_r = np.sqrt(self.model.range_var_m2(np.where(hit, shifted_m, 0.0)))
         return np.where(hit, np.maximum(shifted_m + z_range * sigma_r, 0.0), np.inf)
@@ -131,8 +138,6 @@ class VirtualCamera:
         ry, rx = self.shape
         rows = clean_m.reshape(ry, rx)
         hit = np.isfinite(rows)
-        if hit.all() or not hit.any():
-            return np.where(np.isfinite(clean_m), clean_m, self.config.max_range_m)
         cols = np.arange(rx)
         # Column of the nearest hit at or to the left / right of each pixel (-1 / rx: none).
         left = np.maximum.accumulate(np.where(hit, cols, -1), axis=1)
@@ -142,6 +147,20 @@ class VirtualCamera:
         found = (nearest >= 0) & (nearest < rx)
         picked = np.take_along_axis(rows, np.clip(nearest, 0, rx - 1), axis=1)
         return np.where(found, picked, self.config.max_range_m).reshape(-1)
+
+    def _may_see_something(self, clean_m: FloatArray, tan_shifted: FloatArray) -> BoolArray:
+        """Pixels whose shifted ray lands within one pixel of a clean hit in its row, or
+        outside the image (where the clean frame knows nothing). Flattened image order."""
+        ry, rx = self.shape
+        hit = np.isfinite(clean_m.reshape(ry, rx))
+        near_hit = hit.copy()  # hit, or a hit in the column to either side
+        near_hit[:, 1:] |= hit[:, :-1]
+        near_hit[:, :-1] |= hit[:, 1:]
+        # Column coordinate (0-based) the shifted ray passes through: eq. (1) inverted.
+        col = (self.focal_px * tan_shifted + (rx - 1) / 2.0).reshape(ry, rx)
+        outside = (col < -0.5) | (col > rx - 0.5)
+        landing = np.clip(np.rint(col), 0, rx - 1).astype(np.intp)
+        return (outside | np.take_along_axis(near_hit, landing, axis=1)).reshape(-1)
 
     def render(
         self,

@@ -242,6 +242,7 @@ class World:
         """
         rel = self._center - origin[:2]  # (M, 2) footprint centre minus origin
         dist_h = np.hypot(rel[:, 0], rel[:, 1])
+        # (A cull by the cone of all rays was tried: it costs more than it saves.)
         kept = np.flatnonzero(dist_h - self._radius_h <= max_range_m)
         k = kept.shape[0]
         if k == 0:
