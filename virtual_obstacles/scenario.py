@@ -41,6 +41,7 @@ Schema (every key shown; ``camera`` and ``wind`` tables and ``obstacles`` are op
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import tomllib
@@ -68,7 +69,7 @@ from virtual_obstacles._fields import (
 )
 from virtual_obstacles.errors import ScenarioError, format_problem
 from virtual_obstacles.geodesy import Origin
-from virtual_obstacles.solids import Obstacle, obstacle_from_fields
+from virtual_obstacles.solids import Obstacle, obstacle_from_fields, obstacle_to_fields
 from virtual_obstacles.world import World
 
 #: The vertical field of view given in a file must match the one implied by square pixels
@@ -348,6 +349,48 @@ def parse_scenario(text: str, source: str) -> Scenario:
     )
     scenario.__dict__["world"] = world  # already built: seed the cached property
     return scenario
+
+
+# -- writing ---------------------------------------------------------------------------------
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        # JSON string escapes are a subset of TOML basic-string escapes.
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """TOML text that ``parse_scenario`` reads back to an equal scenario (degrees in the file;
+    angles may differ in the last bit after the round trip through degrees)."""
+    s = scenario
+    lines = [f"name = {_toml_value(s.name)}", f"description = {_toml_value(s.description)}"]
+    lines += ["", "[origin]", f"lat_deg = {s.origin.lat_deg!r}", f"lon_deg = {s.origin.lon_deg!r}",
+              f"alt_m = {s.origin.alt_m!r}"]  # fmt: skip
+    lines += ["", "[vehicle]", f"airspeed_mps = {s.vehicle.airspeed_mps!r}",
+              f"start_ned = {_toml_value(list(s.vehicle.start_ned))}",
+              f"heading_deg = {math.degrees(s.vehicle.heading_rad)!r}"]  # fmt: skip
+    for wp_ned in s.waypoints_ned:
+        lines += ["", "[[waypoints]]", f"ned = {_toml_value(list(wp_ned))}"]
+    for obstacle in s.obstacles:
+        lines += ["", "[[obstacles]]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in obstacle_to_fields(obstacle).items()]
+    c = s.camera
+    lines += ["", "[camera]", f"pixels = {_toml_value(list(c.pixels))}",
+              f"fov_deg = {_toml_value([math.degrees(a) for a in c.fov_rad])}",
+              f"max_range_m = {c.max_range_m!r}", f"rate_hz = {c.rate_hz!r}",
+              f"noise = {_toml_value(c.noise)}", f"seed = {c.seed}"]  # fmt: skip
+    lines += ["", "[wind]", f"ned_mps = {_toml_value(list(s.wind_ned_mps))}", ""]
+    return "\n".join(lines)
 
 
 # -- shipped scenarios -----------------------------------------------------------------------

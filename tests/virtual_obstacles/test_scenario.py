@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from virtual_obstacles.scenario import (
     list_scenarios,
     load_scenario,
     parse_scenario,
+    scenario_to_toml,
 )
 from virtual_obstacles.solids import Box, Cylinder
 
@@ -238,3 +240,31 @@ def test_non_square_defaults_derive_vertical_fov() -> None:
     s = parse_scenario(VALID + "[camera]\npixels = [160, 120]\n", "t.toml")
     assert s.camera.fov_rad[0] == pytest.approx(math.radians(60.0))
     assert s.camera.implied_vfov_rad == pytest.approx(s.camera.fov_rad[1])
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_written_toml_reads_back_equal(name: str) -> None:
+    a = load_scenario(name)
+    b = parse_scenario(scenario_to_toml(a), "again.toml")
+    assert b.source == "again.toml"
+    assert (b.name, b.description, b.origin) == (a.name, a.description, a.origin)
+    assert (b.waypoints_ned, b.wind_ned_mps) == (a.waypoints_ned, a.wind_ned_mps)
+    assert (b.vehicle.start_ned, b.vehicle.airspeed_mps) == (
+        a.vehicle.start_ned,
+        a.vehicle.airspeed_mps,
+    )
+    # Angles go through degrees in the file: equal to the last bits.
+    assert b.vehicle.heading_rad == pytest.approx(a.vehicle.heading_rad, abs=1e-12)
+    assert b.camera.fov_rad == pytest.approx(a.camera.fov_rad, abs=1e-12)
+    assert (b.camera.pixels, b.camera.noise, b.camera.seed) == (
+        a.camera.pixels,
+        a.camera.noise,
+        a.camera.seed,
+    )
+    for ob, oa in zip(b.obstacles, a.obstacles, strict=True):
+        if isinstance(oa, Box):
+            assert isinstance(ob, Box)
+            assert replace(ob, yaw_rad=0.0) == replace(oa, yaw_rad=0.0)
+            assert ob.yaw_rad == pytest.approx(oa.yaw_rad, abs=1e-12)
+        else:
+            assert ob == oa
