@@ -51,7 +51,9 @@ _DEFAULT_MODEL = SweetSpotModel()
 class VirtualCamera:
     """A strap-down pinhole TTC camera rendering ``DepthMap`` values from a ``World``."""
 
-    def __init__(self, config: CameraConfig | None = None, model: SweetSpotModel = _DEFAULT_MODEL):
+    def __init__(
+        self, config: CameraConfig | None = None, model: SweetSpotModel = _DEFAULT_MODEL
+    ) -> None:
         self.config = config if config is not None else CameraConfig()
         self.model = model
         rx, ry = self.config.pixels

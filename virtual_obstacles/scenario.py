@@ -132,11 +132,17 @@ class CameraConfig:
 
     @classmethod
     def square(
-        cls, pixels: tuple[int, int], hfov_rad: float, **kwargs: float | bool | int
+        cls,
+        pixels: tuple[int, int],
+        hfov_rad: float,
+        max_range_m: float = 300.0,
+        rate_hz: float = 10.0,
+        noise: bool = True,
+        seed: int = 0,
     ) -> CameraConfig:
         """A config whose vertical FOV is the one implied by ``hfov_rad`` and square pixels."""
         vfov = 2.0 * math.atan((pixels[1] / 2.0) / focal_px_from_fov(pixels[0], hfov_rad))
-        return cls(pixels, (hfov_rad, vfov), **kwargs)  # type: ignore[arg-type]
+        return cls(pixels, (hfov_rad, vfov), max_range_m, rate_hz, noise, seed)
 
 
 @dataclass(frozen=True)
