@@ -2,9 +2,11 @@
 
 ArduPilot (``Location::get_distance_NE`` / ``offset``) converts with a constant scale of
 ``LOCATION_SCALING_FACTOR`` metres per 1e-7 degree of latitude and the same scaled by
-cos(latitude) for longitude. We use the *origin's* latitude for the longitude scale, so both
-directions are the exact inverse of each other (round trips exact to well below a mm) and
-agree with ArduPilot to centimetres over the few kilometres a scenario spans.
+cos(latitude) for longitude. We take the cosine at the *origin's* latitude, so the two
+directions are exact inverses of each other (round trips to well below a mm) and every user of
+an ``Origin`` agrees exactly. ArduPilot takes it at the mid latitude of the two points; the
+east coordinates then differ by a relative tan(lat) * dlat / 2, about 7 cm for a point 1 km
+north and 1 km east of an origin at 40 deg latitude.
 """
 
 from __future__ import annotations
