@@ -263,35 +263,50 @@ class World:
         speed_h = np.hypot(dirs32[:, 0], dirs32[:, 1])[:, None]
         cand = cross <= speed_h * radius.astype(np.float32)
         cand &= ((dirs32 @ dot_cols) >= 0.0) | near
-        ray, kk = np.divmod(np.flatnonzero(cand), k)
+        flat = np.flatnonzero(cand)
+        ray = flat // k  # (np.divmod is several times slower on integers)
+        kk = flat - ray * k
         if ray.shape[0] == 0:
             return _NO_PAIRS
         solid = kept[kk]
-        t = np.empty(ray.shape[0])
-        is_box = solid < self._n_boxes
-        # Origin relative to each kept solid, in its own (yawed) frame: (k,) arrays.
+        # Per kept solid, as rows (so one gather serves every pair): the origin in the solid's
+        # own (yawed) frame, its yaw, footprint half sizes and height.
         cos_k, sin_k = self._cos[kept], self._sin[kept]
-        ox = cos_k * -rk[:, 0] + sin_k * -rk[:, 1]
-        oy = -sin_k * -rk[:, 0] + cos_k * -rk[:, 1]
+        table = np.stack(
+            [
+                cos_k * -rk[:, 0] + sin_k * -rk[:, 1],
+                -sin_k * -rk[:, 0] + cos_k * -rk[:, 1],
+                cos_k,
+                sin_k,
+                self._half[kept, 0],
+                self._half[kept, 1],
+                self._height[kept],
+            ]
+        )
+        ox, oy, c, s, hx, hy, h = np.take(table, kk, axis=1)
+        dn, de, dd = np.take(dirs.T, ray, axis=1)
         oz = origin[2]
+        if kept[-1] < self._n_boxes:  # only boxes (the usual case): no split needed
+            return (
+                ray,
+                solid,
+                _box_entry(ox, oy, oz, c * dn + s * de, c * de - s * dn, dd, hx, hy, h),
+            )
+        is_box = solid < self._n_boxes
+        t = np.empty(ray.shape[0])
         b = np.flatnonzero(is_box)
         if b.shape[0]:
-            kb, rb, sb = kk[b], ray[b], solid[b]
-            c, s = cos_k[kb], sin_k[kb]
-            dn, de = dirs[rb, 0], dirs[rb, 1]
+            cb, sb, dnb, deb = c[b], s[b], dn[b], de[b]
             t[b] = _box_entry(
-                ox[kb], oy[kb], oz,
-                c * dn + s * de, -s * dn + c * de, dirs[rb, 2],
-                self._half[sb, 0], self._half[sb, 1], self._height[sb],
+                ox[b], oy[b], oz, cb * dnb + sb * deb, cb * deb - sb * dnb, dd[b],
+                hx[b], hy[b], h[b],
             )  # fmt: skip
-        c_idx = np.flatnonzero(~is_box)
-        if c_idx.shape[0]:
-            kc, rc, sc = kk[c_idx], ray[c_idx], solid[c_idx]
-            t[c_idx] = _cylinder_entry(
-                -rk[kc, 0], -rk[kc, 1], oz,
-                dirs[rc, 0], dirs[rc, 1], dirs[rc, 2],
-                self._radius_h[sc], self._height[sc],
-            )  # fmt: skip
+        cyl = np.flatnonzero(~is_box)
+        if cyl.shape[0]:
+            # Cylinders have yaw 0, so (ox, oy) is the origin minus the axis, north/east.
+            t[cyl] = _cylinder_entry(
+                ox[cyl], oy[cyl], oz, dn[cyl], de[cyl], dd[cyl], hx[cyl], h[cyl]
+            )
         return ray, solid, t
 
     def _pairs_dense(
@@ -320,7 +335,8 @@ class World:
                 rel_n[:, nb:], rel_e[:, nb:], origins[:, 2:3], dn, de, dd,
                 self._radius_h[nb:], self._height[nb:],
             )  # fmt: skip
-        ray, solid = np.divmod(np.arange(n * m, dtype=np.intp), m)
+        ray = np.repeat(np.arange(n, dtype=np.intp), m)
+        solid = np.tile(np.arange(m, dtype=np.intp), n)
         return ray, solid, t.reshape(-1)
 
 
