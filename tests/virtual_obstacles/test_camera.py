@@ -253,3 +253,28 @@ def test_rendered_range_is_never_shorter_than_the_truth(
             before = samples
         inside = world.contains_index(origin + before[:, None] * d)
         assert np.all(inside < 0)
+
+
+def test_explicit_rng_leaves_the_cameras_own_generator_alone() -> None:
+    world = TestNoise.WALL
+    a = VirtualCamera(CameraConfig((21, 21), (FOV, FOV), 300.0, noise=True, seed=8))
+    b = VirtualCamera(CameraConfig((21, 21), (FOV, FOV), 300.0, noise=True, seed=8))
+    a.render(world, (0.0, 0.0, -100.0), 0.0, 0.0, 0.0, 13.0, rng=np.random.default_rng(1))
+    np.testing.assert_array_equal(
+        a.render(world, (0.0, 0.0, -100.0), 0.0, 0.0, 0.0, 13.0).ttc_s,
+        b.render(world, (0.0, 0.0, -100.0), 0.0, 0.0, 0.0, 13.0).ttc_s,
+    )
+
+
+def test_config_validation_and_defaults() -> None:
+    cam = VirtualCamera()
+    assert cam.config == CameraConfig() and cam.shape == (20, 20)
+    with pytest.raises(ValueError, match="pixels"):
+        CameraConfig((0, 20))
+    with pytest.raises(ValueError, match="fov"):
+        CameraConfig((20, 20), (math.pi, 1.0))
+    with pytest.raises(ValueError, match="max_range_m"):
+        CameraConfig(max_range_m=-1.0)
+    square = CameraConfig.square((160, 120), FOV)
+    assert square.implied_vfov_rad == pytest.approx(square.fov_rad[1])
+    assert square.focal_px == pytest.approx(80.0 / math.tan(FOV / 2))

@@ -191,3 +191,25 @@ class TestPointQueries:
     def test_duplicate_ids_rejected(self) -> None:
         with pytest.raises(ValueError, match="duplicate"):
             World([BOX, BOX])
+
+
+def test_container_protocol() -> None:
+    world = World([BOX, POLE.__class__("Q", (0.0, 60.0), 5.0, 50.0)])
+    assert len(world) == 2 and world.ids == ("B", "Q") and list(world) == [*world.obstacles]
+    assert world.get("Q") is world.obstacles[1] and world.get("nope") is None
+    assert "B" in repr(world)
+    with pytest.raises(AttributeError):
+        world.obstacles = ()  # type: ignore[misc]
+
+
+def test_solids_validate() -> None:
+    with pytest.raises(ValueError):
+        Box("X", (0.0, 0.0), (1.0, -1.0), 0.0, 10.0)
+    with pytest.raises(ValueError):
+        Cylinder("X", (0.0, math.nan), 1.0, 10.0)
+    with pytest.raises(ValueError):
+        Cylinder("", (0.0, 0.0), 1.0, 10.0)
+    corners = Box("Y", (0.0, 0.0), (2.0, 4.0), math.pi / 2, 1.0).corners_ne()
+    assert {(round(n, 9) + 0.0, round(e, 9) + 0.0) for n, e in corners} == {
+        (-2.0, 1.0), (-2.0, -1.0), (2.0, 1.0), (2.0, -1.0)
+    }  # fmt: skip
