@@ -87,9 +87,29 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_VECTOR_OPTIONS = ("--at", "--attitude")
+
+
+def _join_negative_vectors(argv: Sequence[str]) -> list[str]:
+    """``--at -100,-300,-25`` -> ``--at=-100,-300,-25``: argparse would read the value, which
+    starts with '-', as an option."""
+    out: list[str] = []
+    args = list(argv)
+    k = 0
+    while k < len(args):
+        if args[k] in _VECTOR_OPTIONS and k + 1 < len(args) and args[k + 1].startswith("-"):
+            out.append(f"{args[k]}={args[k + 1]}")
+            k += 2
+        else:
+            out.append(args[k])
+            k += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``gcs-obstacles``; returns the exit status."""
-    args = _build_parser().parse_args(argv)
+    raw = sys.argv[1:] if argv is None else argv
+    args = _build_parser().parse_args(_join_negative_vectors(raw))
     try:
         if args.command == "check":
             return _check(args.scenarios or list_scenarios(), sys.stdout, sys.stderr)

@@ -94,6 +94,17 @@ def test_render_png_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert len(rows) == 20
 
 
+def test_render_accepts_negative_vectors(capsys: pytest.CaptureFixture[str]) -> None:
+    # flight-test: from (-100, 40) heading east, box C's west face (east = 70) is 30 m ahead
+    # and A, B are behind; the rays nearest the axis add a factor sqrt(1 + 2 (0.5 / f)^2).
+    argv = ["render", "--scenario", "flight-test", "--at", "-100,40,-25",
+            "--attitude", "-0,-0,90", "--json", "--no-noise", "--airspeed", "10"]  # fmt: skip
+    assert main(argv) == 0
+    ttc = json.loads(capsys.readouterr().out)["ttc_s"]
+    values = [v for row in ttc for v in row if v is not None]
+    assert min(values) == pytest.approx(3.0, rel=1e-3)
+
+
 def test_render_bad_arguments_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
         main(["render", "--scenario", "paper-sim", "--at", "1,2"])

@@ -1,0 +1,7 @@
+"""``python -m virtual_obstacles`` is ``gcs-obstacles``."""
+
+import sys
+
+from virtual_obstacles.cli import main
+
+sys.exit(main())
