@@ -278,3 +278,30 @@ def test_config_validation_and_defaults() -> None:
     square = CameraConfig.square((160, 120), FOV)
     assert square.implied_vfov_rad == pytest.approx(square.fov_rad[1])
     assert square.focal_px == pytest.approx(80.0 / math.tan(FOV / 2))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    world=_worlds(),
+    pos=st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(-150, 0)),
+    attitude=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-4, 4)),
+    max_range=st.floats(1.0, 600.0),
+)
+def test_shared_origin_filter_never_changes_the_answer(
+    world: World,
+    pos: tuple[float, float, float],
+    attitude: tuple[float, float, float],
+    max_range: float,
+) -> None:
+    # The camera path (one origin: float32 candidate filter, then exact tests on pairs) must
+    # give exactly what testing every ray against every solid gives.
+    config = CameraConfig.square((24, 18), math.radians(70), max_range_m=max_range, noise=False)
+    cam = VirtualCamera(config)
+    dirs = cam.ray_dirs_ned(*attitude).reshape(-1, 3)
+    origin = np.array(pos)
+    shared, idx_shared = world.raycast_hits(origin, dirs, max_range)
+    each, _ = world.raycast_hits(np.tile(origin, (dirs.shape[0], 1)), dirs, max_range)
+    np.testing.assert_array_equal(np.isfinite(shared), np.isfinite(each))
+    np.testing.assert_allclose(shared[np.isfinite(shared)], each[np.isfinite(each)], rtol=1e-12)
+    # (Which solid is reported can differ only where two solids are entered at the same t.)
+    assert np.all((idx_shared >= 0) == np.isfinite(shared))
