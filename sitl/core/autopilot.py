@@ -222,6 +222,7 @@ class Autopilot:
         #: Simulated time of the last honoured SET_ATTITUDE_TARGET (None: none pending).
         self.roll_target_time_s: float | None = None
         self._guided_target: _Orbit | None = None
+        self._guided_since_s = 0.0
         # AUTO state
         self._leg_start_ne: tuple[float, float] = (self.model.north_m, self.model.east_m)
         self._loiter_until_s: float | None = None
@@ -376,6 +377,8 @@ class Autopilot:
             self._nav = _FixedRoll(0.0, m.up_m)
         if mode != self.mode:
             self.events.append(ModeChanged(mode, reason))
+            if mode == Mode.GUIDED:
+                self._guided_since_s = self.time_s
         self.mode = mode
         if mode == Mode.AUTO:
             # ArduPlane: the first leg after a mode change starts at the current location.
@@ -560,7 +563,9 @@ class Autopilot:
             or self.failsafe_active
             or not p["FS_GCS_ENABL"]
             or self.last_gcs_heartbeat_s is None
-            or self.time_s - self.last_gcs_heartbeat_s <= p["FS_LONG_TIMEOUT"]
+            # Counted from entering GUIDED too: a stale heartbeat from before is no loss.
+            or self.time_s - max(self.last_gcs_heartbeat_s, self._guided_since_s)
+            <= p["FS_LONG_TIMEOUT"]
         ):
             return
         self.failsafe_active = True

@@ -91,8 +91,10 @@ def heartbeat(ap: Autopilot, now: float) -> Message:
 
 
 def sys_status(ap: Autopilot, now: float) -> Message:
+    # As ArduPilot: the geofence bit is "healthy" (not breached) even with no fence enabled.
+    health = _SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
     return mav.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, _SENSORS, 150, 12600, 1000, 100, 0, 0, 0, 0, 0, 0
+        _SENSORS, _SENSORS, health, 150, 12600, 1000, 100, 0, 0, 0, 0, 0, 0
     )
 
 

@@ -202,6 +202,18 @@ def test_gcs_failsafe_in_guided(action: int, expected: Mode) -> None:
     assert not ap.failsafe_active
 
 
+def test_failsafe_counts_from_entering_guided_not_from_a_stale_heartbeat() -> None:
+    ap = Autopilot(load_setup("flight-test"))
+    ap.gcs_heartbeat()
+    run(ap, 30.0)  # the ground station went quiet long ago, in AUTO: no failsafe
+    assert ap.mode == Mode.AUTO
+    ap.set_mode(Mode.GUIDED)
+    run(ap, 4.9)
+    assert ap.mode == Mode.GUIDED
+    run(ap, 0.2)
+    assert ap.mode == Mode.RTL
+
+
 def test_set_mission_current_and_loiter_time_item() -> None:
     ap = Autopilot(default_setup())
     lat, lon, _ = ap.origin.ned_to_geodetic(300.0, 0.0, 0.0)
