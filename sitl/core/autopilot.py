@@ -296,14 +296,16 @@ class Autopilot:
         self.roll_target_time_s = self.time_s
         return True
 
-    def reposition(self, pos_ned: tuple[float, float, float], radius_m: float = 0.0) -> None:
+    def reposition(
+        self, pos_ned: tuple[float, float, float], radius_m: float = 0.0, *, ccw: bool = False
+    ) -> None:
         """Fly to ``pos_ned`` and orbit it (GUIDED; the caller switches mode if asked).
 
-        A positive ``radius_m`` orbits clockwise, negative counter-clockwise, 0 uses
-        WP_LOITER_RAD. Any pending roll target is dropped, as a new guided waypoint does.
+        A positive ``radius_m`` orbits clockwise, negative (or ``ccw``) counter-clockwise, 0
+        uses WP_LOITER_RAD. A pending roll target is dropped, as a new guided waypoint does.
         """
         radius = abs(radius_m) or self.params["WP_LOITER_RAD"]
-        direction = -1 if radius_m < 0 else 1
+        direction = -1 if radius_m < 0 or ccw else 1
         self._guided_target = _Orbit((pos_ned[0], pos_ned[1]), radius, direction, -pos_ned[2])
         self.roll_target_time_s = None
         self._hold_up_m = -pos_ned[2]

@@ -332,8 +332,11 @@ class VehicleProtocol:
             d = -ap.model.up_m
         if ap.mode != Mode.GUIDED:
             ap.set_mode(Mode.GUIDED, "DO_REPOSITION")
-        radius = p[2] if math.isfinite(p[2]) else 0.0
-        ap.reposition((n, e, d), radius)
+        # param3: loiter radius (> 0, else WP_LOITER_RAD); param4 (yaw) for planes: the
+        # direction, 1 (or negative) counter-clockwise.
+        radius = p[2] if math.isfinite(p[2]) and p[2] > 0.0 else 0.0
+        ccw = math.isfinite(p[3]) and (p[3] == 1.0 or p[3] < 0.0)
+        ap.reposition((n, e, d), radius, ccw=ccw)
         return mav.MAV_RESULT_ACCEPTED
 
     def _set_message_interval(self, link: int, mid: int, interval_us: float, now: float) -> int:
@@ -365,7 +368,9 @@ class VehicleProtocol:
     def _on_set_attitude_target(
         self, link: int, msg: Message, now: float, out: list[Outbound]
     ) -> None:
-        if msg.type_mask & mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        # ArduPlane's test, mask inverted: roll is taken from q unless both the attitude and
+        # the body roll rate are marked "ignore".
+        if not ~msg.type_mask & 0b10000001:
             self.counters.ignored += 1
             return
         roll = quaternion_roll(msg.q)

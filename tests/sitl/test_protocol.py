@@ -347,3 +347,51 @@ def test_codec_drops_garbage_bad_crc_and_unknown_ids() -> None:
     assert c.messages_in == 3
     assert c.bad_data >= 3
     assert c.unknown == 1
+
+
+def test_guided_then_set_current_then_auto_hands_back_from_where_it_is() -> None:
+    """The service's hand-back: GUIDED, DO_SET_MISSION_CURRENT, then AUTO."""
+    h = Harness("paper-sim")
+    flag = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    h.send(command_long(mav.MAV_CMD_DO_SET_MODE, flag, 15))
+    q = [math.cos(0.2), math.sin(0.2), 0.0, 0.0]
+    for _ in range(50):  # 5 s of 10 Hz roll commands: turn away from the line
+        h.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b00000111, q, 0, 0, 0, 0.5))
+        h.step(0.1)
+    out = h.send(command_long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, 1))
+    assert out[-1].result == 0
+    assert h.ap.mode == Mode.GUIDED  # setting the item does not leave GUIDED
+    (ack,) = h.send(command_long(mav.MAV_CMD_DO_SET_MODE, flag, 10))
+    assert ack.result == 0
+    start = h.ap.model.pos_ned
+    h.step(0.02)
+    assert h.ap.mode == Mode.AUTO
+    # The new leg runs from where the vehicle was handed back to item 1 (ArduPlane does the
+    # same after a mode change): no cross-track error at the start of the leg.
+    assert h.ap.nav_info.xtrack_error_m == pytest.approx(0.0, abs=0.5)
+    h.step(20.0)
+    target = h.ap.mission[1].to_ned(h.ap.origin)
+    d0 = math.hypot(target[0] - start[0], target[1] - start[1])
+    d1 = math.hypot(target[0] - h.ap.model.north_m, target[1] - h.ap.model.east_m)
+    assert d1 < d0
+
+
+def test_set_attitude_target_with_attitude_and_roll_rate_ignored_is_not_a_roll_command() -> None:
+    h = Harness()
+    h.ap.set_mode(Mode.GUIDED)
+    q = [math.cos(0.2), math.sin(0.2), 0.0, 0.0]
+    h.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b10000111, q, 0, 0, 0, 0.5))
+    assert not h.ap.roll_target_active
+    assert h.proto.counters.ignored == 1
+
+
+def test_do_reposition_radius_and_direction() -> None:
+    h = Harness()
+    lat, lon, alt = h.ap.origin.ned_to_geodetic(0.0, 0.0, -60.0)
+    flags = mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    (ack,) = h.send(command_long(mav.MAV_CMD_DO_REPOSITION, -1, flags, 80.0, 1.0, lat, lon, alt))
+    assert ack.result == 0
+    h.step(150.0)
+    n, e, _ = h.ap.model.pos_ned
+    assert math.hypot(n, e) == pytest.approx(80.0, abs=8.0)
+    assert h.ap.model.roll_rad < 0.0  # counter-clockwise orbit: left bank
