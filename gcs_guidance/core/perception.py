@@ -4,7 +4,7 @@ Each seen pixel gives a point at range TTC x airspeed along its eq. (1) ray. Bec
 camera is strap-down, the image turns by -roll when the MAV banks; rotating the points by
 the attitude the frame was taken at (``body_to_unrolled``) undoes that, so the map is built
 in the unrolled body frame. Points are grouped into obstacles by connected components over
-the 8-neighbourhood of the image, two neighbouring pixels joining when their 3-D points are
+the 8-neighbourhood of the image, two neighbouring pixels joining when their ranges are
 close (so an obstacle behind another one stays separate even where they overlap in the image).
 """
 
@@ -14,13 +14,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import connected_components
+from scipy import ndimage
 
 from gcs_guidance.core.depth_map import DepthMap, ray_dirs_body
 from gcs_guidance.core.geometry import body_to_unrolled
-from gcs_guidance.core.uncertainty import SweetSpotModel, polar_cov_to_cart
+from gcs_guidance.core.uncertainty import SweetSpotModel
 
 FloatArray = NDArray[np.float64]
 
@@ -29,8 +28,8 @@ FloatArray = NDArray[np.float64]
 class PerceptionConfig:
     """Grouping parameters.
 
-    ``join_abs_m`` + ``join_rel`` x range: largest 3-D gap between neighbouring pixels' points
-    of one obstacle (a box face seen at a grazing angle spreads its pixels far in depth).
+    ``join_abs_m`` + ``join_rel`` x range: about the largest range step between neighbouring
+    pixels of one obstacle (a box face seen at a grazing angle spreads its pixels in depth).
     ``voxel_m``: the horizontal points of an obstacle are thinned to one per voxel, since
     many pixels of a vertical face project onto the same spot of the plane.
     ``max_range_m``: points beyond it are ignored.
@@ -87,78 +86,92 @@ def thin_points(points_xy: FloatArray, voxel_m: float) -> FloatArray:
     return np.asarray(sums / counts[:, None], dtype=np.float64)
 
 
-# Pixel offsets (row, column) that, with their mirror images, make the 8-neighbourhood.
-_NEIGHBOUR_OFFSETS = ((0, 1), (1, -1), (1, 0), (1, 1))
-
-
 def detect_obstacles(
     depth: DepthMap,
     model: SweetSpotModel | None = None,
     config: PerceptionConfig | None = None,
 ) -> tuple[Detection, ...]:
-    """Group the seen pixels of ``depth`` into obstacles; empty tuple when nothing is seen."""
+    """Group the seen pixels of ``depth`` into obstacles; empty tuple when nothing is seen.
+
+    Connected components run on a 3-D volume (image row, image column, range bin) with
+    26-connectivity, so two pixels join when they are image neighbours and their ranges fall
+    in the same or adjacent bins. Bins are logarithmic, of width about ``join_abs_m`` +
+    ``join_rel`` x range, which makes the rule "neighbouring pixels whose ranges differ by
+    less than the join gap" (scipy.ndimage.label does the labelling in C)."""
     model = model or SweetSpotModel()
     cfg = config or PerceptionConfig()
     seen, pts = depth_points_unrolled(depth, cfg.max_range_m)
     if not np.any(seen):
         return ()
-    ry, rx = seen.shape
-    idx = np.full((ry, rx), -1, dtype=np.int64)
-    n = int(seen.sum())
-    idx[seen] = np.arange(n)
-    rng = np.linalg.norm(pts, axis=-1)
-    rows: list[NDArray[np.int64]] = []
-    cols: list[NDArray[np.int64]] = []
-    for dr, dc in _NEIGHBOUR_OFFSETS:
-        r0, r1 = 0, ry - dr
-        c0, c1 = max(0, -dc), rx - max(0, dc)
-        a = (slice(r0, r1), slice(c0, c1))
-        b = (slice(r0 + dr, r1 + dr), slice(c0 + dc, c1 + dc))
-        both = seen[a] & seen[b]
-        gap = np.linalg.norm(pts[a] - pts[b], axis=-1)
-        near = np.minimum(rng[a], rng[b])
-        join = both & (gap <= cfg.join_abs_m + cfg.join_rel * near)
-        rows.append(idx[a][join])
-        cols.append(idx[b][join])
-    r_all = np.concatenate(rows)
-    c_all = np.concatenate(cols)
-    adj = sp.coo_matrix((np.ones(r_all.size), (r_all, c_all)), shape=(n, n))
-    n_comp, labels = connected_components(adj, directed=False)
-    xy_all = pts[seen][:, :2]
+    rows, cols = np.nonzero(seen)
+    p = pts[rows, cols]
+    rng = np.sqrt(np.einsum("ij,ij->i", p, p))
+    r0 = cfg.join_abs_m / cfg.join_rel
+    bins = np.floor(np.log1p(rng / r0) / math.log1p(cfg.join_rel)).astype(np.int64)
+    vol = np.zeros((seen.shape[0], seen.shape[1], int(bins.max()) + 1), dtype=bool)
+    vol[rows, cols, bins] = True
+    lab3, n_comp = ndimage.label(vol, structure=_STRUCTURE_26)
+    labels = lab3[rows, cols, bins].astype(np.int64) - 1
+    pixels = np.bincount(labels, minlength=n_comp)
+
+    # Thin every component's horizontal points to one per voxel, all components at once.
+    xy = p[:, :2]
+    half = 1 << 20
+    kx = np.floor(xy[:, 0] / cfg.voxel_m).astype(np.int64) + half
+    ky = np.floor(xy[:, 1] / cfg.voxel_m).astype(np.int64) + half
+    keys = (labels << 42) | (kx << 21) | ky
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse, minlength=uniq.size).astype(np.float64)
+    tx = np.bincount(inverse, weights=xy[:, 0], minlength=uniq.size) / counts
+    ty = np.bincount(inverse, weights=xy[:, 1], minlength=uniq.size) / counts
+    tlab = uniq >> 42  # sorted, as the keys are
+    thin_xy = np.stack([tx, ty], axis=1)
+
+    n_pts = np.bincount(tlab, minlength=n_comp).astype(np.float64)
+    cx = np.bincount(tlab, weights=tx, minlength=n_comp) / np.maximum(n_pts, 1.0)
+    cy = np.bincount(tlab, weights=ty, minlength=n_comp) / np.maximum(n_pts, 1.0)
+    rc = np.hypot(cx, cy)
+    bc = np.arctan2(cy, cx)
+    r = np.hypot(tx, ty)
+    # Bearings relative to the centroid's, unwrapped, so an obstacle straddling +-180 deg
+    # (only possible behind the MAV) still gets a small extent.
+    db = np.mod(np.arctan2(ty, tx) - bc[tlab] + np.pi, 2 * np.pi) - np.pi
+    starts = np.searchsorted(tlab, np.arange(n_comp))
+    r_lo, r_hi = np.minimum.reduceat(r, starts), np.maximum.reduceat(r, starts)
+    b_lo, b_hi = np.minimum.reduceat(db, starts), np.maximum.reduceat(db, starts)
+    var_r = model.range_var_m2(rc)
+    var_b = model.bearing_var_rad2(rc)
+    c, s_ = np.cos(bc), np.sin(bc)
+    # J R J^T of eq. (3) with J the Jacobian of (r, b) -> (x, y), for all components.
+    cxx = c * c * var_r + rc * rc * s_ * s_ * var_b
+    cxy = c * s_ * (var_r - rc * rc * var_b)
+    cyy = s_ * s_ * var_r + rc * rc * c * c * var_b
+    ends = np.append(starts[1:], tlab.size)
     detections = []
-    order = np.argsort(labels, kind="stable")
-    bounds = np.searchsorted(labels[order], np.arange(n_comp + 1))
     for k in range(n_comp):
-        members = order[bounds[k] : bounds[k + 1]]
-        if members.size < cfg.min_pixels:
+        if pixels[k] < cfg.min_pixels:
             continue
+        pts_k = thin_xy[starts[k] : ends[k]]
+        pts_k.flags.writeable = False
+        centroid = np.array([cx[k], cy[k]])
+        cov = np.array([[cxx[k], cxy[k]], [cxy[k], cyy[k]]])
+        centroid.flags.writeable = False
+        cov.flags.writeable = False
         detections.append(
-            _make_detection(thin_points(xy_all[members], cfg.voxel_m), int(members.size), model)
+            Detection(
+                points_xy=pts_k,
+                centroid_xy=centroid,
+                range_m=float(rc[k]),
+                bearing_rad=float(bc[k]),
+                range_extent_m=(float(r_lo[k]), float(r_hi[k])),
+                bearing_extent_rad=(float(bc[k] + b_lo[k]), float(bc[k] + b_hi[k])),
+                cov_xy=cov,
+                pixels=int(pixels[k]),
+            )
         )
     detections.sort(key=lambda d: d.range_m)
     return tuple(detections)
 
 
-def _make_detection(points_xy: FloatArray, pixels: int, model: SweetSpotModel) -> Detection:
-    centroid = points_xy.mean(axis=0)
-    r = np.hypot(points_xy[:, 0], points_xy[:, 1])
-    b = np.arctan2(points_xy[:, 1], points_xy[:, 0])
-    rc = float(np.hypot(centroid[0], centroid[1]))
-    bc = float(np.arctan2(centroid[1], centroid[0]))
-    # Bearings are unwrapped about the centroid so an obstacle straddling +-180 deg
-    # (only possible in memory, behind the MAV) still gets a small extent.
-    db = np.mod(b - bc + np.pi, 2 * np.pi) - np.pi
-    cov = polar_cov_to_cart(rc, bc, model.polar_cov(rc))
-    points_xy.flags.writeable = False
-    centroid.flags.writeable = False
-    cov.flags.writeable = False
-    return Detection(
-        points_xy=points_xy,
-        centroid_xy=centroid,
-        range_m=rc,
-        bearing_rad=bc,
-        range_extent_m=(float(r.min()), float(r.max())),
-        bearing_extent_rad=(bc + float(db.min()), bc + float(db.max())),
-        cov_xy=cov,
-        pixels=pixels,
-    )
+_STRUCTURE_26 = np.ones((3, 3, 3), dtype=bool)

@@ -9,7 +9,14 @@ goal node. Edge u -> v costs J(u, v) = rm(v) + w * dist(u, v) with the paper's r
 y ranging over occupied cell centres and d_max the largest such distance over the map
 (no obstacles: rm = 0 everywhere, so the plan is the shortest one).
 
-Departure from the paper: occupied cells are not entered at all (their edges weigh inf), and
+Departure from the paper (1): d_max is capped at ``risk_cap_m`` (default 50 m; inf gives the
+paper's measure exactly). Normalising by the largest obstacle distance over a map reaching
+320 m makes every cell within ~150 m of an obstacle costly, and with w = 0.005 the plan then
+buys distance from obstacles with hundreds of metres of detour, often through the cells
+behind the wing, which a fixed wing cannot fly. The cap keeps the paper's linear ramp near
+obstacles and leaves w * dist to decide elsewhere.
+
+Departure from the paper (2): occupied cells are not entered at all (their edges weigh inf), and
 neither is any edge whose straight centre-to-centre segment crosses an occupied cell. The
 paper's finite cost of 1 for occupied cells can route a path through an obstacle when the
 detour is long; we promise collision-free paths, so a blocked goal gives "no path" instead.
@@ -69,7 +76,7 @@ class PlannerConfig:
     safety_margin_m: float = 5.0
     at_goal_m: float = 1.0
     goal_exit_half_angle_rad: float = math.radians(90.0)
-    risk_cap_m: float = math.inf
+    risk_cap_m: float = 50.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -116,6 +123,13 @@ class PlanResult:
         return float(np.hypot(d[:, 0], d[:, 1]).sum())
 
 
+def sigma_max_m(cov_xy: FloatArray) -> float:
+    """Largest standard deviation of a 2x2 covariance (closed-form eigenvalue)."""
+    a, b, c = float(cov_xy[0, 0]), float(cov_xy[0, 1]), float(cov_xy[1, 1])
+    lam = 0.5 * (a + c) + math.sqrt(0.25 * (a - c) ** 2 + b * b)
+    return math.sqrt(max(lam, 0.0))
+
+
 def risk_measure(
     centres_xy: FloatArray, occupied: BoolArray, d_cap_m: float = math.inf
 ) -> FloatArray:
@@ -160,6 +174,9 @@ class Planner:
         self._order = graph.data.astype(np.int64) - 1
         self._graph = graph
         self._start_len = np.hypot(g.centres_xy[g.start_cells, 0], g.centres_xy[g.start_cells, 1])
+        # Cells each first step crosses: inside its own cell on a polar map, but on a grid the
+        # step from the MAV to a neighbour's centre also crosses the MAV's own cell.
+        self._start_cells_crossed = g.segments_cells(np.zeros(2), g.centres_xy[g.start_cells])
         self._inner_cells = g.start_cells
 
     def occupancy(self, obstacles: Sequence[Footprint]) -> BoolArray:
@@ -168,7 +185,7 @@ class Planner:
             return np.zeros(self.geometry.n_cells, dtype=bool)
         pts, rho = [], []
         for ob in obstacles:
-            sigma = math.sqrt(max(float(np.linalg.eigvalsh(ob.cov_xy)[-1]), 0.0))
+            sigma = sigma_max_m(ob.cov_xy)
             pts.append(ob.points_xy)
             rho.append(
                 np.full(
@@ -213,7 +230,8 @@ class Planner:
         blocked = (g.edge_cells @ occ_f) > 0.0
         w_cell = np.where(blocked, np.inf, risk[g.edge_v] + cfg.w * g.edge_len_m)
         sc = g.start_cells
-        w_start = np.where(occupied[sc], np.inf, risk[sc] + cfg.w * self._start_len)
+        start_blocked = (self._start_cells_crossed @ occ_f) > 0.0
+        w_start = np.where(start_blocked, np.inf, risk[sc] + cfg.w * self._start_len)
         to_goal = np.hypot(g.centres_xy[:, 0] - goal[0], g.centres_xy[:, 1] - goal[1])
         w_goal = np.full(n, np.inf)
         goal_cell = int(g.locate(goal)) if goal_in_map else -1
@@ -256,10 +274,19 @@ class Planner:
             cells.append(node)
             node = int(pred[node])
         cells_arr = np.array(cells[::-1], dtype=np.int64)
-        path = np.concatenate([np.zeros((1, 2)), g.centres_xy[cells_arr]])
-        if g.segments_clear(path[-1], goal, occupied)[0]:
-            path = np.concatenate([path, goal[None, :]])
-        smoothed = smooth_path(g, path, occupied)
+        path = np.concatenate([np.zeros((1, 2)), g.centres_xy[cells_arr], goal[None, :]])
+        # One call tests the closing segment to the goal and Algorithm 2's first step.
+        first = g.segments_clear(
+            np.concatenate([path[-2:-1], np.zeros((path.shape[0] - 1, 2))]),
+            np.concatenate([path[-1:], path[1:]]),
+            occupied,
+        )
+        goal_blocked = goal_cell >= 0 and bool(occupied[goal_cell])
+        if goal_blocked or not first[0]:
+            path, first_row = path[:-1], first[1:-1]
+        else:
+            first_row = first[1:]
+        smoothed = smooth_path(g, path, occupied, first_row)
         heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
         return PlanResult(
             "ok", path, smoothed, cells_arr, cost, heading, goal, goal_in_map, occupied, risk
@@ -278,11 +305,17 @@ class Planner:
         return float(np.arctan2(centres[best, 1], centres[best, 0]))
 
 
-def smooth_path(geometry: MapGeometry, path_xy: FloatArray, occupied: BoolArray) -> FloatArray:
+def smooth_path(
+    geometry: MapGeometry,
+    path_xy: FloatArray,
+    occupied: BoolArray,
+    first_row: BoolArray | None = None,
+) -> FloatArray:
     """Algorithm 2: from the current waypoint jump to the farthest waypoint whose straight
     segment crosses no occupied cell. The next raw waypoint is taken when none is clear.
 
-    Each step tests all the remaining waypoints from the current one in one vectorised call.
+    Each step tests all the remaining waypoints from the current one in one vectorised call;
+    ``first_row`` may hold that test's result for the first waypoint already.
     """
     n = path_xy.shape[0]
     if n <= 2:
@@ -290,8 +323,11 @@ def smooth_path(geometry: MapGeometry, path_xy: FloatArray, occupied: BoolArray)
     out = [0]
     cur = 0
     while cur < n - 1:
-        cand = path_xy[cur + 1 :]
-        ok = np.flatnonzero(geometry.segments_clear(path_xy[cur], cand, occupied))
+        if cur == 0 and first_row is not None:
+            clear = first_row
+        else:
+            clear = geometry.segments_clear(path_xy[cur], path_xy[cur + 1 :], occupied)
+        ok = np.flatnonzero(clear)
         cur = cur + 1 + int(ok.max()) if ok.size else cur + 1
         out.append(cur)
     return np.asarray(path_xy[out], dtype=np.float64)

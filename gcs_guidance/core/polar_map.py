@@ -49,6 +49,11 @@ _TWO_PI = 2.0 * math.pi
 # stretches inside a cell; ignoring them makes a diagonal move through a shared corner
 # touch only its two end cells.
 _T_EPS = 1e-9
+# Up to this many (cell, point) pairs occupancy tests pairs directly; larger maps paint
+# bounding rectangles first (cost O(points + cells) instead of O(points x cells)).
+_PAIRWISE_MAX = 60_000
+# Perpendicular step used to find the cells on both sides of a segment lying on a border.
+_NUDGE_M = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,9 +175,16 @@ class MapGeometry:
         """Superset of the cells within ``inflate_m`` of some point (bounding rectangles)."""
         raise NotImplementedError
 
+    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
+        """Exact distance from point (px, py) to the area of ``cells``, elementwise with
+        broadcasting."""
+        raise NotImplementedError
+
     def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
         """Exact distance (len(cells), P) from each point to each cell's area."""
-        raise NotImplementedError
+        return self._pair_distance(
+            np.asarray(cells)[:, None], points_xy[None, :, 0], points_xy[None, :, 1]
+        )
 
     # -- shared algorithms ----------------------------------------------------------------
     def occupancy(self, points_xy: ArrayLike, inflate_m: ArrayLike) -> BoolArray:
@@ -182,6 +194,17 @@ class MapGeometry:
         if pts.shape[0] == 0:
             return occ
         rho = np.broadcast_to(np.asarray(inflate_m, dtype=np.float64), (pts.shape[0],))
+        if self.n_cells * pts.shape[0] <= _PAIRWISE_MAX:
+            # Small maps: a cell can only overlap a disk whose centre is within the cell's
+            # bounding circle plus the disk radius; the exact test runs on those pairs.
+            dx = self.centres_xy[:, None, 0] - pts[None, :, 0]
+            dy = self.centres_xy[:, None, 1] - pts[None, :, 1]
+            reach = self.cell_bound_m[:, None] + rho[None, :]
+            ci, pi = np.nonzero(dx * dx + dy * dy <= reach * reach)
+            if ci.size:
+                hit = self._pair_distance(ci, pts[pi, 0], pts[pi, 1]) <= rho[pi]
+                occ[ci[hit]] = True
+            return occ
         cand = np.flatnonzero(self._candidates(pts, rho))
         if cand.size == 0:
             return occ
@@ -208,7 +231,27 @@ class MapGeometry:
         mid = 0.5 * (lo[rows, cols] + hi[rows, cols])
         cells = np.full(valid.shape, -1, dtype=np.int64)
         cells[rows, cols] = self.locate(a[rows] + mid[:, None] * d[rows])
+        along = self._runs_along_border(a, d)
+        if np.any(along):
+            # A segment lying on a border touches the cells on both sides; which side its
+            # points round to is an accident of floating point, so take both.
+            norm = np.hypot(d[:, 0], d[:, 1])
+            normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(norm, 1e-300)[:, None]
+            sel = along[rows]
+            r_s, c_s = rows[sel], cols[sel]
+            base = a[r_s] + mid[sel][:, None] * d[r_s]
+            side_a = self.locate(base + _NUDGE_M * normal[r_s])
+            side_b = self.locate(base - _NUDGE_M * normal[r_s])
+            n_seg, width = int(valid.shape[0]), int(valid.shape[1])
+            extra = np.full((n_seg, 2 * width), -1, dtype=np.int64)
+            extra[r_s, c_s] = side_a
+            extra[r_s, width + c_s] = side_b
+            cells = np.concatenate([cells, extra], axis=1)
         return cells, cells >= 0
+
+    def _runs_along_border(self, a: FloatArray, d: FloatArray) -> BoolArray:
+        """Segments a + t d whose supporting line is a cell border (S,)."""
+        raise NotImplementedError
 
     def segments_cells(self, a_xy: ArrayLike, b_xy: ArrayLike) -> sp.csr_matrix:
         """CSR incidence (S x N) of the cells crossed by the straight segments a -> b."""
@@ -392,6 +435,18 @@ class PolarGeometry(MapGeometry):
         idx = self._base[lvl_c] + ring * n + sec
         return np.where(inside, idx, -1).astype(np.int64)
 
+    def _runs_along_border(self, a: FloatArray, d: FloatArray) -> BoolArray:
+        # Straight borders are the sector lines through the origin: the segment's line must
+        # pass through the origin with the bearing of a finest-level border.
+        norm = np.hypot(d[:, 0], d[:, 1])
+        through_origin = np.abs(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]) <= 1e-9 * np.maximum(
+            norm * np.hypot(a[:, 0], a[:, 1]), 1e-12
+        )
+        step = self._dtheta[0]
+        frac = np.mod(np.arctan2(d[:, 1], d[:, 0]) - self._offset, step)
+        on_line = np.minimum(frac, step - frac) <= 1e-9
+        return np.asarray(through_origin & on_line & (norm > 0))
+
     def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
         dd = np.einsum("ij,ij->i", d, d)[:, None]
         ad = np.einsum("ij,ij->i", a, d)[:, None]
@@ -435,23 +490,21 @@ class PolarGeometry(MapGeometry):
             mask[self._base[li] : self._base[li + 1]] = grid.ravel()
         return mask
 
-    def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
-        px, py = points_xy[:, 0][None, :], points_xy[:, 1][None, :]
+    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
         r = np.hypot(px, py)
         b = np.arctan2(py, px)
-        r0, r1 = self.cell_r0[cells][:, None], self.cell_r1[cells][:, None]
-        bc = 0.5 * (self.cell_b0[cells] + self.cell_b1[cells])[:, None]
-        hw = 0.5 * (self.cell_b1[cells] - self.cell_b0[cells])[:, None]
+        r0, r1 = self.cell_r0[cells], self.cell_r1[cells]
+        b0, b1 = self.cell_b0[cells], self.cell_b1[cells]
+        bc, hw = 0.5 * (b0 + b1), 0.5 * (b1 - b0)
         delta = np.abs(np.mod(b - bc + np.pi, _TWO_PI) - np.pi)
         radial = np.maximum(np.maximum(r0 - r, r - r1), 0.0)
         # Outside the wedge the nearest point lies on one of the two straight borders.
-        best = np.full(radial.shape, np.inf)
-        for sign in (-1.0, 1.0):
-            ang = bc + sign * hw
+        best = np.full(np.shape(radial), np.inf)
+        for ang in (b0, b1):
             ux, uy = np.cos(ang), np.sin(ang)
             t = np.clip(px * ux + py * uy, r0, r1)
             best = np.minimum(best, np.hypot(px - t * ux, py - t * uy))
-        return np.where(delta <= hw, radial, best)
+        return np.asarray(np.where(delta <= hw, radial, best), dtype=np.float64)
 
     def cell_polygons(self, points_per_arc: int = 8) -> list[FloatArray]:
         """Outline of each cell as an (M, 2) polygon, for plotting."""
@@ -549,6 +602,15 @@ class GridGeometry(MapGeometry):
         iy = np.floor(p[..., 1] / self.cell_m).astype(np.int64)
         return self._cell_at(ix, iy)
 
+    def _runs_along_border(self, a: FloatArray, d: FloatArray) -> BoolArray:
+        def on_line(v: FloatArray) -> BoolArray:
+            q = v / self.cell_m
+            return np.asarray(np.abs(q - np.round(q)) <= 1e-9)
+
+        vertical = (np.abs(d[:, 0]) <= 1e-12) & on_line(a[:, 0])
+        horizontal = (np.abs(d[:, 1]) <= 1e-12) & on_line(a[:, 1])
+        return np.asarray(vertical | horizontal)
+
     def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
         with np.errstate(divide="ignore", invalid="ignore"):
             tx = (self._lines[None, :] - a[:, 0:1]) / d[:, 0:1]
@@ -570,10 +632,10 @@ class GridGeometry(MapGeometry):
         mask[self._lookup[inside]] = painted[inside]
         return mask
 
-    def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
-        c = self.centres_xy[cells]
-        dx = np.maximum(np.abs(points_xy[None, :, 0] - c[:, 0:1]) - self.cell_m / 2, 0.0)
-        dy = np.maximum(np.abs(points_xy[None, :, 1] - c[:, 1:2]) - self.cell_m / 2, 0.0)
+    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
+        cx, cy = self.centres_xy[cells, 0], self.centres_xy[cells, 1]
+        dx = np.maximum(np.abs(px - cx) - self.cell_m / 2, 0.0)
+        dy = np.maximum(np.abs(py - cy) - self.cell_m / 2, 0.0)
         return np.asarray(np.hypot(dx, dy))
 
     def cell_polygons(self, points_per_arc: int = 2) -> list[FloatArray]:

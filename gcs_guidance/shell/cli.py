@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "bench":
-        from gcs_guidance.core.bench import run_cli
+        from gcs_guidance.shell.bench import run_cli
 
         return run_cli(views=args.views, repeats=args.repeats, seed=args.seed, as_json=args.json)
     return 2

@@ -122,7 +122,8 @@ def test_paths_never_enter_occupied_cells(
         occ = res.occupied
         assert not occ[res.cells].any()
         for path in (res.path_xy, res.smoothed_xy):
-            t = np.linspace(0, 1, 1501)[:, None]
+            # From just past the MAV's own position: on a grid it sits on a cell corner.
+            t = np.linspace(1e-6, 1, 1501)[:, None]
             for a, b in itertools.pairwise(path):
                 cells = geo.locate(a + t * (b - a))
                 assert not occ[cells[cells >= 0]].any()
@@ -153,7 +154,8 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
     # Risk by brute force.
     if occ.any():
         dmin = np.min(np.hypot(c[:, None, 0] - c[None, occ, 0], c[:, None, 1] - c[None, occ, 1]), 1)
-        rm = np.where(occ, 1.0, (dmin.max() - dmin) / dmin.max())
+        d_max = min(dmin.max(), cfg.risk_cap_m)  # the documented cap on the paper's d_max
+        rm = np.where(occ, 1.0, np.clip((d_max - dmin) / d_max, 0.0, 1.0))
     else:
         rm = np.zeros(GEO.n_cells)
     graph = nx.DiGraph()

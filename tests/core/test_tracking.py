@@ -1,0 +1,104 @@
+import itertools
+import math
+
+import numpy as np
+
+from gcs_guidance.core.geometry import ned_to_unrolled_xy
+from gcs_guidance.core.perception import detect_obstacles
+from gcs_guidance.core.tracking import (
+    FieldOfView,
+    ObstacleMemory,
+    Pose2D,
+    TrackerConfig,
+    update_memory,
+)
+
+from .conftest import render_poles
+
+FOV = FieldOfView(math.radians(30), 300.0)
+
+
+def seen_from(pole_ned: tuple[float, float], pose: Pose2D, radius: float = 8.0) -> tuple:
+    """Detections of a pole at NED (n, e) from ``pose`` (the renderer works in body axes)."""
+    xy = ned_to_unrolled_xy(np.array(pole_ned) - [pose.north_m, pose.east_m], pose.yaw_rad)
+    return detect_obstacles(render_poles([(float(xy[0]), float(xy[1]), radius)]))
+
+
+def test_memory_follows_a_static_obstacle_through_eq5() -> None:
+    pole = (200.0, 30.0)
+    pose1 = Pose2D(0.0, 0.0, 0.0, 0.0)
+    mem = update_memory(ObstacleMemory(), pose1, seen_from(pole, pose1), fov=FOV)
+    assert len(mem.obstacles) == 1
+    # Fly 80 m north-east-ish and turn 40 deg left, without looking: propagation only.
+    pose2 = Pose2D(60.0, -20.0, math.radians(-40), 5.0)
+    mem2 = update_memory(mem, pose2, (), fov=None)
+    (ob,) = mem2.obstacles
+    # Independent of eq. (5): body -> NED at pose 1, minus the motion, NED -> body at pose 2.
+    centroid_ned = body_xy_to_ned(mem.obstacles[0].centroid_xy, pose1)
+    expected = ned_to_unrolled_xy(centroid_ned - [60.0, -20.0], pose2.yaw_rad)
+    assert np.allclose(ob.centroid_xy, expected, atol=1e-6)
+    # The pole's face is still where the pole is: within its radius of the true centre.
+    true_xy = ned_to_unrolled_xy(np.array(pole) - [60.0, -20.0], pose2.yaw_rad)
+    assert np.min(np.hypot(*(ob.points_xy - true_xy).T)) < 8.5
+
+
+def body_xy_to_ned(xy: np.ndarray, pose: Pose2D) -> np.ndarray:
+    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]]) + [pose.north_m, pose.east_m]
+
+
+def test_same_obstacle_is_associated_and_uncertainty_shrinks() -> None:
+    pole = (250.0, 10.0)
+    mem = ObstacleMemory()
+    sizes = []
+    for k, north in enumerate((0.0, 40.0, 80.0, 120.0, 160.0)):
+        pose = Pose2D(north, 0.0, 0.0, float(k))
+        mem = update_memory(mem, pose, seen_from(pole, pose), fov=FOV)
+        assert len(mem.obstacles) == 1
+        sizes.append(float(np.linalg.det(mem.obstacles[0].cov_xy)))
+    assert all(b < a for a, b in itertools.pairwise(sizes))
+    assert mem.obstacles[0].hits == 5
+
+
+def test_two_obstacles_stay_two() -> None:
+    poles = [(120.0, -30.0), (150.0, 40.0)]
+    pose1 = Pose2D(0.0, 0.0, 0.0, 0.0)
+    pose2 = Pose2D(10.0, 0.0, 0.0, 1.0)
+
+    def look(pose: Pose2D) -> tuple:
+        xy = [ned_to_unrolled_xy(np.array(p) - [pose.north_m, pose.east_m], 0.0) for p in poles]
+        return detect_obstacles(render_poles([(float(x), float(y), 6.0) for x, y in xy]))
+
+    mem = update_memory(ObstacleMemory(), pose1, look(pose1), fov=FOV)
+    assert len(mem.obstacles) == 2
+    mem = update_memory(mem, pose2, look(pose2), fov=FOV)
+    # Re-seen 10 m closer, each matches its remembered self: no new entries.
+    assert len(mem.obstacles) == 2
+    assert all(ob.hits == 2 for ob in mem.obstacles)
+
+
+def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
+    pole = (100.0, 0.0)
+    pose = Pose2D(0.0, 0.0, 0.0, 0.0)
+    mem = update_memory(ObstacleMemory(), pose, seen_from(pole, pose), fov=FOV)
+    # Turn 90 deg right: the pole leaves the field of view but stays in memory.
+    pose = Pose2D(20.0, 0.0, math.radians(90), 2.0)
+    mem = update_memory(mem, pose, (), fov=FOV)
+    assert len(mem.obstacles) == 1
+    assert mem.obstacles[0].centroid_xy[1] < -50  # now on the left wing side
+    # Fly on past it: once all of it is > 40 m behind, it is dropped.
+    pose = Pose2D(200.0, 60.0, 0.0, 20.0)
+    mem = update_memory(mem, pose, (), fov=FOV)
+    assert mem.obstacles == ()
+
+
+def test_obstacle_missing_in_plain_view_is_dropped() -> None:
+    pole = (150.0, 0.0)
+    pose = Pose2D(0.0, 0.0, 0.0, 0.0)
+    cfg = TrackerConfig(max_misses=3)
+    mem = update_memory(ObstacleMemory(), pose, seen_from(pole, pose), cfg, FOV)
+    for k in range(1, 3):
+        mem = update_memory(mem, Pose2D(float(k), 0.0, 0.0, 0.1 * k), (), cfg, FOV)
+        assert len(mem.obstacles) == 1
+    mem = update_memory(mem, Pose2D(3.0, 0.0, 0.0, 0.3), (), cfg, FOV)
+    assert mem.obstacles == ()
