@@ -275,18 +275,18 @@ class Planner:
             node = int(pred[node])
         cells_arr = np.array(cells[::-1], dtype=np.int64)
         path = np.concatenate([np.zeros((1, 2)), g.centres_xy[cells_arr], goal[None, :]])
-        # One call tests the closing segment to the goal and Algorithm 2's first step.
-        first = g.segments_clear(
-            np.concatenate([path[-2:-1], np.zeros((path.shape[0] - 1, 2))]),
-            np.concatenate([path[-1:], path[1:]]),
-            occupied,
-        )
+        # Segments from every waypoint to the goal, in one call: the goal closes the raw
+        # path only when the last of them is clear (and its own cell is free).
+        to_goal_clear = g.segments_clear(path[:-1], goal, occupied)
         goal_blocked = goal_cell >= 0 and bool(occupied[goal_cell])
-        if goal_blocked or not first[0]:
-            path, first_row = path[:-1], first[1:-1]
+        if goal_blocked or not to_goal_clear[-1]:
+            path = path[:-1]
+            nodes = np.concatenate([[0], cells_arr + 1])
+            to_goal = None
         else:
-            first_row = first[1:]
-        smoothed = smooth_path(g, path, occupied, first_row)
+            nodes = np.concatenate([[0], cells_arr + 1, [-1]])
+            to_goal = to_goal_clear
+        smoothed = smooth_path(g, path, occupied, nodes if g.has_pair_table else None, to_goal)
         heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
         return PlanResult(
             "ok", path, smoothed, cells_arr, cost, heading, goal, goal_in_map, occupied, risk
@@ -309,24 +309,36 @@ def smooth_path(
     geometry: MapGeometry,
     path_xy: FloatArray,
     occupied: BoolArray,
-    first_row: BoolArray | None = None,
+    nodes: IntArray | None = None,
+    to_last_clear: BoolArray | None = None,
 ) -> FloatArray:
     """Algorithm 2: from the current waypoint jump to the farthest waypoint whose straight
     segment crosses no occupied cell. The next raw waypoint is taken when none is clear.
 
-    Each step tests all the remaining waypoints from the current one in one vectorised call;
-    ``first_row`` may hold that test's result for the first waypoint already.
+    Each step tests all the remaining waypoints from the current one at once. With ``nodes``
+    (each waypoint's node id for ``geometry.nodes_clear``: 0 = MAV, i + 1 = cell i, -1 = a
+    free point such as the goal, which must be last) the tests between nodes use the map's
+    precomputed table; ``to_last_clear`` then gives each waypoint's test to the last point.
     """
     n = path_xy.shape[0]
     if n <= 2:
         return path_xy.copy()
     out = [0]
     cur = 0
+    free_last = nodes is not None and nodes[-1] < 0
     while cur < n - 1:
-        if cur == 0 and first_row is not None:
-            clear = first_row
-        else:
+        if nodes is None:
             clear = geometry.segments_clear(path_xy[cur], path_xy[cur + 1 :], occupied)
+        else:
+            stop = n - 1 if free_last else n
+            clear = geometry.nodes_clear(int(nodes[cur]), nodes[cur + 1 : stop], occupied)
+            if free_last:
+                last = (
+                    to_last_clear[cur]
+                    if to_last_clear is not None
+                    else geometry.segments_clear(path_xy[cur], path_xy[-1], occupied)[0]
+                )
+                clear = np.append(clear, bool(last))
         ok = np.flatnonzero(clear)
         cur = cur + 1 + int(ok.max()) if ok.size else cur + 1
         out.append(cur)

@@ -54,6 +54,9 @@ _T_EPS = 1e-9
 _PAIRWISE_MAX = 60_000
 # Perpendicular step used to find the cells on both sides of a segment lying on a border.
 _NUDGE_M = 1e-6
+# Maps with at most this many cells precompute the cells crossed by every centre-to-centre
+# segment (31k segments and 2 MB for the default 248-cell map; 1280 cells would need 260 MB).
+_PAIR_TABLE_MAX_CELLS = 400
 
 
 @dataclass(frozen=True, slots=True)
@@ -292,6 +295,43 @@ class MapGeometry:
             clear[near] = ~np.any(keep & occupied[cells], axis=1)
         return clear
 
+    @property
+    def has_pair_table(self) -> bool:
+        """Whether ``nodes_clear`` can use a precomputed table (small maps only)."""
+        return self.n_cells <= _PAIR_TABLE_MAX_CELLS
+
+    def _pair_table(self) -> NDArray[np.uint8]:
+        """Packed bit table (N+1, N+1, ceil(N/8)): cells crossed by the segment between two
+        nodes, node 0 being the MAV (origin) and node i + 1 the centre of cell i. Built once:
+        on a small map every segment a plan can try between its waypoints is known up front,
+        so a cycle tests them with a few bitwise ANDs instead of trigonometry."""
+        table = getattr(self, "_pair_table_cache", None)
+        if table is not None:
+            return table  # type: ignore[no-any-return]
+        n = self.n_cells
+        nodes = np.concatenate([np.zeros((1, 2)), self.centres_xy])
+        ii, jj = np.triu_indices(n + 1, k=1)
+        width = (n + 7) // 8
+        table = np.zeros((n + 1, n + 1, width), dtype=np.uint8)
+        for lo in range(0, ii.size, 4096):
+            sl = slice(lo, lo + 4096)
+            cells, keep = self._segment_cells_dense(nodes[ii[sl]], nodes[jj[sl]])
+            hit = np.zeros((cells.shape[0], n + 1), dtype=bool)
+            rows = np.broadcast_to(np.arange(cells.shape[0])[:, None], keep.shape)[keep]
+            hit[rows, cells[keep]] = True
+            packed = np.packbits(hit[:, :n], axis=1)
+            table[ii[sl], jj[sl]] = packed
+            table[jj[sl], ii[sl]] = packed
+        table.flags.writeable = False
+        self._pair_table_cache = table
+        return table
+
+    def nodes_clear(self, node: int, others: IntArray, occupied: BoolArray) -> BoolArray:
+        """Segments from node ``node`` to each of ``others`` (0 = MAV, i + 1 = cell i): True
+        when they cross no occupied cell. Needs ``has_pair_table``."""
+        packed = np.packbits(occupied)
+        return np.asarray(~np.any(self._pair_table()[node, others] & packed, axis=-1))
+
     def _finish(self, pairs: list[tuple[IntArray, IntArray]]) -> None:
         """Symmetrise, deduplicate and sort the cell edges; build the crossing incidence."""
         u = np.concatenate([p[0] for p in pairs])
@@ -355,6 +395,10 @@ class PolarGeometry(MapGeometry):
         self.cell_b1 = self.cell_b0 + self._dtheta[lvl_idx]
         r_mid = 0.5 * (self.cell_r0 + self.cell_r1)
         b_mid = 0.5 * (self.cell_b0 + self.cell_b1)
+        self._cell_bc = b_mid
+        self._cell_hw = 0.5 * (self.cell_b1 - self.cell_b0)
+        self._cell_u0 = np.stack([np.cos(self.cell_b0), np.sin(self.cell_b0)], axis=1)
+        self._cell_u1 = np.stack([np.cos(self.cell_b1), np.sin(self.cell_b1)], axis=1)
         self.cell_b_mid = np.arctan2(np.sin(b_mid), np.cos(b_mid))
         self.centres_xy = np.stack([r_mid * np.cos(b_mid), r_mid * np.sin(b_mid)], axis=1)
         # Radius of a circle about the centre holding the whole cell: the farthest point is
@@ -494,17 +538,17 @@ class PolarGeometry(MapGeometry):
         r = np.hypot(px, py)
         b = np.arctan2(py, px)
         r0, r1 = self.cell_r0[cells], self.cell_r1[cells]
-        b0, b1 = self.cell_b0[cells], self.cell_b1[cells]
-        bc, hw = 0.5 * (b0 + b1), 0.5 * (b1 - b0)
+        bc, hw = self._cell_bc[cells], self._cell_hw[cells]
         delta = np.abs(np.mod(b - bc + np.pi, _TWO_PI) - np.pi)
         radial = np.maximum(np.maximum(r0 - r, r - r1), 0.0)
-        # Outside the wedge the nearest point lies on one of the two straight borders.
-        best = np.full(np.shape(radial), np.inf)
-        for ang in (b0, b1):
-            ux, uy = np.cos(ang), np.sin(ang)
-            t = np.clip(px * ux + py * uy, r0, r1)
-            best = np.minimum(best, np.hypot(px - t * ux, py - t * uy))
-        return np.asarray(np.where(delta <= hw, radial, best), dtype=np.float64)
+        # Outside the wedge the nearest point lies on one of the two straight borders; the
+        # nearer border is the one on the point's side of the cell's mid bearing.
+        side = np.mod(b - bc, _TWO_PI) < np.pi
+        ux = np.where(side, self._cell_u1[cells, 0], self._cell_u0[cells, 0])
+        uy = np.where(side, self._cell_u1[cells, 1], self._cell_u0[cells, 1])
+        t = np.clip(px * ux + py * uy, r0, r1)
+        edge = np.hypot(px - t * ux, py - t * uy)
+        return np.asarray(np.where(delta <= hw, radial, edge), dtype=np.float64)
 
     def cell_polygons(self, points_per_arc: int = 8) -> list[FloatArray]:
         """Outline of each cell as an (M, 2) polygon, for plotting."""

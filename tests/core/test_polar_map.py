@@ -161,3 +161,17 @@ def test_bad_configs_rejected() -> None:
         )
     with pytest.raises(InvalidInputError, match="rings"):
         PolarMapConfig(levels=(LevelSpec(math.radians(45), 8, 0),))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, MULTI.n_cells - 1), st.floats(-340, 340), st.floats(-340, 340))
+def test_point_to_cell_distance_matches_sampled_cell(cell: int, x: float, y: float) -> None:
+    # Independent of the closed form: sample the annular sector finely.
+    r = np.linspace(MULTI.cell_r0[cell], MULTI.cell_r1[cell], 120)
+    b = np.linspace(MULTI.cell_b0[cell], MULTI.cell_b1[cell], 120)
+    rr, bb = np.meshgrid(r, b)
+    sampled = float(np.min(np.hypot(rr * np.cos(bb) - x, rr * np.sin(bb) - y)))
+    exact = float(MULTI._distance(np.array([cell]), np.array([[x, y]]))[0, 0])
+    step = max(float(r[1] - r[0]), float(MULTI.cell_r1[cell] * (b[1] - b[0])))
+    assert exact <= sampled + 1e-9
+    assert sampled <= exact + step
