@@ -307,7 +307,7 @@ class MapGeometry:
         so a cycle tests them with a few bitwise ANDs instead of trigonometry."""
         table = getattr(self, "_pair_table_cache", None)
         if table is not None:
-            return table  # type: ignore[no-any-return]
+            return table
         n = self.n_cells
         nodes = np.concatenate([np.zeros((1, 2)), self.centres_xy])
         ii, jj = np.triu_indices(n + 1, k=1)
