@@ -1,10 +1,30 @@
-"""``gcs-guidance`` command line: ``bench`` now; ``run`` and ``sim`` land with the service issue."""
+"""``gcs-guidance``: ``run`` (alongside an autopilot link), ``sim`` (with the SITL stub) and
+``bench`` (the planning-cycle benchmark)."""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import json
+import logging
+import signal
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from gcs_guidance.core.engine import EngineConfig
+from gcs_guidance.errors import ConfigError, GuidanceError
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -13,6 +33,31 @@ def build_parser() -> argparse.ArgumentParser:
         description="Ground-station vision-based obstacle avoidance for fixed-wing MAVs.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="guide a vehicle on a MAVLink link")
+    run.add_argument("--connect", required=True,
+                     help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:..., "
+                          "/dev/ttyUSB0,57600")
+    run.add_argument("--scenario", required=True, help="virtual obstacles: name or TOML file")
+    run.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
+    run.add_argument("--config", type=Path, help="service TOML (see gcs_guidance.shell.config)")
+    run.add_argument("--tlog", type=Path, help="directory for the .tlog of all packets")
+    run.add_argument("--target-system", type=int, help="vehicle sysid (default: first seen)")
+    run.add_argument("--sysid", type=int, help="our GCS sysid (default 255)")
+    run.add_argument("-v", "--verbose", action="store_true")
+
+    sim = sub.add_parser("sim", help="fly a scenario against the in-repo SITL stub")
+    sim.add_argument("--scenario", default="paper-sim")
+    sim.add_argument("--speedup", type=_positive, default=10.0)
+    sim.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
+    sim.add_argument("--report", type=Path, default=Path("report.json"))
+    sim.add_argument("--plot", type=Path, help="PNG like the paper's Fig. 4/5")
+    sim.add_argument("--tlog", type=Path, help="directory for the .tlog")
+    sim.add_argument("--seed", type=int, default=0, help="camera noise seed")
+    sim.add_argument("--time-limit", type=_positive, help="simulated seconds (default: auto)")
+    sim.add_argument("--config", type=Path, help="service TOML")
+    sim.add_argument("-q", "--quiet", action="store_true")
+
     bench = sub.add_parser("bench", help="benchmark one full planning cycle on three map kinds")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON only")
     bench.add_argument("--views", type=int, default=200, help="number of replayed views")
@@ -21,12 +66,75 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _engine(mode: str, config: Path | None) -> tuple[EngineConfig, object]:
+    from gcs_guidance.shell.config import load_config
+
+    file_cfg = load_config(config, EngineConfig(command=mode))  # type: ignore[arg-type]
+    return file_cfg.engine, file_cfg
+
+
+async def _run_service(args: argparse.Namespace) -> int:
+    from gcs_guidance.shell.config import FileConfig
+    from gcs_guidance.shell.service import GuidanceService, ServiceConfig
+    from virtual_obstacles.scenario import load_scenario
+
+    engine, file_cfg = _engine(args.mode, args.config)
+    assert isinstance(file_cfg, FileConfig)
+    scenario = load_scenario(args.scenario)
+    service = GuidanceService(ServiceConfig(
+        connect=args.connect, scenario=scenario, engine=engine,
+        target_system=args.target_system, sysid=args.sysid or file_cfg.sysid,
+        tlog_dir=args.tlog, link_timeout_s=file_cfg.link_timeout_s,
+        roll_rate_hz=file_cfg.roll_rate_hz))
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await service.run(stop)
+    return 0
+
+
+async def _run_sim(args: argparse.Namespace) -> int:
+    from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
+
+    engine, _ = _engine(args.mode, args.config)
+    result = await run_sim(SimOptions(
+        scenario=args.scenario, speedup=args.speedup, engine=engine, seed=args.seed,
+        tlog_dir=args.tlog, time_limit_s=args.time_limit, progress=not args.quiet))
+    args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
+    if args.plot is not None:
+        write_plot(result, args.plot)
+    print_summary(result.report)
+    print(f"report: {args.report}" + (f", plot: {args.plot}" if args.plot else ""))
+    return 0 if result.report["reached_goal"] and result.report["collisions"] == 0 else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "bench":
-        from gcs_guidance.shell.bench import run_cli
+    verbose = getattr(args, "verbose", False)
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    if args.command in ("sim", "bench"):
+        logging.getLogger().setLevel(logging.WARNING)
+    try:
+        if args.command == "bench":
+            from gcs_guidance.shell.bench import run_cli
 
-        return run_cli(views=args.views, repeats=args.repeats, seed=args.seed, as_json=args.json)
+            return run_cli(views=args.views, repeats=args.repeats, seed=args.seed,
+                           as_json=args.json)
+        if args.command == "run":
+            return asyncio.run(_run_service(args))
+        if args.command == "sim":
+            return asyncio.run(_run_sim(args))
+    except (ConfigError, GuidanceError) as err:
+        print(f"gcs-guidance: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except ValueError as err:  # ScenarioError and friends from virtual_obstacles
+        print(f"gcs-guidance: {err}", file=sys.stderr)
+        return 2
     return 2
 
 

@@ -1,0 +1,79 @@
+"""Path following: straight-line vector field (Beard & McLain, Small Unmanned Aircraft,
+ch. 10, Algorithm 3) and the coordinated-turn roll command (ch. 9).
+
+All positions are NED metres, angles radians, course measured from north towards east.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from gcs_guidance.core.geometry import wrap_angle_rad
+
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerConfig:
+    """``chi_inf_rad``: approach angle far from the line (< 90 deg); ``k_path`` (1/m): how
+    sharply the field turns onto the line; ``k_course`` (1/s): commanded course rate per
+    radian of course error; ``roll_limit_rad``: saturation of the roll command."""
+
+    chi_inf_rad: float = math.radians(60.0)
+    k_path: float = 0.03
+    k_course: float = 0.8
+    roll_limit_rad: float = math.radians(30.0)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.chi_inf_rad < math.pi / 2:
+            raise ValueError("FollowerConfig.chi_inf_rad must be in (0, 90) deg")
+        if not (self.k_path > 0 and self.k_course > 0 and 0 < self.roll_limit_rad < math.pi / 2):
+            raise ValueError("FollowerConfig: k_path, k_course > 0 and 0 < roll limit < 90 deg")
+
+
+def line_course_command(
+    origin_ne: ArrayLike, direction_ne: ArrayLike, pos_ne: ArrayLike, course_rad: float,
+    config: FollowerConfig,
+) -> float:
+    """Commanded course (rad) to converge onto the line through ``origin_ne`` along
+    ``direction_ne``: chi_c = chi_q - chi_inf * (2 / pi) * atan(k_path * e_py)."""
+    q = np.asarray(direction_ne, dtype=np.float64)
+    norm = float(np.hypot(q[0], q[1]))
+    if norm == 0.0:
+        return course_rad
+    q = q / norm
+    chi_q = math.atan2(q[1], q[0])
+    # Unwrap chi_q to the side of the current course so the vehicle turns the short way.
+    chi_q = course_rad + float(wrap_angle_rad(chi_q - course_rad))
+    d = np.asarray(pos_ne, dtype=np.float64) - np.asarray(origin_ne, dtype=np.float64)
+    e_py = -math.sin(chi_q) * d[0] + math.cos(chi_q) * d[1]  # cross-track, + right of line
+    return chi_q - config.chi_inf_rad * (2.0 / math.pi) * math.atan(config.k_path * e_py)
+
+
+def roll_for_course(
+    course_cmd_rad: float, course_rad: float, airspeed_mps: float, config: FollowerConfig
+) -> float:
+    """Coordinated turn: the course rate k_course * (chi_c - chi) needs
+    phi = atan(V * chi_dot / g); saturated at the roll limit."""
+    chi_dot = config.k_course * float(wrap_angle_rad(course_cmd_rad - course_rad))
+    phi = math.atan(max(airspeed_mps, 0.0) * chi_dot / GRAVITY_MPS2)
+    return max(-config.roll_limit_rad, min(config.roll_limit_rad, phi))
+
+
+def follow_line_roll(
+    origin_ne: ArrayLike,
+    target_ne: ArrayLike,
+    pos_ne: ArrayLike,
+    course_rad: float,
+    airspeed_mps: float,
+    config: FollowerConfig,
+) -> float:
+    """Roll command (rad) to follow the straight line from ``origin_ne`` to ``target_ne``."""
+    o = np.asarray(origin_ne, dtype=np.float64)
+    t = np.asarray(target_ne, dtype=np.float64)
+    chi_c = line_course_command(o, t - o, pos_ne, course_rad, config)
+    return roll_for_course(chi_c, course_rad, airspeed_mps, config)

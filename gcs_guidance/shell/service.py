@@ -1,0 +1,390 @@
+"""The guidance service: a MAVLink ground station that flies the avoidance engine.
+
+Wiring (all I/O here; the decisions are in ``core.engine`` and ``protocol``):
+
+    link bytes -> MavCodec -> VehicleTracker / LinkHealth / MissionDownloader / CommandTracker
+    GLOBAL_POSITION_INT (vehicle time) -> virtual camera at the camera rate -> engine.on_frame
+                                       -> engine.on_telemetry (roll commands, >= 10 Hz)
+    engine commands -> protocol encoders -> CommandTracker (ACKed ones) / link
+
+Guidance intervals follow vehicle time (``time_boot_ms``), so an accelerated SITL is flown
+correctly; link health and command retries use the wall clock (``loop.time()``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_guidance.core.engine import (
+    AvoidanceEngine,
+    Command,
+    EngineConfig,
+    FrameResult,
+    Reposition,
+    RollCommand,
+    SetMissionCurrent,
+    SetMode,
+    Telemetry,
+    Transition,
+    Waypoint,
+)
+from gcs_guidance.core.tracking import FieldOfView
+from gcs_guidance.protocol import commands as cmds
+from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.link_health import LinkHealth, LinkState
+from gcs_guidance.protocol.mission import MissionDownloader
+from gcs_guidance.protocol.vehicle import (
+    ModeChanged,
+    StatusTextReceived,
+    VehicleFound,
+    VehicleTracker,
+)
+from gcs_guidance.shell.links import open_link
+from gcs_guidance.shell.tlog import TlogWriter, tlog_path
+from virtual_obstacles.camera import VirtualCamera
+from virtual_obstacles.scenario import Scenario
+from virtual_obstacles.world import World
+
+log = logging.getLogger("gcs_guidance.service")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """How to run the service. ``connect``: pymavlink/MAVProxy connection string.
+    ``link_timeout_s``: vehicle heartbeat silence (wall s) that means the link is lost.
+    ``roll_rate_hz``: roll commands per second of vehicle time while avoiding."""
+
+    connect: str
+    scenario: Scenario
+    engine: EngineConfig = field(default_factory=EngineConfig)
+    target_system: int | None = None
+    sysid: int = 255
+    compid: int = 190
+    tlog_dir: Path | None = None
+    link_timeout_s: float = 3.0
+    roll_rate_hz: float = 20.0
+    camera_seed: int | None = None
+
+
+@dataclass
+class ServiceStats:
+    frames: int = 0
+    planning_ms: list[float] = field(default_factory=list)
+    cycle_ms: list[float] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    roll_commands: int = 0
+    commands_refused: int = 0
+    transitions: list[Transition] = field(default_factory=list)
+    mode_changes: list[tuple[float, str]] = field(default_factory=list)
+    link_events: list[tuple[float, str]] = field(default_factory=list)
+    trajectory: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+class GuidanceService:
+    """One vehicle's guidance; ``await service.run(stop)`` until ``stop`` is set."""
+
+    def __init__(self, config: ServiceConfig,
+                 on_frame: Callable[[FrameResult], None] | None = None) -> None:
+        self.config = config
+        scen = config.scenario
+        self.origin = scen.origin
+        self.world: World = scen.world
+        cam_cfg = scen.camera
+        if config.camera_seed is not None:
+            cam_cfg = replace(cam_cfg, seed=config.camera_seed)
+        self.camera = VirtualCamera(cam_cfg)
+        self.frame_period_s = 1.0 / cam_cfg.rate_hz
+        fov = FieldOfView(cam_cfg.fov_rad[0] / 2, cam_cfg.max_range_m)
+        self.engine = AvoidanceEngine((), config.engine, fov)
+        self.codec = MavCodec(config.sysid, config.compid)
+        self.tracker = VehicleTracker(target_system=config.target_system)
+        self.health = LinkHealth(timeout_s=config.link_timeout_s)
+        self.commands = cmds.CommandTracker(src_system=config.sysid)
+        self.mission_dl: MissionDownloader | None = None
+        self.mission_ready = False
+        self.stats = ServiceStats()
+        self.on_frame = on_frame
+        self.tlog: TlogWriter | None = None
+        self.tlog_file: Path | None = None
+        self._link: Any = None
+        self._next_frame_s = -math.inf
+        self._next_roll_s = -math.inf
+        self._last_traj_s = -math.inf
+        self._last_mode_req: tuple[str, float] = ("", -math.inf)
+        self._took_vehicle = False
+        self._mission_retry_s = math.inf
+        self._rx_wall_s = 0.0
+
+    # -- status ------------------------------------------------------------------------------
+    @property
+    def link_ok(self) -> bool:
+        return self.health.state is LinkState.OK
+
+    @property
+    def avoidance_state(self) -> str:
+        return "link_lost" if self.health.state is LinkState.LINK_LOST else self.engine.state
+
+    # -- sending -----------------------------------------------------------------------------
+    def _send(self, msg: Any) -> None:
+        data = self.codec.encode(msg)
+        if self.tlog is not None:
+            self.tlog.write(data)
+        if self._link is not None:
+            self._link.send(data)
+
+    def _submit(self, msg: Any, tag: str, supersede: bool = False) -> None:
+        step = self.commands.submit(msg, time.monotonic(), tag=tag, supersede=supersede)
+        self._handle_command_step(step)
+
+    def _handle_command_step(self, step: cmds.CommandStep) -> None:
+        for m in step.send:
+            self._send(m)
+        for ev in step.events:
+            if isinstance(ev, cmds.CommandResult):
+                if ev.accepted:
+                    log.debug("%s", ev.describe())
+                else:
+                    self.stats.commands_refused += 1
+                    log.warning("command %s", ev.describe())
+
+    def _execute(self, commands: tuple[Command, ...] | list[Command], tel: Telemetry) -> None:
+        ts, tc = self.tracker.sysid, self.tracker.compid
+        if ts is None or tc is None or not self.link_ok:
+            return  # nothing is commanded while the link is down
+        for c in commands:
+            if isinstance(c, SetMode):
+                last_mode, last_t = self._last_mode_req
+                if c.mode == last_mode and tel.time_s - last_t < 1.0:
+                    continue
+                self._last_mode_req = (c.mode, tel.time_s)
+                if c.mode == "GUIDED":
+                    self._took_vehicle = True
+                log.info("requesting %s: %s", c.mode, c.reason)
+                self._submit(cmds.set_mode(ts, tc, c.mode), f"mode {c.mode}", supersede=True)
+            elif isinstance(c, SetMissionCurrent):
+                self._submit(cmds.set_mission_current(ts, tc, c.seq), f"mission current {c.seq}")
+            elif isinstance(c, Reposition):
+                lat, lon, alt = self.origin.ned_to_geodetic(*c.pos_ned)
+                rel_alt = alt - self.origin.alt_m
+                self._submit(cmds.reposition(ts, tc, lat, lon, rel_alt), "reposition",
+                             supersede=True)
+            elif isinstance(c, RollCommand):
+                self._send(cmds.roll_target(ts, tc, c.roll_rad,
+                                            time_boot_ms=int(tel.time_s * 1000) & 0xFFFFFFFF))
+                self.stats.roll_commands += 1
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _on_data(self, data: bytes, peer: Any) -> None:
+        self._rx_wall_s = time.perf_counter()
+        for msg in self.codec.feed(data):
+            try:
+                self._on_message(msg)
+            except Exception:  # the loop must survive anything a vehicle sends
+                log.exception("error handling %s", msg.get_type())
+
+    def _on_message(self, msg: Any) -> None:
+        if self.tlog is not None:
+            self.tlog.write(bytes(msg.get_msgbuf()))
+        now = time.monotonic()
+        for ev in self.tracker.on_message(msg, now):
+            if isinstance(ev, VehicleFound):
+                log.info("vehicle found: sysid %d compid %d", ev.sysid, ev.compid)
+                self._on_vehicle_found()
+            elif isinstance(ev, ModeChanged):
+                t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
+                self.stats.mode_changes.append((float(t or 0.0), ev.new_mode))
+                log.info("vehicle mode %s -> %s", ev.old_mode, ev.new_mode)
+            elif isinstance(ev, StatusTextReceived):
+                log.info("vehicle says: %s", ev.status.text)
+        if self.tracker.is_vehicle_heartbeat(msg):
+            for change in self.health.on_heartbeat(now):
+                self._on_link_change(change)
+        self._handle_command_step(self.commands.on_message(msg, now))
+        if self.mission_dl is not None and not self.mission_dl.done:
+            for m in self.mission_dl.on_message(msg, now):
+                self._send(m)
+            self._check_mission()
+        if msg.get_type() == "GLOBAL_POSITION_INT" and self.tracker.found:
+            self._on_position()
+
+    def _on_vehicle_found(self) -> None:
+        ts, tc = self.tracker.sysid, self.tracker.compid
+        assert ts is not None and tc is not None
+        for m in cmds.telemetry_requests(ts, tc):
+            self._submit(m, "stream rate")
+        self._start_mission_download()
+
+    def _start_mission_download(self) -> None:
+        ts, tc = self.tracker.sysid, self.tracker.compid
+        assert ts is not None and tc is not None
+        self.mission_dl = MissionDownloader(ts, tc)
+        for m in self.mission_dl.start(time.monotonic()):
+            self._send(m)
+
+    def _check_mission(self) -> None:
+        dl = self.mission_dl
+        if dl is None or not dl.done:
+            return
+        if not dl.succeeded:
+            log.warning("mission download failed: %s; retrying in 2 s", dl.error)
+            self._mission_retry_s = time.monotonic() + 2.0
+            return
+        wps = []
+        for item in dl.items:
+            if item.seq == 0 or not item.is_nav_waypoint or item.lat_deg is None:
+                continue
+            n, e, _ = self.origin.geodetic_to_ned(item.lat_deg, item.lon_deg, self.origin.alt_m)
+            wps.append(Waypoint(item.seq, (n, e, -float(item.alt_m))))
+        self.engine.set_mission(wps)
+        self.mission_ready = True
+        log.info("mission downloaded: %d waypoints", len(wps))
+
+    def _on_link_change(self, change: Any) -> None:
+        t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
+        self.stats.link_events.append((float(t or 0.0), change.new.value))
+        if change.new is LinkState.LINK_LOST:
+            log.warning("link lost: %s; commanding stopped", change.reason)
+            self._handle_command_step(self.commands.cancel_all(time.monotonic()))
+        elif change.new is LinkState.OK:
+            log.info("link ok: %s", change.reason)
+
+    def telemetry(self) -> Telemetry | None:
+        st = self.tracker.state
+        if st is None or st.lat_deg is None or st.roll_rad is None or st.time_boot_s is None:
+            return None
+        n, e, d = self.origin.geodetic_to_ned(st.lat_deg, st.lon_deg, st.alt_amsl_m)
+        vn, ve, _ = st.vel_ned_mps or (0.0, 0.0, 0.0)
+        course = math.atan2(ve, vn) if math.hypot(vn, ve) > 1.0 else float(st.yaw_rad or 0.0)
+        airspeed = st.airspeed_mps if st.airspeed_mps and st.airspeed_mps > 1.0 else max(
+            math.hypot(vn, ve), 1.0)
+        return Telemetry(
+            time_s=float(st.position_time_boot_s or st.time_boot_s),
+            pos_ned=(n, e, d),
+            roll_rad=float(st.roll_rad),
+            pitch_rad=float(st.pitch_rad or 0.0),
+            yaw_rad=float(st.yaw_rad or 0.0),
+            course_rad=course,
+            airspeed_mps=float(airspeed),
+            mode=st.mode_name,
+            mission_seq=st.mission_seq,
+        )
+
+    def _on_position(self) -> None:
+        tel = self.telemetry()
+        if tel is None:
+            return
+        if tel.time_s - self._last_traj_s >= 0.1:
+            self._last_traj_s = tel.time_s
+            self.stats.trajectory.append((tel.time_s, *tel.pos_ned))
+        if not self.mission_ready or not self.link_ok:
+            return
+        t0 = time.perf_counter()
+        if tel.time_s >= self._next_frame_s:
+            self._next_frame_s = max(self._next_frame_s + self.frame_period_s, tel.time_s)
+            self._frame(tel, t0)
+        if tel.time_s >= self._next_roll_s:
+            roll = self.engine.on_telemetry(tel)
+            if roll is not None:
+                self._next_roll_s = tel.time_s + 1.0 / self.config.roll_rate_hz
+                self._execute([roll], tel)
+                self.stats.latency_ms.append((time.perf_counter() - self._rx_wall_s) * 1e3)
+
+    def _frame(self, tel: Telemetry, t0: float) -> None:
+        depth = self.camera.render(self.world, tel.pos_ned, tel.roll_rad, tel.pitch_rad,
+                                   tel.yaw_rad, tel.airspeed_mps, tel.time_s)
+        result = self.engine.on_frame(tel, depth)
+        for ev in result.events:
+            self.stats.transitions.append(ev)
+            log.info("avoidance %s -> %s at t=%.1f s: %s", ev.old, ev.new, ev.time_s, ev.reason)
+        self._execute(result.commands, tel)
+        self.stats.frames += 1
+        self.stats.planning_ms.append(result.planning_ms)
+        self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
+        if self.on_frame is not None:
+            self.on_frame(result)
+
+    # -- timers ------------------------------------------------------------------------------
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self._send(cmds.gcs_heartbeat())
+            await asyncio.sleep(1.0)
+
+    async def _poll_loop(self) -> None:
+        while True:
+            now = time.monotonic()
+            for change in self.health.poll(now):
+                self._on_link_change(change)
+            self._handle_command_step(self.commands.poll(now))
+            if self.mission_dl is not None and not self.mission_dl.done:
+                for m in self.mission_dl.poll(now):
+                    self._send(m)
+                self._check_mission()
+            if now >= self._mission_retry_s and self.tracker.found:
+                self._mission_retry_s = math.inf
+                self._start_mission_download()
+            await asyncio.sleep(0.05)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        """Run until ``stop`` is set; then hand the vehicle back and close the log."""
+        if self.config.tlog_dir is not None:
+            self.config.tlog_dir.mkdir(parents=True, exist_ok=True)
+            self.tlog_file = tlog_path(self.config.tlog_dir, time.time())
+            self.tlog = TlogWriter(self.tlog_file)
+        try:
+            async with open_link(self.config.connect, on_data=self._on_data) as link:
+                self._link = link
+                tasks = [asyncio.create_task(self._heartbeat_loop()),
+                         asyncio.create_task(self._poll_loop())]
+                try:
+                    await stop.wait()
+                finally:
+                    for t in tasks:
+                        t.cancel()
+                    for t in tasks:
+                        with contextlib.suppress(asyncio.CancelledError):
+                            await t
+                    await self._hand_back_on_exit()
+                self._link = None
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()
+
+    async def _hand_back_on_exit(self) -> None:
+        """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
+        if not self._took_vehicle or self.engine.state == "monitor" or not self.link_ok:
+            return
+        ts, tc = self.tracker.sysid, self.tracker.compid
+        if ts is None or tc is None:
+            return
+        wp = self.engine.target()
+        seq = wp.seq if wp is not None else (self.engine.mission[-1].seq if self.engine.mission
+                                             else 1)
+        log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
+        for m in cmds.rejoin_mission(ts, tc, seq):
+            self._submit(m, "hand back")
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            self._handle_command_step(self.commands.poll(time.monotonic()))
+            st = self.tracker.state
+            if st is not None and st.mode_name == "AUTO":
+                break
+            await asyncio.sleep(0.05)
+
+
+def summarize_ms(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"count": 0, "median": math.nan, "p99": math.nan}
+    arr = np.asarray(values)
+    return {"count": int(arr.size), "median": round(float(np.median(arr)), 3),
+            "p99": round(float(np.percentile(arr, 99)), 3)}
