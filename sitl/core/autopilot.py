@@ -269,12 +269,17 @@ class Autopilot:
     # -- commands from the ground station -----------------------------------------------------
 
     def set_mode(self, mode: int, reason: str = "GCS command") -> bool:
-        """Switch to ArduPlane custom mode ``mode``; False if the stub does not have it."""
+        """Switch to ArduPlane custom mode ``mode``; False if the stub does not have it.
+
+        Asking for the current mode changes nothing (ArduPlane's ``set_mode`` returns early), so
+        a repeated GUIDED keeps its roll or reposition target and AUTO its leg.
+        """
         try:
             new = Mode(mode)
         except ValueError:
             return False
-        self._enter_mode(new, reason)
+        if new != self.mode:
+            self._enter_mode(new, reason)
         return True
 
     def arm(self, arm: bool, force: bool = False) -> bool:

@@ -42,6 +42,8 @@ Outbound = tuple[int | None, Message]
 UPLOAD_RETRY_S = 1.0
 #: Requests for one item before the vehicle gives the upload up.
 UPLOAD_MAX_TRIES = 5
+#: Mission items the vehicle stores (home included).
+MAX_MISSION_ITEMS = 724
 #: Forced disarm magic number (MAV_CMD_COMPONENT_ARM_DISARM param2).
 FORCE_DISARM_MAGIC = 21196
 _EPS = 1e-6
@@ -488,6 +490,9 @@ class VehicleProtocol:
         if mtype != MISSION_TYPE_MISSION:
             kind = mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_UNSUPPORTED
             out.append(self._mission_ack(link, msg, kind, mtype))
+            return
+        if msg.count > MAX_MISSION_ITEMS:
+            out.append(self._mission_ack(link, msg, mav.MAV_MISSION_NO_SPACE, mtype))
             return
         if msg.count == 0:
             self.ap.set_mission([])

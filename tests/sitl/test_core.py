@@ -244,3 +244,16 @@ def test_set_mission_current_and_loiter_time_item() -> None:
 def test_unknown_scenario_is_a_config_error() -> None:
     with pytest.raises(SitlConfigError, match="no-such-scenario"):
         load_setup("no-such-scenario")
+
+
+def test_asking_for_the_current_mode_keeps_its_targets() -> None:
+    ap = Autopilot(default_setup())
+    ap.set_mode(Mode.GUIDED)
+    ap.set_roll_target(0.3)
+    run(ap, 1.0)
+    assert ap.set_mode(Mode.GUIDED)
+    assert ap.roll_target_active
+    ap.reposition((500.0, 0.0, -100.0))
+    assert ap.set_mode(Mode.GUIDED)
+    run(ap, 60.0)
+    assert math.hypot(ap.model.north_m - 500.0, ap.model.east_m) < 60.0

@@ -395,3 +395,10 @@ def test_do_reposition_radius_and_direction() -> None:
     n, e, _ = h.ap.model.pos_ned
     assert math.hypot(n, e) == pytest.approx(80.0, abs=8.0)
     assert h.ap.model.roll_rad < 0.0  # counter-clockwise orbit: left bank
+
+
+def test_mission_too_large_is_refused() -> None:
+    h = Harness()
+    (ack,) = h.send(mav.MAVLink_mission_count_message(1, 1, 5000))
+    assert ack.type == mav.MAV_MISSION_NO_SPACE
+    assert len(h.ap.mission) == 2
