@@ -16,6 +16,9 @@ buys distance from obstacles with hundreds of metres of detour, often through th
 behind the wing, which a fixed wing cannot fly. The cap keeps the paper's linear ramp near
 obstacles and leaves w * dist to decide elsewhere.
 
+Smoothing (Algorithm 2) keeps its first jump inside the forward sector: from the MAV it may
+not skip straight to a waypoint behind the wing, so a goal behind is reached by a turn.
+
 Departure from the paper (2): occupied cells are not entered at all (their edges weigh inf), and
 neither is any edge whose straight centre-to-centre segment crosses an occupied cell. The
 paper's finite cost of 1 for occupied cells can route a path through an obstacle when the
@@ -178,6 +181,8 @@ class Planner:
         # step from the MAV to a neighbour's centre also crosses the MAV's own cell.
         self._start_cells_crossed = g.segments_cells(np.zeros(2), g.centres_xy[g.start_cells])
         self._inner_cells = g.start_cells
+        self._forward_rad = float(getattr(getattr(g, "config", None), "forward_sector_rad",
+                                          math.pi / 2))
 
     def occupancy(self, obstacles: Sequence[Footprint]) -> BoolArray:
         """Cells overlapped by an obstacle's points grown by margin + k-sigma."""
@@ -286,7 +291,14 @@ class Planner:
         else:
             nodes = np.concatenate([[0], cells_arr + 1, [-1]])
             to_goal = to_goal_clear
-        smoothed = smooth_path(g, path, occupied, nodes if g.has_pair_table else None, to_goal)
+        # Algorithm 2 may not skip the forward first step: jumping from the MAV straight to a
+        # waypoint behind the wing would undo the forward-sector start rule.
+        bearing = np.abs(np.arctan2(path[:, 1], path[:, 0]))
+        forward = bearing <= self._forward_rad + 1e-9
+        forward[0] = True
+        smoothed = smooth_path(
+            g, path, occupied, nodes if g.has_pair_table else None, to_goal, forward
+        )
         heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
         return PlanResult(
             "ok", path, smoothed, cells_arr, cost, heading, goal, goal_in_map, occupied, risk
@@ -311,6 +323,7 @@ def smooth_path(
     occupied: BoolArray,
     nodes: IntArray | None = None,
     to_last_clear: BoolArray | None = None,
+    first_allowed: BoolArray | None = None,
 ) -> FloatArray:
     """Algorithm 2: from the current waypoint jump to the farthest waypoint whose straight
     segment crosses no occupied cell. The next raw waypoint is taken when none is clear.
@@ -319,6 +332,7 @@ def smooth_path(
     (each waypoint's node id for ``geometry.nodes_clear``: 0 = MAV, i + 1 = cell i, -1 = a
     free point such as the goal, which must be last) the tests between nodes use the map's
     precomputed table; ``to_last_clear`` then gives each waypoint's test to the last point.
+    ``first_allowed`` (bool per waypoint) limits the targets of the first jump.
     """
     n = path_xy.shape[0]
     if n <= 2:
@@ -339,6 +353,8 @@ def smooth_path(
                     else geometry.segments_clear(path_xy[cur], path_xy[-1], occupied)[0]
                 )
                 clear = np.append(clear, bool(last))
+        if cur == 0 and first_allowed is not None:
+            clear = clear & first_allowed[1:]
         ok = np.flatnonzero(clear)
         cur = cur + 1 + int(ok.max()) if ok.size else cur + 1
         out.append(cur)

@@ -22,8 +22,8 @@ Forgetting rule (documented, configurable): an obstacle is dropped when every on
 points is more than ``forget_behind_m`` behind the MAV (it can no longer be reached without a
 half turn, and it would be seen again then), when its nearest point is beyond
 ``forget_range_m``, when it has not been seen for ``max_age_s``, or when the camera looked
-straight at it, unoccluded and well within range, ``max_misses`` frames in a row without
-seeing it (it was removed or was a false detection).
+straight at it, unoccluded and within half its range, ``max_misses`` frames in a row
+without seeing it (it was removed or was a false detection).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ class TrackerConfig:
     forget_behind_m: float = 40.0
     forget_range_m: float = 450.0
     max_age_s: float = 120.0
-    max_misses: int = 5
+    max_misses: int = 10
     max_points: int = 600
     voxel_m: float = 1.0
     # Position uncertainty added per metre travelled, for dead-reckoning error between the
@@ -150,7 +150,8 @@ def _in_view(ob: TrackedObstacle, fov: FieldOfView, detections: tuple[Detection,
         float(np.hypot(*ob.centroid_xy)),
         float(np.arctan2(ob.centroid_xy[1], ob.centroid_xy[0])),
     )
-    if not (abs(bc) < 0.7 * fov.half_azimuth_rad and rc < 0.8 * fov.max_range_m):
+    # Half the camera range: farther away a small obstacle can fall between pixel rays.
+    if not (abs(bc) < 0.7 * fov.half_azimuth_rad and rc < 0.5 * fov.max_range_m):
         return False
     for det in detections:
         lo, hi = det.bearing_extent_rad

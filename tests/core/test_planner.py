@@ -133,12 +133,21 @@ def test_paths_never_enter_occupied_cells(
 
 
 @settings(max_examples=40, deadline=None)
-@given(goals)
+@given(goals.filter(lambda g: g[0] > 0.0))
 def test_no_obstacles_smoothed_is_one_segment(goal: tuple[float, float]) -> None:
     res = PLANNER.plan([], goal)
     assert res.status == "ok"
     assert res.smoothed_xy.shape == (2, 2)
     assert np.allclose(res.smoothed_xy[-1], goal)
+
+
+@settings(max_examples=40, deadline=None)
+@given(goals)
+def test_first_step_never_behind_the_wing(goal: tuple[float, float]) -> None:
+    # A goal behind the MAV is reached by turning, not by a first leg backwards.
+    res = PLANNER.plan([blob(60.0, 0.0)], goal)
+    if res.status == "ok":
+        assert abs(res.heading_rad) <= math.pi / 2 + 1e-9
 
 
 @settings(max_examples=25, deadline=None)

@@ -93,7 +93,7 @@ def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
 
 
 def test_obstacle_missing_in_plain_view_is_dropped() -> None:
-    pole = (150.0, 0.0)
+    pole = (120.0, 0.0)
     pose = Pose2D(0.0, 0.0, 0.0, 0.0)
     cfg = TrackerConfig(max_misses=3)
     mem = update_memory(ObstacleMemory(), pose, seen_from(pole, pose), cfg, FOV)
