@@ -190,11 +190,17 @@ class Autopilot:
         self.origin = setup.origin
         self.dt_s = float(dt_s)
         self.params = params if params is not None else Parameters()
-        # The scenario's airspeed and wind become the parameters' starting values.
-        self.params.set("AIRSPEED_CRUISE", setup.airspeed_mps, force=True)
+        # The scenario's airspeed and wind become the parameters' starting values, unless the
+        # caller gave those parameters explicitly.
         spd, frm = wind_params_from_ned(setup.wind_ned_mps)
-        self.params.set("SIM_WIND_SPD", spd, force=True)
-        self.params.set("SIM_WIND_DIR", frm, force=True)
+        scenario_values = {
+            "AIRSPEED_CRUISE": setup.airspeed_mps,
+            "SIM_WIND_SPD": spd,
+            "SIM_WIND_DIR": frm,
+        }
+        for name, value in scenario_values.items():
+            if name not in self.params.overridden:
+                self.params.set(name, value, force=True)
         self.model = FlightModel(
             setup.start_ned, setup.heading_rad, setup.airspeed_mps, setup.wind_ned_mps, seed=seed
         )

@@ -101,6 +101,8 @@ class Parameters:
     def __init__(self, overrides: Mapping[str, float] | None = None) -> None:
         self._values: dict[str, float] = {spec.name: float(spec.default) for spec in PARAM_SPECS}
         self.version = 0
+        #: Names given explicitly at construction (they win over scenario values).
+        self.overridden: frozenset[str] = frozenset(overrides or ())
         for name, value in (overrides or {}).items():
             self.set(name, value, force=True)
 

@@ -257,3 +257,24 @@ def test_asking_for_the_current_mode_keeps_its_targets() -> None:
     assert ap.set_mode(Mode.GUIDED)
     run(ap, 60.0)
     assert math.hypot(ap.model.north_m - 500.0, ap.model.east_m) < 60.0
+
+
+def test_explicit_parameters_win_over_the_scenario() -> None:
+    ap = Autopilot(load_setup("flight-test"), Parameters({"AIRSPEED_CRUISE": 20.0}))
+    assert ap.params["AIRSPEED_CRUISE"] == 20.0
+    run(ap, 15.0)
+    assert ap.model.airspeed_mps == pytest.approx(20.0, abs=0.1)
+    assert Autopilot(load_setup("flight-test")).params["AIRSPEED_CRUISE"] == 13.0
+
+
+def test_auto_holds_the_line_in_a_crosswind() -> None:
+    # 6 m/s from the north across the flight test's west-to-east leg.
+    ap = Autopilot(load_setup("flight-test"), Parameters({"SIM_WIND_SPD": 6.0}))
+    worst = 0.0
+    for _ in range(round(40 / ap.dt_s)):
+        ap.step()
+        if ap.time_s > 15.0:
+            worst = max(worst, abs(ap.model.north_m + 100.0))
+    assert ap.model.wind_n_mps == pytest.approx(-6.0)
+    assert worst < 2.0  # the vector field commands course, so the wind is crabbed out
+    assert abs(wrap_pi(ap.model.heading_rad - ap.model.course_rad)) > math.radians(15.0)

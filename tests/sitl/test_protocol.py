@@ -402,3 +402,20 @@ def test_mission_too_large_is_refused() -> None:
     (ack,) = h.send(mav.MAVLink_mission_count_message(1, 1, 5000))
     assert ack.type == mav.MAV_MISSION_NO_SPACE
     assert len(h.ap.mission) == 2
+
+
+def test_another_sysid_is_honoured_throughout() -> None:
+    ap = Autopilot(load_setup("flight-test"))
+    proto = VehicleProtocol(ap, sysid=3)
+    proto.add_link(LINK, 0.0)
+    gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    vehicle = LinkCodec(3, 1)
+    (msg,) = vehicle.parse(command_long(mav.MAV_CMD_DO_SET_MODE, 1, 12, target=3).pack(gcs))
+    ((_, ack),) = proto.handle(LINK, msg, 0.0)
+    assert ack.result == 0 and ap.mode == Mode.LOITER
+    (msg,) = vehicle.parse(command_long(mav.MAV_CMD_DO_SET_MODE, 1, 15, target=1).pack(gcs))
+    assert proto.handle(LINK, msg, 0.0) == []
+    assert ap.params["SYSID_THISMAV"] == 3
+    hb = next(m for _, m in proto.poll(0.0) if m.get_type() == "HEARTBEAT")
+    (wire,) = LinkCodec(255, 190).parse(vehicle.pack(hb))
+    assert wire.get_srcSystem() == 3
