@@ -67,7 +67,9 @@ class EngineConfig:
 
     def __post_init__(self) -> None:
         if self.command not in ("roll", "waypoint"):
-            raise InvalidInputError(f"EngineConfig.command must be roll or waypoint, not {self.command!r}")
+            raise InvalidInputError(
+                f"EngineConfig.command must be roll or waypoint, not {self.command!r}"
+            )
         if self.acceptance_radius_m <= 0 or self.clear_frames_to_rejoin < 1:
             raise InvalidInputError("EngineConfig: acceptance radius > 0, clear frames >= 1")
 
@@ -88,8 +90,15 @@ class Telemetry:
     mission_seq: int | None
 
     def __post_init__(self) -> None:
-        values = (self.time_s, *self.pos_ned, self.roll_rad, self.pitch_rad, self.yaw_rad,
-                  self.course_rad, self.airspeed_mps)
+        values = (
+            self.time_s,
+            *self.pos_ned,
+            self.roll_rad,
+            self.pitch_rad,
+            self.yaw_rad,
+            self.course_rad,
+            self.airspeed_mps,
+        )
         if not all(math.isfinite(v) for v in values):
             raise InvalidInputError(f"telemetry holds a non-finite value: {self!r}")
 
@@ -153,8 +162,12 @@ class AvoidanceEngine:
     """See the module docstring. Feed ``on_frame`` at the camera rate and ``on_telemetry``
     at the telemetry rate (it yields roll commands while avoiding in roll mode)."""
 
-    def __init__(self, mission: Sequence[Waypoint], config: EngineConfig | None = None,
-                 fov: FieldOfView | None = None) -> None:
+    def __init__(
+        self,
+        mission: Sequence[Waypoint],
+        config: EngineConfig | None = None,
+        fov: FieldOfView | None = None,
+    ) -> None:
         self.config = config or EngineConfig()
         self.mission = tuple(mission)
         self.geometry = PolarGeometry(self.config.map)
@@ -188,8 +201,9 @@ class AvoidanceEngine:
             return None
         return self.mission[self.target_index]
 
-    def _transition(self, t: float, new: EngineState, reason: str,
-                    events: list[Transition]) -> None:
+    def _transition(
+        self, t: float, new: EngineState, reason: str, events: list[Transition]
+    ) -> None:
         if new != self.state:
             events.append(Transition(t, self.state, new, reason))
             self.state = new
@@ -239,7 +253,8 @@ class AvoidanceEngine:
             plan = self.planner.plan(self.memory.obstacles, goal_xy)
             # The straight line to the waypoint is the smoothed path itself when it is clear.
             leg_clear = plan.status == "at_goal" or (
-                plan.status == "ok" and plan.smoothed_xy.shape[0] == 2
+                plan.status == "ok"
+                and plan.smoothed_xy.shape[0] == 2
                 and bool(np.allclose(plan.smoothed_xy[-1], goal_xy))
             )
             if plan.status == "ok":
@@ -258,9 +273,14 @@ class AvoidanceEngine:
                 commands += self._hand_back(tel, "avoidance switched off", events)
         elif self.state == "monitor":
             if wp is not None and not leg_clear and tel.mode == "AUTO":
-                why = "no collision-free path" if plan and plan.status == "no_path" else (
-                    f"line to waypoint {wp.seq} blocked ({plan.occupied_count if plan else 0}"
-                    " occupied cells)")
+                why = (
+                    "no collision-free path"
+                    if plan and plan.status == "no_path"
+                    else (
+                        f"line to waypoint {wp.seq} blocked ({plan.occupied_count if plan else 0}"
+                        " occupied cells)"
+                    )
+                )
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._last_reposition = None
@@ -275,8 +295,11 @@ class AvoidanceEngine:
                 self._clear_frames += 1
                 if self._clear_frames >= cfg.clear_frames_to_rejoin:
                     commands += self._hand_back(
-                        tel, f"past the obstacles: line to waypoint {wp.seq} clear for "
-                        f"{self._clear_frames} frames", events)
+                        tel,
+                        f"past the obstacles: line to waypoint {wp.seq} clear for "
+                        f"{self._clear_frames} frames",
+                        events,
+                    )
             else:
                 self._clear_frames = 0
             if self.state == "avoiding" and cfg.command == "waypoint":
@@ -292,8 +315,16 @@ class AvoidanceEngine:
             elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
                 commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
         elapsed_ms = (time.perf_counter() - t0) * 1e3
-        return FrameResult(tuple(commands), tuple(events), plan, pose, path_ned, leg_clear,
-                           elapsed_ms, len(self.memory.obstacles))
+        return FrameResult(
+            tuple(commands),
+            tuple(events),
+            plan,
+            pose,
+            path_ned,
+            leg_clear,
+            elapsed_ms,
+            len(self.memory.obstacles),
+        )
 
     def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Command]:
         wp = self.target()
@@ -314,7 +345,8 @@ class AvoidanceEngine:
                 break
         last = self._last_reposition
         moved = last is None or np.hypot(target[0] - last[0], target[1] - last[1]) > (
-            self.config.reposition_shift_m)
+            self.config.reposition_shift_m
+        )
         due = tel.time_s - self._last_reposition_s >= self.config.reposition_period_s
         if moved and due:
             self._last_reposition = (float(target[0]), float(target[1]))
@@ -330,8 +362,14 @@ class AvoidanceEngine:
         path = self._path_ned
         if path.shape[0] < 2:
             return None
-        roll = follow_line_roll(path[0, :2], path[1, :2], tel.pos_ned[:2], tel.course_rad,
-                                tel.airspeed_mps, self.config.follower)
+        roll = follow_line_roll(
+            path[0, :2],
+            path[1, :2],
+            tel.pos_ned[:2],
+            tel.course_rad,
+            tel.airspeed_mps,
+            self.config.follower,
+        )
         return RollCommand(roll)
 
     @property

@@ -36,7 +36,10 @@ class FollowerConfig:
 
 
 def line_course_command(
-    origin_ne: ArrayLike, direction_ne: ArrayLike, pos_ne: ArrayLike, course_rad: float,
+    origin_ne: ArrayLike,
+    direction_ne: ArrayLike,
+    pos_ne: ArrayLike,
+    course_rad: float,
     config: FollowerConfig,
 ) -> float:
     """Commanded course (rad) to converge onto the line through ``origin_ne`` along

@@ -10,7 +10,6 @@ import logging
 import signal
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 
 from gcs_guidance.core.engine import EngineConfig
@@ -35,9 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="guide a vehicle on a MAVLink link")
-    run.add_argument("--connect", required=True,
-                     help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:..., "
-                          "/dev/ttyUSB0,57600")
+    run.add_argument(
+        "--connect",
+        required=True,
+        help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:..., /dev/ttyUSB0,57600",
+    )
     run.add_argument("--scenario", required=True, help="virtual obstacles: name or TOML file")
     run.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
     run.add_argument("--config", type=Path, help="service TOML (see gcs_guidance.shell.config)")
@@ -81,11 +82,18 @@ async def _run_service(args: argparse.Namespace) -> int:
     engine, file_cfg = _engine(args.mode, args.config)
     assert isinstance(file_cfg, FileConfig)
     scenario = load_scenario(args.scenario)
-    service = GuidanceService(ServiceConfig(
-        connect=args.connect, scenario=scenario, engine=engine,
-        target_system=args.target_system, sysid=args.sysid or file_cfg.sysid,
-        tlog_dir=args.tlog, link_timeout_s=file_cfg.link_timeout_s,
-        roll_rate_hz=file_cfg.roll_rate_hz))
+    service = GuidanceService(
+        ServiceConfig(
+            connect=args.connect,
+            scenario=scenario,
+            engine=engine,
+            target_system=args.target_system,
+            sysid=args.sysid or file_cfg.sysid,
+            tlog_dir=args.tlog,
+            link_timeout_s=file_cfg.link_timeout_s,
+            roll_rate_hz=file_cfg.roll_rate_hz,
+        )
+    )
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -98,9 +106,17 @@ async def _run_sim(args: argparse.Namespace) -> int:
     from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
 
     engine, _ = _engine(args.mode, args.config)
-    result = await run_sim(SimOptions(
-        scenario=args.scenario, speedup=args.speedup, engine=engine, seed=args.seed,
-        tlog_dir=args.tlog, time_limit_s=args.time_limit, progress=not args.quiet))
+    result = await run_sim(
+        SimOptions(
+            scenario=args.scenario,
+            speedup=args.speedup,
+            engine=engine,
+            seed=args.seed,
+            tlog_dir=args.tlog,
+            time_limit_s=args.time_limit,
+            progress=not args.quiet,
+        )
+    )
     args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
     if args.plot is not None:
         write_plot(result, args.plot)
@@ -112,17 +128,20 @@ async def _run_sim(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     verbose = getattr(args, "verbose", False)
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
     if args.command in ("sim", "bench"):
         logging.getLogger().setLevel(logging.WARNING)
     try:
         if args.command == "bench":
             from gcs_guidance.shell.bench import run_cli
 
-            return run_cli(views=args.views, repeats=args.repeats, seed=args.seed,
-                           as_json=args.json)
+            return run_cli(
+                views=args.views, repeats=args.repeats, seed=args.seed, as_json=args.json
+            )
         if args.command == "run":
             return asyncio.run(_run_service(args))
         if args.command == "sim":

@@ -34,8 +34,11 @@ from gcs_guidance.errors import ConfigError
 _SCHEMA: dict[str, dict[str, type]] = {
     "service": {"sysid": int, "link_timeout_s": float, "roll_rate_hz": float},
     "planner": {"w": float, "k_sigma": float, "safety_margin_m": float, "risk_cap_m": float},
-    "guidance": {"acceptance_radius_m": float, "roll_limit_deg": float,
-                 "clear_frames_to_rejoin": int},
+    "guidance": {
+        "acceptance_radius_m": float,
+        "roll_limit_deg": float,
+        "clear_frames_to_rejoin": int,
+    },
 }
 
 
@@ -81,9 +84,13 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             if key not in _SCHEMA[section]:
                 raise ConfigError(f"{source}: {section}.{key}: unknown key")
             values.setdefault(section, {})[key] = _value(
-                source, f"{section}.{key}", raw, _SCHEMA[section][key])
-    planner = replace(engine.planner, **values.get("planner", {})) if "planner" in values else (
-        engine.planner)
+                source, f"{section}.{key}", raw, _SCHEMA[section][key]
+            )
+    planner = (
+        replace(engine.planner, **values.get("planner", {}))
+        if "planner" in values
+        else (engine.planner)
+    )
     g = values.get("guidance", {})
     follower = engine.follower
     if "roll_limit_deg" in g:

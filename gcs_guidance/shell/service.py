@@ -93,8 +93,9 @@ class ServiceStats:
 class GuidanceService:
     """One vehicle's guidance; ``await service.run(stop)`` until ``stop`` is set."""
 
-    def __init__(self, config: ServiceConfig,
-                 on_frame: Callable[[FrameResult], None] | None = None) -> None:
+    def __init__(
+        self, config: ServiceConfig, on_frame: Callable[[FrameResult], None] | None = None
+    ) -> None:
         self.config = config
         scen = config.scenario
         self.origin = scen.origin
@@ -176,11 +177,15 @@ class GuidanceService:
             elif isinstance(c, Reposition):
                 lat, lon, alt = self.origin.ned_to_geodetic(*c.pos_ned)
                 rel_alt = alt - self.origin.alt_m
-                self._submit(cmds.reposition(ts, tc, lat, lon, rel_alt), "reposition",
-                             supersede=True)
+                self._submit(
+                    cmds.reposition(ts, tc, lat, lon, rel_alt), "reposition", supersede=True
+                )
             elif isinstance(c, RollCommand):
-                self._send(cmds.roll_target(ts, tc, c.roll_rad,
-                                            time_boot_ms=int(tel.time_s * 1000) & 0xFFFFFFFF))
+                self._send(
+                    cmds.roll_target(
+                        ts, tc, c.roll_rad, time_boot_ms=int(tel.time_s * 1000) & 0xFFFFFFFF
+                    )
+                )
                 self.stats.roll_commands += 1
 
     # -- receiving ---------------------------------------------------------------------------
@@ -241,7 +246,9 @@ class GuidanceService:
             return
         wps = []
         for item in dl.items:
-            if item.seq == 0 or not item.is_nav_waypoint or item.lat_deg is None:
+            if item.seq == 0 or not item.is_nav_waypoint:
+                continue
+            if item.lat_deg is None or item.lon_deg is None:
                 continue
             n, e, _ = self.origin.geodetic_to_ned(item.lat_deg, item.lon_deg, self.origin.alt_m)
             wps.append(Waypoint(item.seq, (n, e, -float(item.alt_m))))
@@ -260,13 +267,23 @@ class GuidanceService:
 
     def telemetry(self) -> Telemetry | None:
         st = self.tracker.state
-        if st is None or st.lat_deg is None or st.roll_rad is None or st.time_boot_s is None:
+        if (
+            st is None
+            or st.lat_deg is None
+            or st.lon_deg is None
+            or st.alt_amsl_m is None
+            or st.roll_rad is None
+            or st.time_boot_s is None
+        ):
             return None
         n, e, d = self.origin.geodetic_to_ned(st.lat_deg, st.lon_deg, st.alt_amsl_m)
         vn, ve, _ = st.vel_ned_mps or (0.0, 0.0, 0.0)
         course = math.atan2(ve, vn) if math.hypot(vn, ve) > 1.0 else float(st.yaw_rad or 0.0)
-        airspeed = st.airspeed_mps if st.airspeed_mps and st.airspeed_mps > 1.0 else max(
-            math.hypot(vn, ve), 1.0)
+        airspeed = (
+            st.airspeed_mps
+            if st.airspeed_mps and st.airspeed_mps > 1.0
+            else max(math.hypot(vn, ve), 1.0)
+        )
         return Telemetry(
             time_s=float(st.position_time_boot_s or st.time_boot_s),
             pos_ned=(n, e, d),
@@ -300,8 +317,15 @@ class GuidanceService:
                 self.stats.latency_ms.append((time.perf_counter() - self._rx_wall_s) * 1e3)
 
     def _frame(self, tel: Telemetry, t0: float) -> None:
-        depth = self.camera.render(self.world, tel.pos_ned, tel.roll_rad, tel.pitch_rad,
-                                   tel.yaw_rad, tel.airspeed_mps, tel.time_s)
+        depth = self.camera.render(
+            self.world,
+            tel.pos_ned,
+            tel.roll_rad,
+            tel.pitch_rad,
+            tel.yaw_rad,
+            tel.airspeed_mps,
+            tel.time_s,
+        )
         result = self.engine.on_frame(tel, depth)
         for ev in result.events:
             self.stats.transitions.append(ev)
@@ -344,8 +368,10 @@ class GuidanceService:
         try:
             async with open_link(self.config.connect, on_data=self._on_data) as link:
                 self._link = link
-                tasks = [asyncio.create_task(self._heartbeat_loop()),
-                         asyncio.create_task(self._poll_loop())]
+                tasks = [
+                    asyncio.create_task(self._heartbeat_loop()),
+                    asyncio.create_task(self._poll_loop()),
+                ]
                 try:
                     await stop.wait()
                 finally:
@@ -368,8 +394,11 @@ class GuidanceService:
         if ts is None or tc is None:
             return
         wp = self.engine.target()
-        seq = wp.seq if wp is not None else (self.engine.mission[-1].seq if self.engine.mission
-                                             else 1)
+        seq = (
+            wp.seq
+            if wp is not None
+            else (self.engine.mission[-1].seq if self.engine.mission else 1)
+        )
         log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
         for m in cmds.rejoin_mission(ts, tc, seq):
             self._submit(m, "hand back")
@@ -386,5 +415,8 @@ def summarize_ms(values: list[float]) -> dict[str, float]:
     if not values:
         return {"count": 0, "median": math.nan, "p99": math.nan}
     arr = np.asarray(values)
-    return {"count": int(arr.size), "median": round(float(np.median(arr)), 3),
-            "p99": round(float(np.percentile(arr, 99)), 3)}
+    return {
+        "count": int(arr.size),
+        "median": round(float(np.median(arr)), 3),
+        "p99": round(float(np.percentile(arr, 99)), 3),
+    }

@@ -96,8 +96,12 @@ async def run_sim(options: SimOptions) -> SimResult:
         ),
         on_frame=on_frame,
     )
-    sitl_cfg = SitlConfig(scenario=options.scenario, outs=(f"udp:127.0.0.1:{port}",),
-                          speedup=options.speedup, seed=options.seed)
+    sitl_cfg = SitlConfig(
+        scenario=options.scenario,
+        outs=(f"udp:127.0.0.1:{port}",),
+        speedup=options.speedup,
+        seed=options.seed,
+    )
     true_track: list[tuple[float, float, float, float]] = []
     stop = asyncio.Event()
     wall0 = time.perf_counter()
@@ -115,8 +119,9 @@ async def run_sim(options: SimOptions) -> SimResult:
         svc_task = asyncio.create_task(service.run(stop))
         pause_task = None
         if options.link_pause_s is not None:
-            pause_task = asyncio.create_task(_pause_when_avoiding(sitl, service,
-                                                                  options.link_pause_s))
+            pause_task = asyncio.create_task(
+                _pause_when_avoiding(sitl, service, options.link_pause_s)
+            )
         reached = False
         next_progress = 0.0
         try:
@@ -134,9 +139,14 @@ async def run_sim(options: SimOptions) -> SimResult:
                 if options.progress and sitl.sim_time_s >= next_progress:
                     next_progress += 10.0
                     d = float(np.hypot(pos[0] - goal[0], pos[1] - goal[1]))
-                    print(f"t={sitl.sim_time_s:6.1f} s  {service.avoidance_state:<10} "
-                          f"mode {service.tracker.state.mode_name if service.tracker.state else '?':<7}"
-                          f" {d:6.0f} m to go", file=sys.stderr)
+                    st = service.tracker.state
+                    mode = st.mode_name if st is not None else "?"
+                    print(
+                        f"t={sitl.sim_time_s:6.1f} s  {service.avoidance_state:<10} "
+                        f"mode {mode:<7}"
+                        f" {d:6.0f} m to go",
+                        file=sys.stderr,
+                    )
         finally:
             if pause_task is not None:
                 pause_task.cancel()
@@ -197,8 +207,12 @@ async def _pause_when_avoiding(
                 saw_lost = True
                 sent_before = service.stats.roll_commands
             sent_while_lost = service.stats.roll_commands - sent_before
-    return {"paused_at_s": t0, "seconds": seconds, "saw_link_lost": saw_lost,
-            "roll_commands_while_lost": sent_while_lost}
+    return {
+        "paused_at_s": t0,
+        "seconds": seconds,
+        "saw_link_lost": saw_lost,
+        "roll_commands_while_lost": sent_while_lost,
+    }
 
 
 def write_plot(result: SimResult, path: Path) -> None:
@@ -214,7 +228,9 @@ def write_plot(result: SimResult, path: Path) -> None:
     from virtual_obstacles.solids import Box
 
     snaps = result.snapshots
-    picks = [snaps[int(i)] for i in np.linspace(0, len(snaps) - 1, min(4, len(snaps)))] if snaps else []
+    picks = (
+        [snaps[int(i)] for i in np.linspace(0, len(snaps) - 1, min(4, len(snaps)))] if snaps else []
+    )
     fig = plt.figure(figsize=(6 + 4.5 * max(1, len(picks)) / 2 * 1.0, 7))
     ncols = 1 + (len(picks) + 1) // 2
     ax = fig.add_subplot(2, ncols, (1, ncols + 1))
@@ -236,17 +252,22 @@ def write_plot(result: SimResult, path: Path) -> None:
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     r = result.report
-    ax.set_title(f"{r['scenario']} ({r['command']}): goal {'reached' if r['reached_goal'] else 'NOT reached'},"
-                 f" {r['collisions']} collisions, min clearance {r['min_clearance_m']} m", fontsize=9)
+    outcome = "reached" if r["reached_goal"] else "NOT reached"
+    ax.set_title(
+        f"{r['scenario']} ({r['command']}): goal {outcome},"
+        f" {r['collisions']} collisions, min clearance {r['min_clearance_m']} m",
+        fontsize=9,
+    )
     ax.legend(fontsize=7, loc="best")
     geo = result.service.engine.geometry
     for k, (res, obstacles, _pos) in enumerate(picks):
         sub = fig.add_subplot(2, ncols, 2 + (k % (ncols - 1)) + (k // (ncols - 1)) * ncols)
-        draw_map(sub, geo, res.plan, obstacles, view_radius_m=200.0,
-                 title=f"t = {res.pose.time_s:.0f} s")
+        draw_map(
+            sub, geo, res.plan, obstacles, view_radius_m=200.0, title=f"t = {res.pose.time_s:.0f} s"
+        )
         sub.tick_params(labelsize=6)
-        sub.xaxis.label.set_size(7)
-        sub.yaxis.label.set_size(7)
+        sub.xaxis.label.set_fontsize(7)
+        sub.yaxis.label.set_fontsize(7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -254,7 +275,9 @@ def write_plot(result: SimResult, path: Path) -> None:
 
 def print_summary(report: dict[str, Any], out: Callable[[str], None] = print) -> None:
     p = report["planning_ms"]
-    out(f"{report['scenario']} [{report['command']}]: reached_goal={report['reached_goal']} "
+    out(
+        f"{report['scenario']} [{report['command']}]: reached_goal={report['reached_goal']} "
         f"collisions={report['collisions']} min_clearance={report['min_clearance_m']} m "
         f"path={report['path_length_m']} m sim={report['sim_time_s']} s "
-        f"wall={report['wall_time_s']} s planning median {p['median']} ms p99 {p['p99']} ms")
+        f"wall={report['wall_time_s']} s planning median {p['median']} ms p99 {p['p99']} ms"
+    )
