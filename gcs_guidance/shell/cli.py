@@ -26,6 +26,25 @@ def _positive(text: str) -> float:
     return value
 
 
+def _mqtt_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--mqtt",
+        metavar="URL",
+        help="MQTT broker, mqtt://user:pass@host:1883 (mqtts:// for TLS); off if unset."
+        " MQTT_USERNAME / MQTT_PASSWORD from the environment also work",
+    )
+    p.add_argument("--mqtt-prefix", help="topic prefix (default gcs/<vehicle-id>/)")
+    p.add_argument("--vehicle-id", help="vehicle id in topics (default sys<sysid>)")
+
+
+def _mqtt_settings(args: argparse.Namespace) -> object:
+    if not args.mqtt:
+        return None
+    from gcs_guidance.shell.mqtt import MqttSettings
+
+    return MqttSettings.from_url(args.mqtt, prefix=args.mqtt_prefix, vehicle_id=args.vehicle_id)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gcs-guidance",
@@ -45,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--tlog", type=Path, help="directory for the .tlog of all packets")
     run.add_argument("--target-system", type=int, help="vehicle sysid (default: first seen)")
     run.add_argument("--sysid", type=int, help="our GCS sysid (default 255)")
+    _mqtt_args(run)
     run.add_argument("-v", "--verbose", action="store_true")
 
     sim = sub.add_parser("sim", help="fly a scenario against the in-repo SITL stub")
@@ -57,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="camera noise seed")
     sim.add_argument("--time-limit", type=_positive, help="simulated seconds (default: auto)")
     sim.add_argument("--config", type=Path, help="service TOML")
+    _mqtt_args(sim)
     sim.add_argument("-q", "--quiet", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmark one full planning cycle on three map kinds")
@@ -92,6 +113,7 @@ async def _run_service(args: argparse.Namespace) -> int:
             tlog_dir=args.tlog,
             link_timeout_s=file_cfg.link_timeout_s,
             roll_rate_hz=file_cfg.roll_rate_hz,
+            mqtt=_mqtt_settings(args),
         )
     )
     stop = asyncio.Event()
@@ -115,6 +137,7 @@ async def _run_sim(args: argparse.Namespace) -> int:
             tlog_dir=args.tlog,
             time_limit_s=args.time_limit,
             progress=not args.quiet,
+            mqtt=_mqtt_settings(args),
         )
     )
     args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")

@@ -52,7 +52,10 @@ from gcs_guidance.protocol.vehicle import (
 from gcs_guidance.shell.links import open_link
 from gcs_guidance.shell.tlog import TlogWriter, tlog_path
 from virtual_obstacles.camera import VirtualCamera
+from virtual_obstacles.errors import InjectionError
+from virtual_obstacles.injection import apply_injection, parse_injection
 from virtual_obstacles.scenario import Scenario
+from virtual_obstacles.solids import obstacle_to_fields
 from virtual_obstacles.world import World
 
 log = logging.getLogger("gcs_guidance.service")
@@ -74,6 +77,7 @@ class ServiceConfig:
     link_timeout_s: float = 3.0
     roll_rate_hz: float = 20.0
     camera_seed: int | None = None
+    mqtt: Any = None  # gcs_guidance.shell.mqtt.MqttSettings; None: no bus
 
 
 @dataclass
@@ -125,6 +129,89 @@ class GuidanceService:
         self._took_vehicle = False
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
+        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        self._last_plan_key: tuple[float, ...] | None = None
+        self.last_frame: FrameResult | None = None
+
+    # -- the bus (MQTT or anything else) -----------------------------------------------------
+    def _emit(self, kind: str, payload: dict[str, Any]) -> None:
+        """Tell every listener; a failing listener never disturbs guidance."""
+        for listener in list(self.listeners):
+            try:
+                listener(kind, payload)
+            except Exception:
+                log.exception("listener failed on %s", kind)
+
+    def _event(self, event_type: str, **fields: Any) -> None:
+        st = self.tracker.state
+        t = st.time_boot_s if st is not None else None
+        self._emit(
+            "events", {"type": event_type, "time_boot_s": t, "wall_s": time.time(), **fields}
+        )
+
+    def obstacles_snapshot(self) -> list[dict[str, Any]]:
+        return [obstacle_to_fields(o) for o in self.world.obstacles]
+
+    def apply_injection_payload(self, payload: bytes | str, op_hint: str | None = None) -> bool:
+        """Apply an injection message (JSON); the result is published as an event. A bad
+        message changes nothing. ``op_hint`` is the operation the topic implies."""
+        obstacle_id: str | None = None
+        try:
+            injection = parse_injection(payload)
+            if op_hint is not None and injection.op != op_hint:
+                raise InjectionError(
+                    getattr(injection, "obstacle_id", None),
+                    f"topic expects op {op_hint!r}, message has {injection.op!r}",
+                )
+            obstacle_id = getattr(injection, "obstacle_id", None) or getattr(
+                getattr(injection, "obstacle", None), "id", None
+            )
+            tel = self.telemetry()
+            pos = tel.pos_ned if tel is not None else None
+            new = apply_injection(self.world.obstacles, injection, pos)
+        except InjectionError as err:
+            log.warning("injection rejected (%s): %s", err.obstacle_id, err.reason)
+            self._event("injection_rejected", id=err.obstacle_id, reason=err.reason)
+            return False
+        self.world = World(new)
+        log.info("injection applied: %s %s", injection.op, obstacle_id or "")
+        self._event("injection_applied", op=injection.op, id=obstacle_id, obstacles=len(new))
+        self._emit("obstacles", {"obstacles": self.obstacles_snapshot()})
+        return True
+
+    def set_avoidance(self, enabled: bool) -> None:
+        cfg = self.engine.config
+        if cfg.avoidance_enabled != enabled:
+            self.engine.config = replace(cfg, avoidance_enabled=enabled)
+            self._event("avoidance", enabled=enabled)
+
+    def state_snapshot(self) -> dict[str, Any]:
+        """The vehicle as the service sees it (degrees at this edge)."""
+        st = self.tracker.state
+        tel = self.telemetry()
+        out: dict[str, Any] = {
+            "wall_s": time.time(),
+            "avoidance": self.avoidance_state,
+            "link": self.health.state.value,
+            "mode": st.mode_name if st is not None else None,
+            "armed": st.armed if st is not None else None,
+            "mission_seq": st.mission_seq if st is not None else None,
+        }
+        if tel is not None and st is not None:
+            out.update(
+                {
+                    "time_boot_s": tel.time_s,
+                    "pos_ned_m": [round(v, 2) for v in tel.pos_ned],
+                    "lat_deg": st.lat_deg,
+                    "lon_deg": st.lon_deg,
+                    "alt_amsl_m": st.alt_amsl_m,
+                    "roll_deg": round(math.degrees(tel.roll_rad), 2),
+                    "pitch_deg": round(math.degrees(tel.pitch_rad), 2),
+                    "yaw_deg": round(math.degrees(tel.yaw_rad), 2),
+                    "airspeed_mps": round(tel.airspeed_mps, 2),
+                }
+            )
+        return out
 
     # -- status ------------------------------------------------------------------------------
     @property
@@ -209,6 +296,7 @@ class GuidanceService:
                 t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
                 self.stats.mode_changes.append((float(t or 0.0), ev.new_mode))
                 log.info("vehicle mode %s -> %s", ev.old_mode, ev.new_mode)
+                self._event("mode", old=ev.old_mode, new=ev.new_mode)
             elif isinstance(ev, StatusTextReceived):
                 log.info("vehicle says: %s", ev.status.text)
         if self.tracker.is_vehicle_heartbeat(msg):
@@ -259,6 +347,11 @@ class GuidanceService:
     def _on_link_change(self, change: Any) -> None:
         t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
         self.stats.link_events.append((float(t or 0.0), change.new.value))
+        self._event(
+            "link_lost" if change.new is LinkState.LINK_LOST else "link",
+            state=change.new.value,
+            reason=change.reason,
+        )
         if change.new is LinkState.LINK_LOST:
             log.warning("link lost: %s; commanding stopped", change.reason)
             self._handle_command_step(self.commands.cancel_all(time.monotonic()))
@@ -330,12 +423,39 @@ class GuidanceService:
         for ev in result.events:
             self.stats.transitions.append(ev)
             log.info("avoidance %s -> %s at t=%.1f s: %s", ev.old, ev.new, ev.time_s, ev.reason)
+            self._event("avoidance_state", old=ev.old, new=ev.new, reason=ev.reason)
+        self.last_frame = result
+        self._publish_plan(result)
         self._execute(result.commands, tel)
         self.stats.frames += 1
         self.stats.planning_ms.append(result.planning_ms)
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
         if self.on_frame is not None:
             self.on_frame(result)
+
+    def _publish_plan(self, result: FrameResult) -> None:
+        if not self.listeners or result.plan is None:
+            return
+        path = result.path_ned
+        # "Changed" at decimetre resolution, so a replan that moves nothing is not sent.
+        key = tuple(np.round(path[:, :2], 1).ravel().tolist())
+        if key == self._last_plan_key:
+            return
+        self._last_plan_key = key
+        geo = [self.origin.ned_to_geodetic(*p) for p in path]
+        self._emit(
+            "plan",
+            {
+                "time_boot_s": result.pose.time_s,
+                "status": result.plan.status,
+                "path_ned_m": [[round(v, 2) for v in p] for p in path.tolist()],
+                "path_geo": [[round(la, 7), round(lo, 7), round(al, 2)] for la, lo, al in geo],
+                "occupied_cells": result.plan.occupied_count,
+                "obstacles_tracked": result.obstacles,
+                "planning_ms": round(result.planning_ms, 3),
+                "avoidance": self.engine.state,
+            },
+        )
 
     # -- timers ------------------------------------------------------------------------------
     async def _heartbeat_loop(self) -> None:
@@ -372,6 +492,13 @@ class GuidanceService:
                     asyncio.create_task(self._heartbeat_loop()),
                     asyncio.create_task(self._poll_loop()),
                 ]
+                bridge_stop = asyncio.Event()
+                bridge_task = None
+                if self.config.mqtt is not None:
+                    from gcs_guidance.shell.mqtt import MqttBridge
+
+                    bridge = MqttBridge(self.config.mqtt, self)
+                    bridge_task = asyncio.create_task(bridge.run(bridge_stop))
                 try:
                     await stop.wait()
                 finally:
@@ -381,6 +508,12 @@ class GuidanceService:
                         with contextlib.suppress(asyncio.CancelledError):
                             await t
                     await self._hand_back_on_exit()
+                    if bridge_task is not None:
+                        # After the hand-back, so its events still reach the bus; the
+                        # bridge then publishes "offline" and disconnects cleanly.
+                        bridge_stop.set()
+                        with contextlib.suppress(Exception):
+                            await asyncio.wait_for(bridge_task, timeout=5.0)
                 self._link = None
         finally:
             if self.tlog is not None:

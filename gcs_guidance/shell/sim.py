@@ -51,6 +51,9 @@ class SimOptions:
     link_pause_s: float | None = None
     progress: bool = False
     snapshot_period_s: float = 4.0
+    mqtt: Any = None  # gcs_guidance.shell.mqtt.MqttSettings
+    # Called once the SITL and the service run (tests use it to act mid-flight).
+    on_started: Callable[[SitlEndpoint, GuidanceService], Any] | None = None
 
 
 @dataclass
@@ -93,6 +96,7 @@ async def run_sim(options: SimOptions) -> SimResult:
             tlog_dir=options.tlog_dir,
             link_timeout_s=options.link_timeout_s,
             camera_seed=options.seed,
+            mqtt=options.mqtt,
         ),
         on_frame=on_frame,
     )
@@ -117,6 +121,11 @@ async def run_sim(options: SimOptions) -> SimResult:
 
         sitl.on_step(record)
         svc_task = asyncio.create_task(service.run(stop))
+        side_task = None
+        if options.on_started is not None:
+            started = options.on_started(sitl, service)
+            if asyncio.iscoroutine(started):
+                side_task = asyncio.create_task(started)
         pause_task = None
         if options.link_pause_s is not None:
             pause_task = asyncio.create_task(
@@ -154,6 +163,10 @@ async def run_sim(options: SimOptions) -> SimResult:
                     pause_info = await pause_task
                 if pause_task.done() and not pause_task.cancelled():
                     pause_info = pause_task.result()
+            if side_task is not None:
+                side_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await side_task
             stop.set()
             with contextlib.suppress(asyncio.CancelledError):
                 await svc_task
