@@ -65,7 +65,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--target-system", type=int, help="vehicle sysid (default: first seen)")
     run.add_argument("--sysid", type=int, help="our GCS sysid (default 255)")
     _mqtt_args(run)
+    run.add_argument(
+        "--status-file", type=Path, help="rewrite this JSON status every second (see 'health')"
+    )
     run.add_argument("-v", "--verbose", action="store_true")
+
+    health = sub.add_parser("health", help="exit 0 if a running service's status is fresh")
+    health.add_argument("--status-file", type=Path, required=True)
+    health.add_argument("--max-age", type=_positive, default=10.0, help="seconds (default 10)")
+    health.add_argument(
+        "--require-link", action="store_true", help="also fail unless the vehicle link is ok"
+    )
 
     sim = sub.add_parser("sim", help="fly a scenario against the in-repo SITL stub")
     sim.add_argument("--scenario", default="paper-sim")
@@ -114,6 +124,7 @@ async def _run_service(args: argparse.Namespace) -> int:
             link_timeout_s=file_cfg.link_timeout_s,
             roll_rate_hz=file_cfg.roll_rate_hz,
             mqtt=_mqtt_settings(args),
+            status_file=args.status_file,
         )
     )
     stop = asyncio.Event()
@@ -148,6 +159,25 @@ async def _run_sim(args: argparse.Namespace) -> int:
     return 0 if result.report["reached_goal"] and result.report["collisions"] == 0 else 1
 
 
+def _health(path: Path, max_age_s: float, require_link: bool) -> int:
+    import time
+
+    try:
+        age = time.time() - path.stat().st_mtime
+        status = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        print(f"unhealthy: {path}: {err}")
+        return 1
+    if age > max_age_s:
+        print(f"unhealthy: status is {age:.0f} s old")
+        return 1
+    if require_link and status.get("link") != "ok":
+        print(f"unhealthy: link {status.get('link')}")
+        return 1
+    print(f"healthy: link {status.get('link')}, avoidance {status.get('avoidance')}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     verbose = getattr(args, "verbose", False)
@@ -167,6 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         if args.command == "run":
             return asyncio.run(_run_service(args))
+        if args.command == "health":
+            return _health(args.status_file, args.max_age, args.require_link)
         if args.command == "sim":
             return asyncio.run(_run_sim(args))
     except (ConfigError, GuidanceError) as err:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import time
@@ -78,6 +79,8 @@ class ServiceConfig:
     roll_rate_hz: float = 20.0
     camera_seed: int | None = None
     mqtt: Any = None  # gcs_guidance.shell.mqtt.MqttSettings; None: no bus
+    # JSON snapshot of ``state_snapshot()`` rewritten every second (for health checks).
+    status_file: Path | None = None
 
 
 @dataclass
@@ -463,9 +466,24 @@ class GuidanceService:
             self._send(cmds.gcs_heartbeat())
             await asyncio.sleep(1.0)
 
+    def _write_status(self) -> None:
+        path = self.config.status_file
+        if path is None:
+            return
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(self.state_snapshot()), encoding="utf-8")
+            tmp.replace(path)  # atomic: a reader never sees half a file
+        except OSError as err:
+            log.warning("cannot write status file %s: %s", path, err)
+
     async def _poll_loop(self) -> None:
+        next_status = 0.0
         while True:
             now = time.monotonic()
+            if now >= next_status:
+                next_status = now + 1.0
+                self._write_status()
             for change in self.health.poll(now):
                 self._on_link_change(change)
             self._handle_command_step(self.commands.poll(now))
