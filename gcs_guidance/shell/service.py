@@ -355,6 +355,7 @@ class GuidanceService:
             state=change.new.value,
             reason=change.reason,
         )
+        self._write_status()
         if change.new is LinkState.LINK_LOST:
             log.warning("link lost: %s; commanding stopped", change.reason)
             self._handle_command_step(self.commands.cancel_all(time.monotonic()))
