@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import dijkstra
 
 from gcs_guidance.core.polar_map import MapGeometry
+from gcs_guidance.core.uncertainty import sigma_max_m
 from gcs_guidance.errors import InvalidInputError
 
 FloatArray = NDArray[np.float64]
@@ -126,13 +127,6 @@ class PlanResult:
         return float(np.hypot(d[:, 0], d[:, 1]).sum())
 
 
-def sigma_max_m(cov_xy: FloatArray) -> float:
-    """Largest standard deviation of a 2x2 covariance (closed-form eigenvalue)."""
-    a, b, c = float(cov_xy[0, 0]), float(cov_xy[0, 1]), float(cov_xy[1, 1])
-    lam = 0.5 * (a + c) + math.sqrt(0.25 * (a - c) ** 2 + b * b)
-    return math.sqrt(max(lam, 0.0))
-
-
 def risk_measure(
     centres_xy: FloatArray, occupied: BoolArray, d_cap_m: float = math.inf
 ) -> FloatArray:
@@ -181,8 +175,9 @@ class Planner:
         # step from the MAV to a neighbour's centre also crosses the MAV's own cell.
         self._start_cells_crossed = g.segments_cells(np.zeros(2), g.centres_xy[g.start_cells])
         self._inner_cells = g.start_cells
-        self._forward_rad = float(getattr(getattr(g, "config", None), "forward_sector_rad",
-                                          math.pi / 2))
+        self._forward_rad = float(
+            getattr(getattr(g, "config", None), "forward_sector_rad", math.pi / 2)
+        )
 
     def occupancy(self, obstacles: Sequence[Footprint]) -> BoolArray:
         """Cells overlapped by an obstacle's points grown by margin + k-sigma."""

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from gcs_guidance.core.geometry import cart_to_polar, polar_to_cart, propagate_polar
 from gcs_guidance.core.perception import Detection, thin_points
+from gcs_guidance.core.uncertainty import sigma_max_m
 
 FloatArray = NDArray[np.float64]
 
@@ -91,7 +92,7 @@ class TrackedObstacle:
 
     @property
     def sigma_max_m(self) -> float:
-        return float(np.sqrt(max(np.linalg.eigvalsh(self.cov_xy)[-1], 0.0)))
+        return sigma_max_m(self.cov_xy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,15 +173,18 @@ def associate(
     obstacles = list(memory.obstacles)
     matched = [False] * len(obstacles)
     next_id = memory.next_id
+    # Per obstacle once: centroid, covariance and the reach of its points from the centroid,
+    # for a cheap rejection on centroids before any point-set distance.
+    reach = [
+        float(np.max(np.linalg.norm(ob.points_xy - ob.centroid_xy, axis=1))) for ob in obstacles
+    ]
     for det in detections:
+        det_reach = float(np.max(np.linalg.norm(det.points_xy - det.centroid_xy, axis=1)))
         best, best_d = -1, math.inf
         for j, ob in enumerate(obstacles):
-            sig = math.sqrt(max(np.linalg.eigvalsh(ob.cov_xy + det.cov_xy)[-1], 0.0))
-            gate = config.gate_m + 3.0 * sig
-            # Cheap rejection on centroids before the point-set distance.
-            reach_ob = float(np.max(np.linalg.norm(ob.points_xy - ob.centroid_xy, axis=1)))
-            reach_det = float(np.max(np.linalg.norm(det.points_xy - det.centroid_xy, axis=1)))
-            if np.linalg.norm(ob.centroid_xy - det.centroid_xy) > gate + reach_ob + reach_det:
+            gate = config.gate_m + 3.0 * sigma_max_m(ob.cov_xy + det.cov_xy)
+            gap = ob.centroid_xy - det.centroid_xy
+            if math.hypot(gap[0], gap[1]) > gate + reach[j] + det_reach:
                 continue
             d = _set_distance(ob.points_xy, det.points_xy)
             if d < gate and d < best_d:
@@ -197,9 +201,12 @@ def associate(
                 )
             )
             matched.append(True)
+            reach.append(det_reach)
             next_id += 1
             continue
         obstacles[best] = _fuse(obstacles[best], det, time_s, config, fov)
+        ob_new = obstacles[best]
+        reach[best] = float(np.max(np.linalg.norm(ob_new.points_xy - ob_new.centroid_xy, axis=1)))
         matched[best] = True
     if fov is not None:
         for j, ob in enumerate(obstacles):

@@ -6,6 +6,7 @@ sigma_r^2 = a1 (r - a2)^2 + a0 (m^2), sigma_b^2 = alpha * sigma_r^2 (rad^2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,14 @@ def polar_cov_to_cart(range_m: float, bearing_rad: float, cov_polar: ArrayLike) 
     c, s = np.cos(bearing_rad), np.sin(bearing_rad)
     jac = np.array([[c, -range_m * s], [s, range_m * c]])
     return np.asarray(jac @ np.asarray(cov_polar, dtype=np.float64) @ jac.T, dtype=np.float64)
+
+
+def sigma_max_m(cov_xy: ArrayLike) -> float:
+    """Largest standard deviation of a 2x2 covariance (closed-form eigenvalue, no LAPACK)."""
+    c = np.asarray(cov_xy, dtype=np.float64)
+    a, b, d = float(c[0, 0]), float(c[0, 1]), float(c[1, 1])
+    lam = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    return math.sqrt(max(lam, 0.0))
 
 
 def ellipse_axes(cov_xy: ArrayLike, k_sigma: float = 1.0) -> tuple[float, float, float]:

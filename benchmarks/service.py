@@ -1,0 +1,90 @@
+"""Service figures for issue 5: CPU use of ``gcs-guidance run`` at real time against the SITL,
+and per-cycle planning time and telemetry-to-command latency from a simulation.
+
+    python benchmarks/service.py [--seconds 30] [--json]
+
+CPU is read from /proc (user + system time of the process) over a window that starts once the
+service flies the vehicle, so it covers 10 Hz planning, 50 Hz telemetry and 20 Hz roll
+commands. The SITL's own CPU is printed beside it for scale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cpu_at_real_time(seconds: float, scenario: str = "flight-test") -> dict[str, float]:
+    port = _free_port()
+    sitl = subprocess.Popen([str(BIN / "gcs-sitl"), "--scenario", scenario, "--speedup", "1",
+                             "--out", f"udp:127.0.0.1:{port}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    svc = subprocess.Popen([str(BIN / "gcs-guidance"), "run", "--connect",
+                            f"udpin:127.0.0.1:{port}", "--scenario", scenario],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(5.0)  # start-up: imports, vehicle found, mission downloaded
+        c0, s0, t0 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
+        time.sleep(seconds)
+        c1, s1, t1 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
+    finally:
+        for p in (svc, sitl):
+            p.terminate()
+            p.wait(timeout=10)
+    wall = t1 - t0
+    return {"service_cpu_pct": round(100 * (c1 - c0) / wall, 2),
+            "sitl_cpu_pct": round(100 * (s1 - s0) / wall, 2), "window_s": round(wall, 1)}
+
+
+def sim_figures(scenario: str) -> dict[str, object]:
+    from gcs_guidance.shell.sim import SimOptions, run_sim
+
+    res = asyncio.run(run_sim(SimOptions(scenario=scenario, speedup=10.0)))
+    r = res.report
+    return {"scenario": scenario, "planning_ms": r["planning_ms"], "cycle_ms": r["cycle_ms"],
+            "command_latency_ms": r["command_latency_ms"], "wall_time_s": r["wall_time_s"],
+            "sim_time_s": r["sim_time_s"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    out = {"cpu_real_time": cpu_at_real_time(args.seconds),
+           "sim": [sim_figures("paper-sim"), sim_figures("flight-test")]}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        cpu = out["cpu_real_time"]
+        print(f"run at real time (flight-test, {cpu['window_s']} s): service "
+              f"{cpu['service_cpu_pct']} % of a core, SITL {cpu['sitl_cpu_pct']} %")
+        for s in out["sim"]:
+            assert isinstance(s, dict)
+            print(f"{s['scenario']}: planning cycle {s['planning_ms']}, render+plan "
+                  f"{s['cycle_ms']}, telemetry->command {s['command_latency_ms']} (ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
