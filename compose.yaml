@@ -1,0 +1,86 @@
+# gcs-guidance demo stack: a Mosquitto broker, the SITL stub flying the flight-test scenario,
+# and the guidance service avoiding its virtual obstacles and publishing on MQTT.
+#
+#   docker compose up --build
+#   mosquitto_sub -h localhost -u gcs -P gcs-demo -t 'gcs/#' -v
+#
+# See docs/docker.md. The commands below are checked against the real command-line parsers
+# by tests/docker (no Docker engine is needed for that).
+
+name: gcs-guidance
+
+# The MQTT login, given to the services as environment variables so the password stays out
+# of command lines (`docker ps`, `ps`). DEMO CREDENTIAL: user "gcs", password "gcs-demo", the
+# one user of docker/mosquitto/passwd. To use another, regenerate that file with
+# mosquitto_passwd and set MQTT_USERNAME / MQTT_PASSWORD in the shell or in a .env file.
+x-mqtt-credentials: &mqtt-credentials
+  MQTT_USERNAME: ${MQTT_USERNAME:-gcs}
+  MQTT_PASSWORD: ${MQTT_PASSWORD:-gcs-demo}
+
+# sitl and guidance run the same image, built once from the Dockerfile.
+x-gcs-image: &gcs-image
+  build:
+    context: .
+  image: gcs-guidance:0.1.0
+
+services:
+  mosquitto:
+    image: eclipse-mosquitto:2
+    volumes:
+      - ./docker/mosquitto/mosquitto.conf:/mosquitto/config/mosquitto.conf:ro
+      - ./docker/mosquitto/passwd:/mosquitto/config/passwd:ro
+    ports:
+      # Loopback only: the broker is for this machine's mosquitto_sub / gcs-obstacles.
+      - "127.0.0.1:1883:1883"
+    environment: *mqtt-credentials
+    healthcheck:
+      # Healthy once the broker accepts the demo login and a subscription (-E: exit then).
+      test:
+        - CMD-SHELL
+        - mosquitto_sub -h 127.0.0.1 -p 1883 -u "$$MQTT_USERNAME" -P "$$MQTT_PASSWORD" -t gcs/healthcheck -E -W 5
+      interval: 10s
+      timeout: 6s
+      retries: 3
+      start_period: 10s
+    restart: unless-stopped
+
+  guidance:
+    <<: *gcs-image
+    command:
+      - gcs-guidance
+      - run
+      - --connect
+      - udpin:0.0.0.0:14550
+      - --scenario
+      - flight-test
+      - --mqtt
+      - mqtt://mosquitto:1883
+      - --status-file
+      - /tmp/gcs-status.json
+    environment: *mqtt-credentials
+    # The image's HEALTHCHECK (gcs-guidance health --status-file /tmp/gcs-status.json) applies.
+    depends_on:
+      mosquitto:
+        condition: service_healthy
+    restart: unless-stopped
+
+  sitl:
+    <<: *gcs-image
+    command:
+      - gcs-sitl
+      - --scenario
+      - flight-test
+      - --speedup
+      - "1"
+      - --out
+      - udp:guidance:14550
+    # The image's check watches the guidance service's status file, which gcs-sitl never writes.
+    healthcheck:
+      disable: true
+    depends_on:
+      # Healthy means listening on 14550 (and the "guidance" name resolves): the vehicle's
+      # first packets are not sent into the void.
+      guidance:
+        condition: service_healthy
+    # A crash restarts the flight from the start; a clean exit (e.g. with --duration) stays down.
+    restart: on-failure
