@@ -84,6 +84,31 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="time the camera (prints figures; asserts nothing)")
     p.add_argument("--repeat", type=int, default=2000, help="renders per case (default 2000)")
+
+    p = sub.add_parser(
+        "inject",
+        help="publish an obstacle injection to a running gcs-guidance over MQTT",
+        description="Publish an injection message and print the service's answer (the"
+        " injection_applied or injection_rejected event, JSON). Exit 0 applied, 1 rejected"
+        " or no answer, 2 bad arguments.",
+    )
+    p.add_argument("--mqtt", required=True, metavar="URL",
+                   help="broker, mqtt://user:pass@host:1883 (mqtts:// for TLS);"
+                   " MQTT_USERNAME, MQTT_PASSWORD, MQTT_CA_FILE, MQTT_TLS_INSECURE"
+                   " from the environment")  # fmt: skip
+    p.add_argument("--vehicle", default="sys1", metavar="ID",
+                   help="vehicle id in the topics (default sys1)")  # fmt: skip
+    p.add_argument("--prefix", metavar="PREFIX", help="topic prefix (default gcs/<vehicle>/)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--add", metavar="JSON",
+                      help='obstacle, e.g. \'{"id": "X", "kind": "box",'
+                      ' "center_ne": [100, 20], "size_m": [20, 20], "height_m": 100}\''
+                      ' ("op": "move" moves one)')  # fmt: skip
+    what.add_argument("--remove", metavar="ID", help="remove the obstacle with this id")
+    what.add_argument("--scenario", metavar="NAME_OR_FILE",
+                      help="replace all obstacles with the scenario's (obstacles/set)")  # fmt: skip
+    p.add_argument("--timeout", type=_positive, default=5.0, metavar="S",
+                   help="seconds to wait for the answer (default 5)")  # fmt: skip
     return parser
 
 
@@ -119,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _render(args)
         if args.command == "plot":
             return _plot(args)
+        if args.command == "inject":
+            return _inject(args, sys.stdout, sys.stderr)
         return _bench(max(1, args.repeat), sys.stdout)
     except ObstaclesError as exc:
         lines = exc.problems if isinstance(exc, ScenarioError) else (str(exc),)
@@ -257,6 +284,38 @@ def _extent(s: Scenario) -> float:
     pts += [o.center_ne for o in s.obstacles]
     arr = np.array(pts)
     return float(np.max(arr.max(axis=0) - arr.min(axis=0)))
+
+
+EXIT_REJECTED = 1
+
+
+def _inject(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import asyncio
+
+    import aiomqtt
+
+    from virtual_obstacles import mqtt_inject as mi
+
+    address = mi.parse_broker_url(args.mqtt)
+    prefix = mi.topic_prefix(args.vehicle, args.prefix)
+    if args.add is not None:
+        suffix, payload = mi.add_message(args.add)
+    elif args.remove is not None:
+        suffix, payload = mi.remove_message(args.remove)
+    else:
+        suffix, payload = mi.scenario_message(args.scenario)
+    try:
+        result = asyncio.run(mi.inject(address, prefix, suffix, payload, args.timeout))
+    except aiomqtt.MqttError as exc:
+        print(f"gcs-obstacles inject: broker {address.display}: {exc}", file=err)
+        return EXIT_REJECTED
+    if result.event is not None:
+        print(json.dumps(result.event), file=out)
+        return EXIT_OK if result.outcome == "applied" else EXIT_REJECTED
+    status = result.service_status or "unknown"
+    print(f"gcs-obstacles inject: no answer on {prefix}events within {args.timeout:g} s"
+          f" (service status: {status})", file=err)  # fmt: skip
+    return EXIT_REJECTED
 
 
 def _bench(repeat: int, out: TextIO) -> int:

@@ -1,32 +1,559 @@
-"""MQTT bus adapter (aiomqtt 2.x): placeholder interface, implemented by the MQTT issue."""
+"""MQTT bus adapter (aiomqtt 2.x): telemetry, plan, obstacles and events out; obstacle
+injections and the avoidance switch in.
+
+Topics, under the prefix ``gcs/<vehicle_id>/`` (``vehicle_id`` defaults to ``sys<sysid>``):
+
+=================  =========  ===  ========  ===========================================
+topic              direction  QoS  retained  payload (JSON unless noted)
+=================  =========  ===  ========  ===========================================
+``state``          out        0    no        ``GuidanceService.state_snapshot()`` at 2 Hz
+``plan``           out        0    no        the service's plan (on each changed replan)
+``obstacles``      out        1    yes       ``{"obstacles": [...]}`` on connect + change
+``events``         out        1    no        ``{"type": ..., "time_boot_s", "wall_s", ...}``
+``status``         out        1    yes       text ``online`` / ``offline`` (also the will)
+``obstacles/set``  in         1    -         injection ``op: set`` (op may be omitted)
+``obstacles/add``  in         1    -         injection ``op: add`` or ``op: move``
+``obstacles/remove`` in       1    -         injection ``op: remove`` (op may be omitted)
+``control``        in         1    -         ``{"avoidance": "on" | "off"}``
+=================  =========  ===  ========  ===========================================
+
+Guidance never waits on the broker: the service's listener callback only appends to a
+bounded queue (the oldest message is dropped when it is full, and counted); one publisher
+task drains it while connected. When the broker is down, refuses us or restarts, the bridge
+reconnects with a doubling backoff (0.5 s to 5 s), subscribes again and republishes the
+retained ``status`` and ``obstacles``.
+
+The vehicle id in the default prefix is fixed when the bridge starts (subscribers must not
+see topics move): ``--vehicle-id`` if given, else ``sys<--target-system>``, else ``sys1``
+(the ArduPilot and SITL default). If the tracked vehicle turns out to have another sysid, a
+warning says so; pass ``--vehicle-id`` or ``--target-system`` for such a vehicle.
+"""
 
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
-from typing import Any
+import contextlib
+import json
+import logging
+import math
+import os
+import ssl
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+from urllib.parse import parse_qsl, quote, unquote, urlsplit
+
+import aiomqtt
+
+from gcs_guidance.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gcs_guidance.shell.service import GuidanceService
+
+log = logging.getLogger("gcs_guidance.mqtt")
+
+DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
+#: Topic suffix -> the injection op hint handed to ``apply_injection_payload``.
+INJECTION_TOPICS = {"obstacles/set": "set", "obstacles/add": "add", "obstacles/remove": "remove"}
+CONTROL_TOPIC = "control"
+# Outgoing topic suffix -> (QoS, retained). Telemetry is QoS 0: a lost state message is
+# replaced half a second later, and QoS 1 would make the publisher wait for each PUBACK.
+OUT_TOPICS: dict[str, tuple[int, bool]] = {
+    "state": (0, False),
+    "plan": (0, False),
+    "events": (1, False),
+    "obstacles": (1, True),
+    "status": (1, True),
+}
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off", "")
+_QUERY_KEYS = ("ca_file", "insecure", "keepalive", "client_id")
+
+
+def _flag(value: str, where: str, url: str) -> bool:
+    text = value.strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise ConfigError(f"MQTT URL {url}: {where}: expected true/false (1/0), got {value!r}")
+
+
+def _check_topic_part(value: str, name: str, url: str) -> str:
+    if not value or any(c in value for c in "+#\0"):
+        raise ConfigError(
+            f"MQTT URL {url}: {name}: must be non-empty without '+', '#' or NUL, got {value!r}"
+        )
+    return value
 
 
 @dataclass(frozen=True)
 class MqttSettings:
-    """Broker URL ``mqtt://user:pass@host:1883`` (``mqtts://`` for TLS), topic prefix
-    (default ``gcs/<vehicle_id>/``), vehicle id (default ``sys<sysid>``)."""
+    """Where and how to connect, and the topic names. Build with ``from_url``.
 
-    url: str
+    ``password`` never appears in ``repr`` or in log lines (``display_url`` hides it).
+    ``tls``: ``mqtts://``; ``ca_file``: PEM bundle to verify the broker (default: the
+    system's); ``tls_insecure``: accept any certificate and host name (test brokers only).
+    ``keepalive_s``: MQTT keepalive; the broker publishes our last will (``offline``) after
+    1.5 keepalives of silence, at once if our TCP connection drops.
+    """
+
+    host: str
+    port: int = 1883
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    tls: bool = False
+    ca_file: str | None = None
+    tls_insecure: bool = False
     prefix: str | None = None
     vehicle_id: str | None = None
+    keepalive_s: int = 15
+    client_id: str | None = None
+    queue_size: int = 1000
+    state_rate_hz: float = 2.0
+    reconnect_min_s: float = 0.5
+    reconnect_max_s: float = 5.0
+
+    @property
+    def display_url(self) -> str:
+        """The broker URL with the password replaced by ``***`` (safe to log)."""
+        scheme = "mqtts" if self.tls else "mqtt"
+        auth = ""
+        if self.username is not None:
+            auth = quote(self.username, safe="") + (":***" if self.password else "") + "@"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{scheme}://{auth}{host}:{self.port}"
+
+    def topic_prefix(self, default_sysid: int = 1) -> str:
+        """``prefix`` if set, else ``gcs/<vehicle_id>/`` (``vehicle_id`` else ``sys<id>``)."""
+        if self.prefix is not None:
+            return self.prefix
+        vid = self.vehicle_id if self.vehicle_id is not None else f"sys{default_sysid}"
+        return f"gcs/{vid}/"
 
     @classmethod
     def from_url(
-        cls, url: str, prefix: str | None = None, vehicle_id: str | None = None
+        cls,
+        url: str,
+        prefix: str | None = None,
+        vehicle_id: str | None = None,
+        env: Mapping[str, str] | None = None,
+        *,
+        ca_file: str | None = None,
+        tls_insecure: bool | None = None,
+        keepalive_s: int | None = None,
+        client_id: str | None = None,
     ) -> MqttSettings:
-        return cls(url, prefix, vehicle_id)
+        """Parse ``mqtt://[user[:pass]@]host[:port][/?opt=value...]`` (``mqtts://`` is TLS).
+
+        Options in the query: ``ca_file``, ``insecure`` (true/false), ``keepalive`` (s),
+        ``client_id``. From ``env`` (default ``os.environ``): ``MQTT_USERNAME`` and
+        ``MQTT_PASSWORD`` when the URL has no user (keeps the password off command lines),
+        ``MQTT_CA_FILE``, ``MQTT_TLS_INSECURE`` (TLS only). Keyword arguments win over the
+        query, the query over the environment. Raises ``ConfigError`` naming the field.
+        """
+        env = os.environ if env is None else env
+        try:
+            parts = urlsplit(url.strip())
+            raw_port = parts.port
+        except ValueError as err:
+            raise ConfigError(f"MQTT URL {_redact(url)}: port: {err}") from None
+        shown = _redact(url)
+        scheme = parts.scheme.lower()
+        if scheme not in DEFAULT_PORTS:
+            raise ConfigError(
+                f"MQTT URL {shown}: scheme: must be mqtt:// or mqtts://, got {parts.scheme!r}"
+            )
+        host = parts.hostname
+        if not host:
+            raise ConfigError(f"MQTT URL {shown}: host: missing")
+        if parts.path not in ("", "/"):
+            raise ConfigError(f"MQTT URL {shown}: path: must be empty, got {parts.path!r}")
+        if parts.fragment:
+            raise ConfigError(f"MQTT URL {shown}: fragment: not allowed")
+        port = raw_port if raw_port is not None else DEFAULT_PORTS[scheme]
+        if not 0 < port < 65536:
+            raise ConfigError(f"MQTT URL {shown}: port: must be 1..65535, got {port}")
+        query: dict[str, str] = {}
+        for key, value in parse_qsl(parts.query, keep_blank_values=True):
+            if key not in _QUERY_KEYS:
+                raise ConfigError(
+                    f"MQTT URL {shown}: query: unknown option {key!r}"
+                    f" (known: {', '.join(_QUERY_KEYS)})"
+                )
+            query[key] = value
+        tls = scheme == "mqtts"
+
+        if parts.username is not None:
+            username: str | None = unquote(parts.username)
+            password = unquote(parts.password) if parts.password is not None else None
+        else:
+            username = env.get("MQTT_USERNAME") or None
+            password = env.get("MQTT_PASSWORD") or None
+        if username == "":
+            raise ConfigError(f"MQTT URL {shown}: username: empty")
+        if password is not None and username is None:
+            raise ConfigError(f"MQTT URL {shown}: password: given without a username")
+
+        ca = ca_file if ca_file is not None else query.get("ca_file")
+        explicit_ca = ca is not None
+        if ca is None and tls:
+            ca = env.get("MQTT_CA_FILE") or None
+        if ca is not None:
+            if not tls:
+                raise ConfigError(f"MQTT URL {shown}: ca_file: needs mqtts:// (TLS)")
+            if not Path(ca).is_file():
+                what = "ca_file" if explicit_ca else "MQTT_CA_FILE"
+                raise ConfigError(f"MQTT URL {shown}: {what}: no such file {ca!r}")
+        if tls_insecure is not None:
+            insecure = tls_insecure
+        elif "insecure" in query:
+            insecure = _flag(query["insecure"], "insecure", shown)
+        elif tls and "MQTT_TLS_INSECURE" in env:
+            insecure = _flag(env["MQTT_TLS_INSECURE"], "MQTT_TLS_INSECURE", shown)
+        else:
+            insecure = False
+        if insecure and not tls:
+            raise ConfigError(f"MQTT URL {shown}: insecure: needs mqtts:// (TLS)")
+
+        keepalive = keepalive_s
+        if keepalive is None and "keepalive" in query:
+            try:
+                keepalive = int(query["keepalive"])
+            except ValueError:
+                raise ConfigError(
+                    f"MQTT URL {shown}: keepalive: expected whole seconds,"
+                    f" got {query['keepalive']!r}"
+                ) from None
+        if keepalive is None:
+            keepalive = cls.keepalive_s
+        if not 1 <= keepalive <= 65535:
+            raise ConfigError(f"MQTT URL {shown}: keepalive: must be 1..65535 s, got {keepalive}")
+
+        if prefix is not None:
+            _check_topic_part(prefix, "prefix", shown)
+            if not prefix.endswith("/"):
+                prefix += "/"
+        if vehicle_id is not None:
+            _check_topic_part(vehicle_id, "vehicle_id", shown)
+            if "/" in vehicle_id:
+                raise ConfigError(f"MQTT URL {shown}: vehicle_id: must not contain '/'")
+        return cls(
+            host=host,
+            port=port,
+            username=username,
+            password=password,
+            tls=tls,
+            ca_file=ca,
+            tls_insecure=insecure,
+            prefix=prefix,
+            vehicle_id=vehicle_id,
+            keepalive_s=keepalive,
+            client_id=client_id if client_id is not None else query.get("client_id") or None,
+        )
+
+
+def _redact(url: str) -> str:
+    """``url`` with any password replaced by ``***`` (for messages)."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return url
+    netloc, slash, tail = rest.partition("/")
+    userinfo, at, hostport = netloc.rpartition("@")
+    if at and ":" in userinfo:
+        user = userinfo.split(":", 1)[0]
+        netloc = f"{user}:***@{hostport}"
+    return f"{scheme}://{netloc}{slash}{tail}"
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN/Infinity: they become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def encode_json(payload: Any) -> bytes:
+    try:
+        text = json.dumps(payload, allow_nan=False, separators=(",", ":"))
+    except ValueError:
+        text = json.dumps(_finite(payload), allow_nan=False, separators=(",", ":"))
+    return text.encode("utf-8")
+
+
+_WAKE = ("", None)  # a queue item that only wakes the publisher
+_AUTH_CODES = {4, 5, 134, 135}  # MQTT 3.1.1 / 5 "bad user name or password", "not authorized"
+
+
+def _describe(err: BaseException) -> str:
+    rc = getattr(err, "rc", None)
+    code = getattr(rc, "value", rc)
+    text = str(err) or type(err).__name__
+    if isinstance(code, int) and code in _AUTH_CODES:
+        return f"refused: {text} (check the MQTT username and password)"
+    return text
 
 
 class MqttBridge:
-    def __init__(self, settings: MqttSettings, service: Any) -> None:
+    """Connects one ``GuidanceService`` to the broker until ``run``'s ``stop`` is set.
+
+    Counters (read them in tests or logs): ``dropped`` (queue overflow), ``published``,
+    ``connects``, ``received``; ``connected`` says whether a session is up.
+    """
+
+    def __init__(self, settings: MqttSettings, service: GuidanceService) -> None:
         self.settings = settings
         self.service = service
+        target = getattr(getattr(service, "config", None), "target_system", None)
+        self.default_sysid = int(target) if target is not None else 1
+        self.prefix = settings.topic_prefix(self.default_sysid)
+        self._queue: asyncio.Queue[tuple[str, Any]] = asyncio.Queue(
+            maxsize=max(1, settings.queue_size)
+        )
+        self._obstacles: dict[str, Any] | None = None
+        self._obstacles_dirty = False
+        self.dropped = 0
+        self.published = 0
+        self.received = 0
+        self.connects = 0
+        self.connected = False
+        self._warned_sysid = False
+        self._last_error: str | None = None
+        self._repeats = 0
 
+    # -- the service side (synchronous, never blocks) ------------------------------------------
+    def _on_bus(self, kind: str, payload: dict[str, Any]) -> None:
+        if kind == "obstacles":
+            # Retained: only the newest set matters, so it is kept aside rather than queued
+            # (a full queue can never lose the current obstacle set).
+            self._obstacles = payload
+            self._obstacles_dirty = True
+            self._put(_WAKE)
+        elif kind in OUT_TOPICS:
+            self._put((kind, payload))
+
+    def _put(self, item: tuple[str, Any]) -> None:
+        if self._queue.full():
+            with contextlib.suppress(asyncio.QueueEmpty):
+                self._queue.get_nowait()
+            self.dropped += 1
+            if self.dropped == 1 or self.dropped % 100 == 0:
+                log.warning("MQTT queue full: %d messages dropped so far", self.dropped)
+        self._queue.put_nowait(item)
+
+    # -- lifecycle -----------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
-        raise NotImplementedError("MQTT bridge not implemented yet")
+        """Connect, serve, reconnect with backoff until ``stop`` is set; then publish
+        ``offline`` (retained) and disconnect cleanly. Never raises for broker trouble."""
+        self.service.listeners.append(self._on_bus)
+        s = self.settings
+        log.info("MQTT bus %s, topics %s#", s.display_url, self.prefix)
+        backoff = s.reconnect_min_s
+        try:
+            while not stop.is_set():
+                was_connected = self.connects
+                try:
+                    await self._session(stop)
+                except aiomqtt.MqttError as err:
+                    self._log_failure(err)
+                except OSError as err:
+                    self._log_failure(err)
+                except Exception:  # a bug here must never end guidance
+                    log.exception("MQTT bridge error")
+                if stop.is_set():
+                    break
+                if self.connects != was_connected:
+                    backoff = s.reconnect_min_s
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=backoff)
+                backoff = min(backoff * 2.0, s.reconnect_max_s)
+        finally:
+            with contextlib.suppress(ValueError):
+                self.service.listeners.remove(self._on_bus)
+
+    def _log_failure(self, err: BaseException) -> None:
+        text = _describe(err)
+        if self.connected or text != self._last_error:
+            self._repeats = 0
+            log.warning("MQTT %s: %s; guiding on, reconnecting", self.settings.display_url, text)
+        else:
+            self._repeats += 1
+            level = logging.WARNING if self._repeats % 10 == 0 else logging.DEBUG
+            log.log(level, "MQTT still failing (%d times): %s", self._repeats + 1, text)
+        self._last_error = text
+
+    def _tls_context(self) -> ssl.SSLContext | None:
+        s = self.settings
+        if not s.tls:
+            return None
+        ctx = ssl.create_default_context(cafile=s.ca_file)
+        if s.tls_insecure:
+            ctx.check_hostname = False
+            ctx.verify_mode = ssl.CERT_NONE
+        return ctx
+
+    def _client(self) -> aiomqtt.Client:
+        s = self.settings
+        return aiomqtt.Client(
+            s.host,
+            s.port,
+            username=s.username,
+            password=s.password,
+            identifier=s.client_id,
+            will=aiomqtt.Will(self.prefix + "status", b"offline", qos=1, retain=True),
+            keepalive=s.keepalive_s,
+            timeout=5.0,
+            clean_session=True,
+            tls_context=self._tls_context(),
+            logger=logging.getLogger("gcs_guidance.mqtt.client"),
+        )
+
+    async def _session(self, stop: asyncio.Event) -> None:
+        client = self._client()
+        connect = asyncio.ensure_future(client.__aenter__())
+        stopped = asyncio.ensure_future(stop.wait())
+        try:
+            await asyncio.wait((connect, stopped), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopped.cancel()
+        if not connect.done():
+            connect.cancel()
+            with contextlib.suppress(BaseException):
+                await connect
+            return
+        connect.result()  # raises MqttError if refused or unreachable
+        try:
+            await self._serve(client, stop)
+        except BaseException as exc:
+            self.connected = False
+            with contextlib.suppress(Exception):
+                await client.__aexit__(type(exc), exc, exc.__traceback__)
+            raise
+        self.connected = False
+        await client.__aexit__(None, None, None)
+
+    async def _serve(self, client: aiomqtt.Client, stop: asyncio.Event) -> None:
+        self.connected = True
+        self.connects += 1
+        self._last_error = None
+        log.info("MQTT connected to %s", self.settings.display_url)
+        await client.publish(self.prefix + "status", b"online", qos=1, retain=True)
+        topics = [*INJECTION_TOPICS, CONTROL_TOPIC]
+        await client.subscribe([(self.prefix + t, 1) for t in topics])
+        self._obstacles = {"obstacles": self.service.obstacles_snapshot()}
+        self._obstacles_dirty = True
+        self._put(_WAKE)
+        publisher = asyncio.create_task(self._publisher(client))
+        workers = [
+            asyncio.create_task(self._receiver(client)),
+            asyncio.create_task(self._state_loop()),
+        ]
+        stopped = asyncio.create_task(stop.wait())
+        try:
+            done, _ = await asyncio.wait(
+                [publisher, *workers, stopped], return_when=asyncio.FIRST_COMPLETED
+            )
+            for task in done:
+                if task is not stopped:
+                    task.result()  # a lost connection raises MqttError here
+            if not stop.is_set():
+                raise aiomqtt.MqttError("session ended unexpectedly")
+        finally:
+            for task in [*workers, stopped]:
+                task.cancel()
+            for task in workers:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            if not stop.is_set():
+                publisher.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await publisher
+        # Clean shutdown: what the service emitted (the hand-back events) goes out first.
+        self._put(("stop", None))
+        try:
+            await asyncio.wait_for(publisher, timeout=2.0)
+        except TimeoutError:
+            log.warning("MQTT: %d messages not sent at shutdown", self._queue.qsize())
+        await client.publish(self.prefix + "status", b"offline", qos=1, retain=True, timeout=2.0)
+        log.info("MQTT offline published; disconnecting")
+
+    async def _publish(self, client: aiomqtt.Client, kind: str, payload: Any) -> None:
+        qos, retain = OUT_TOPICS[kind]
+        await client.publish(self.prefix + kind, encode_json(payload), qos=qos, retain=retain)
+        self.published += 1
+
+    async def _publisher(self, client: aiomqtt.Client) -> None:
+        while True:
+            if self._obstacles_dirty and self._obstacles is not None:
+                self._obstacles_dirty = False
+                try:
+                    await self._publish(client, "obstacles", self._obstacles)
+                except BaseException:
+                    self._obstacles_dirty = True
+                    raise
+            kind, payload = await self._queue.get()
+            if kind == "stop":
+                if self._obstacles_dirty and self._obstacles is not None:
+                    await self._publish(client, "obstacles", self._obstacles)
+                return
+            if kind:
+                await self._publish(client, kind, payload)
+
+    async def _state_loop(self) -> None:
+        period = 1.0 / self.settings.state_rate_hz
+        while True:
+            self._put(("state", self.service.state_snapshot()))
+            self._check_sysid()
+            await asyncio.sleep(period)
+
+    def _check_sysid(self) -> None:
+        s = self.settings
+        found = getattr(self.service.tracker, "sysid", None)
+        if (
+            self._warned_sysid
+            or found is None
+            or s.prefix is not None
+            or s.vehicle_id is not None
+            or found == self.default_sysid
+        ):
+            return
+        self._warned_sysid = True
+        log.warning(
+            "MQTT topics use sys%d but the vehicle is sysid %d; pass --vehicle-id or"
+            " --target-system",
+            self.default_sysid,
+            found,
+        )
+
+    async def _receiver(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            self.received += 1
+            self._handle(str(message.topic), message.payload, message.retain)
+
+    def _handle(self, topic: str, payload: Any, retained: bool) -> None:
+        suffix = topic[len(self.prefix) :] if topic.startswith(self.prefix) else topic
+        data: bytes | str
+        if isinstance(payload, bytes | bytearray):
+            data = bytes(payload)
+        elif payload is None:
+            data = b""
+        else:
+            data = str(payload)
+        if retained:
+            # A retained command would be re-applied at every reconnect: refuse it.
+            log.warning("ignoring a retained message on %s", topic)
+            self.service.bus_event(
+                "command_rejected",
+                topic=suffix,
+                reason="retained commands are ignored (publish without retain)",
+            )
+            return
+        if suffix in INJECTION_TOPICS:
+            self.service.apply_injection_payload(data, op_hint=INJECTION_TOPICS[suffix])
+        elif suffix == CONTROL_TOPIC:
+            self.service.apply_control_payload(data)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import json
 import logging
 import math
@@ -54,7 +55,7 @@ from gcs_guidance.shell.links import open_link
 from gcs_guidance.shell.tlog import TlogWriter, tlog_path
 from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.errors import InjectionError
-from virtual_obstacles.injection import apply_injection, parse_injection
+from virtual_obstacles.injection import MAX_PAYLOAD_BYTES, apply_injection, parse_injection
 from virtual_obstacles.scenario import Scenario
 from virtual_obstacles.solids import obstacle_to_fields
 from virtual_obstacles.world import World
@@ -155,16 +156,28 @@ class GuidanceService:
     def obstacles_snapshot(self) -> list[dict[str, Any]]:
         return [obstacle_to_fields(o) for o in self.world.obstacles]
 
+    def bus_event(self, event_type: str, **fields: Any) -> None:
+        """Publish an event on the bus (for adapters, e.g. a refused command)."""
+        self._event(event_type, **fields)
+
     def apply_injection_payload(self, payload: bytes | str, op_hint: str | None = None) -> bool:
         """Apply an injection message (JSON); the result is published as an event. A bad
-        message changes nothing. ``op_hint`` is the operation the topic implies."""
+        message changes nothing. ``op_hint`` is the operation the topic implies: a message
+        without ``op`` takes it, and one with another op is rejected, except that ``move``
+        is accepted where ``add`` is expected (the add topic adds or moves). Both events
+        carry ``digest`` (``payload_digest(payload)``) so a sender can match its answer."""
         obstacle_id: str | None = None
+        digest = payload_digest(payload)
+        allowed = _TOPIC_OPS.get(op_hint, (op_hint,)) if op_hint is not None else None
         try:
+            if op_hint is not None:
+                payload = _with_default_op(payload, op_hint)
             injection = parse_injection(payload)
-            if op_hint is not None and injection.op != op_hint:
+            if allowed is not None and injection.op not in allowed:
                 raise InjectionError(
                     getattr(injection, "obstacle_id", None),
-                    f"topic expects op {op_hint!r}, message has {injection.op!r}",
+                    f"topic expects op {' or '.join(map(repr, allowed))},"
+                    f" message has {injection.op!r}",
                 )
             obstacle_id = getattr(injection, "obstacle_id", None) or getattr(
                 getattr(injection, "obstacle", None), "id", None
@@ -174,13 +187,40 @@ class GuidanceService:
             new = apply_injection(self.world.obstacles, injection, pos)
         except InjectionError as err:
             log.warning("injection rejected (%s): %s", err.obstacle_id, err.reason)
-            self._event("injection_rejected", id=err.obstacle_id, reason=err.reason)
+            self._event("injection_rejected", id=err.obstacle_id, reason=err.reason, digest=digest)
             return False
         self.world = World(new)
         log.info("injection applied: %s %s", injection.op, obstacle_id or "")
-        self._event("injection_applied", op=injection.op, id=obstacle_id, obstacles=len(new))
+        self._event(
+            "injection_applied", op=injection.op, id=obstacle_id, obstacles=len(new), digest=digest
+        )
         self._emit("obstacles", {"obstacles": self.obstacles_snapshot()})
         return True
+
+    def apply_control_payload(self, payload: bytes | str) -> bool:
+        """Apply a control message ``{"avoidance": "on" | "off"}``; answered with a
+        ``control_applied`` or ``control_rejected`` event (with the reason)."""
+        try:
+            text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
+            doc = json.loads(text)
+        except (UnicodeDecodeError, ValueError) as exc:
+            return self._reject_control(f"invalid JSON: {exc}")
+        if not isinstance(doc, dict):
+            return self._reject_control("message must be a JSON object")
+        unknown = sorted(set(doc) - {"avoidance"})
+        if unknown:
+            return self._reject_control(f"unknown field(s) {', '.join(unknown)} (known: avoidance)")
+        value = doc.get("avoidance")
+        if value not in ("on", "off"):
+            return self._reject_control(f'avoidance: must be "on" or "off", got {value!r}')
+        self.set_avoidance(value == "on")
+        self._event("control_applied", avoidance=value)
+        return True
+
+    def _reject_control(self, reason: str) -> bool:
+        log.warning("control message rejected: %s", reason)
+        self._event("control_rejected", reason=reason)
+        return False
 
     def set_avoidance(self, enabled: bool) -> None:
         cfg = self.engine.config
@@ -561,6 +601,31 @@ class GuidanceService:
             if st is not None and st.mode_name == "AUTO":
                 break
             await asyncio.sleep(0.05)
+
+
+# The injection ops each bus topic accepts (``apply_injection_payload``'s ``op_hint``).
+_TOPIC_OPS = {"set": ("set",), "add": ("add", "move"), "remove": ("remove",)}
+
+
+def payload_digest(payload: bytes | str) -> str:
+    """First 16 hex digits of the SHA-256 of a bus message (UTF-8 for text)."""
+    data = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def _with_default_op(payload: bytes | str, op: str) -> bytes | str:
+    """The message with ``"op": op`` added when it is a JSON object without one; anything
+    else unchanged (``parse_injection`` then rejects it with the precise reason)."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        return payload
+    try:
+        text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
+        doc = json.loads(text)
+    except (UnicodeDecodeError, ValueError):
+        return payload
+    if not isinstance(doc, dict) or "op" in doc:
+        return payload
+    return json.dumps({"op": op, **doc})
 
 
 def summarize_ms(values: list[float]) -> dict[str, float]:
