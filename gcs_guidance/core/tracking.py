@@ -123,21 +123,33 @@ def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> Ob
     dn, de = pose.north_m - old.north_m, pose.east_m - old.east_m
     rot = _rot2(old.yaw_rad - pose.yaw_rad)
     grow = config.process_var_m2_per_m * math.hypot(dn, de) * np.eye(2)
-    moved = []
-    for ob in memory.obstacles:
-        r1, b1 = cart_to_polar(ob.points_xy)
-        r2, b2 = propagate_polar(r1, b1, dn, de, old.yaw_rad, pose.yaw_rad)
-        rc, bc = cart_to_polar(ob.centroid_xy)
-        rc2, bc2 = propagate_polar(rc, bc, dn, de, old.yaw_rad, pose.yaw_rad)
-        moved.append(
-            replace(
-                ob,
-                points_xy=_frozen(polar_to_cart(r2, b2)),
-                centroid_xy=_frozen(polar_to_cart(rc2, bc2)),
-                cov_xy=_frozen(rot @ ob.cov_xy @ rot.T + grow),
-            )
+    if not memory.obstacles:
+        return replace(memory, pose=pose)
+    # All points and centroids in one eq. (5) call, then split back per obstacle.
+    obs = memory.obstacles
+    sizes = [ob.points_xy.shape[0] for ob in obs]
+    stacked = np.concatenate(
+        [*(ob.points_xy for ob in obs), np.stack([ob.centroid_xy for ob in obs])]
+    )
+    r1, b1 = cart_to_polar(stacked)
+    r2, b2 = propagate_polar(r1, b1, dn, de, old.yaw_rad, pose.yaw_rad)
+    moved_xy = polar_to_cart(r2, b2)
+    centroids = moved_xy[-len(obs) :]
+    parts = np.split(moved_xy[: -len(obs)], np.cumsum(sizes)[:-1])
+    moved = tuple(
+        TrackedObstacle(
+            ob.id,
+            _frozen(pts),
+            _frozen(c),
+            _frozen(rot @ ob.cov_xy @ rot.T + grow),
+            ob.first_seen_s,
+            ob.last_seen_s,
+            ob.hits,
+            ob.misses,
         )
-    return replace(memory, pose=pose, obstacles=tuple(moved))
+        for ob, pts, c in zip(obs, parts, centroids, strict=True)
+    )
+    return ObstacleMemory(pose, moved, memory.next_id)
 
 
 def _set_distance(a: FloatArray, b: FloatArray) -> float:
