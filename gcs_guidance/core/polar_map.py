@@ -496,7 +496,7 @@ class PolarGeometry(MapGeometry):
         ad = np.einsum("ij,ij->i", a, d)[:, None]
         aa = np.einsum("ij,ij->i", a, a)[:, None]
         r2 = (self._circles**2)[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             disc = ad**2 - dd * (aa - r2)
             sq = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
             t1 = (-ad - sq) / dd
@@ -656,7 +656,7 @@ class GridGeometry(MapGeometry):
         return np.asarray(vertical | horizontal)
 
     def _crossing_roots(self, a: FloatArray, d: FloatArray) -> FloatArray:
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             tx = (self._lines[None, :] - a[:, 0:1]) / d[:, 0:1]
             ty = (self._lines[None, :] - a[:, 1:2]) / d[:, 1:2]
         return np.concatenate([tx, ty], axis=1)
