@@ -61,7 +61,7 @@ def sim_figures(scenario: str) -> dict[str, object]:
 
     res = asyncio.run(run_sim(SimOptions(scenario=scenario, speedup=10.0)))
     r = res.report
-    return {"scenario": scenario, "planning_ms": r["planning_ms"], "cycle_ms": r["cycle_ms"],
+    return {"scenario": scenario, "planning_ms": r["planning_ms"], "engine_ms": r["engine_ms"],
             "command_latency_ms": r["command_latency_ms"], "wall_time_s": r["wall_time_s"],
             "sim_time_s": r["sim_time_s"]}
 
@@ -81,8 +81,9 @@ def main() -> int:
               f"{cpu['service_cpu_pct']} % of a core, SITL {cpu['sitl_cpu_pct']} %")
         for s in out["sim"]:
             assert isinstance(s, dict)
-            print(f"{s['scenario']}: planning cycle {s['planning_ms']}, render+plan "
-                  f"{s['cycle_ms']}, telemetry->command {s['command_latency_ms']} (ms)")
+            print(f"{s['scenario']}: planning cycle (render+perception+map+plan) "
+                  f"{s['planning_ms']}, without render {s['engine_ms']}, telemetry->command "
+                  f"{s['command_latency_ms']} (ms)")
     return 0
 
 

@@ -187,8 +187,10 @@ async def run_sim(options: SimOptions) -> SimResult:
         "path_length_m": round(path_len, 1),
         "sim_time_s": round(sim_time, 2),
         "wall_time_s": round(wall, 2),
-        "planning_ms": summarize_ms(service.stats.planning_ms),
-        "cycle_ms": summarize_ms(service.stats.cycle_ms),
+        # One planning cycle as the issue counts it: render + perception + map + plan +
+        # guidance decision. "engine_ms" is the same without the virtual camera.
+        "planning_ms": summarize_ms(service.stats.cycle_ms),
+        "engine_ms": summarize_ms(service.stats.planning_ms),
         "command_latency_ms": summarize_ms(service.stats.latency_ms),
         "replans": service.stats.frames,
         "mode_changes": [[round(t, 2), m] for t, m in service.stats.mode_changes],
