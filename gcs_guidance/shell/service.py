@@ -442,16 +442,17 @@ class GuidanceService:
             self.stats.trajectory.append((tel.time_s, *tel.pos_ned))
         if not self.mission_ready or not self.link_ok:
             return
-        t0 = time.perf_counter()
-        if tel.time_s >= self._next_frame_s:
-            self._next_frame_s = max(self._next_frame_s + self.frame_period_s, tel.time_s)
-            self._frame(tel, t0)
+        # The roll command goes out first, on the current plan: it is what the autopilot
+        # waits for, while a new frame (up to a few ms) only refines the plan.
         if tel.time_s >= self._next_roll_s:
             roll = self.engine.on_telemetry(tel)
             if roll is not None:
                 self._next_roll_s = tel.time_s + 1.0 / self.config.roll_rate_hz
                 self._execute([roll], tel)
                 self.stats.latency_ms.append((time.perf_counter() - self._rx_wall_s) * 1e3)
+        if tel.time_s >= self._next_frame_s:
+            self._next_frame_s = max(self._next_frame_s + self.frame_period_s, tel.time_s)
+            self._frame(tel, time.perf_counter())
 
     def _frame(self, tel: Telemetry, t0: float) -> None:
         depth = self.camera.render(
