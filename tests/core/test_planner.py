@@ -195,3 +195,26 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
         return
     assert res.status == "ok"
     assert math.isclose(res.cost, expected, rel_tol=1e-9, abs_tol=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_graph_search_equals_networkx_on_random_weights(seed: int) -> None:
+    """The CSR graph (built once, weights assigned through the stored order) searched by
+    scipy gives the same distances as networkx on the same random edge weights."""
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(seed)
+    g, n = GEO, GEO.n_cells
+    rows = np.concatenate([g.edge_u, np.full(g.start_cells.size, n), np.arange(n)])
+    cols = np.concatenate([g.edge_v, g.start_cells, np.full(n, n + 1)])
+    weights = rng.uniform(0.01, 2.0, rows.size)
+    planner = Planner(g)
+    planner._graph.data[:] = weights[planner._order]
+    dist = dijkstra(planner._graph, directed=True, indices=planner.start_node)
+    oracle = nx.DiGraph()
+    oracle.add_weighted_edges_from(zip(rows.tolist(), cols.tolist(), weights.tolist(), strict=True))
+    expected = nx.single_source_dijkstra_path_length(oracle, planner.start_node)
+    for node, d in expected.items():
+        assert math.isclose(dist[node], d, rel_tol=1e-9)
+    assert np.isfinite(dist).sum() == len(expected)
