@@ -22,7 +22,14 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import yaml
+try:
+    import jsonschema  # noqa: F401  (imported here to fail early with the hint below)
+    import yaml
+except ImportError as err:  # pragma: no cover - environment problem
+    raise ImportError(
+        f"tests/docker need PyYAML and jsonschema ({err}): pip install PyYAML jsonschema"
+        " (they belong in the test extras of pyproject.toml)"
+    ) from err
 
 REPO = Path(__file__).resolve().parents[2]
 DOCKERFILE = REPO / "Dockerfile"

@@ -3,6 +3,7 @@ build context, and a HEALTHCHECK and CMD that are real, working commands."""
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import shlex
@@ -11,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -148,6 +150,26 @@ def test_copied_sources_exist_and_are_in_the_build_context() -> None:
         for src in sources:
             assert (REPO / src).exists(), f"COPY {src} (line {ins.line}): no such path"
             assert ignore.sent(src.rstrip("/")), f"COPY {src}: excluded by .dockerignore"
+
+
+def test_every_package_of_the_distribution_is_copied() -> None:
+    """What pyproject.toml builds (its readme, the packages it finds) is in the image."""
+    project = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    sources = {
+        src.rstrip("/")
+        for i in _instructions()
+        if i.keyword == "COPY" and "--from" not in i.args
+        for src in shlex.split(i.args)[:-1]
+    }
+    assert {"pyproject.toml", project["project"]["readme"]} <= sources
+    include = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    packages = {
+        d.name
+        for d in REPO.iterdir()
+        if (d / "__init__.py").is_file() and any(fnmatch.fnmatch(d.name, p) for p in include)
+    }
+    assert packages, f"no package matches {include}"
+    assert packages <= sources, f"packages not copied into the image: {packages - sources}"
 
 
 def _tracked_files() -> list[str]:
