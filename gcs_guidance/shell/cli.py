@@ -31,10 +31,14 @@ def _mqtt_args(p: argparse.ArgumentParser) -> None:
         "--mqtt",
         metavar="URL",
         help="MQTT broker, mqtt://user:pass@host:1883 (mqtts:// for TLS); off if unset."
-        " MQTT_USERNAME / MQTT_PASSWORD from the environment also work",
+        " Options: ?keepalive=S&ca_file=PEM&insecure=1&client_id=ID. From the environment:"
+        " MQTT_USERNAME / MQTT_PASSWORD (when the URL has no user), MQTT_CA_FILE,"
+        " MQTT_TLS_INSECURE",
     )
     p.add_argument("--mqtt-prefix", help="topic prefix (default gcs/<vehicle-id>/)")
-    p.add_argument("--vehicle-id", help="vehicle id in topics (default sys<sysid>)")
+    p.add_argument(
+        "--vehicle-id", help="vehicle id in topics (default sys<--target-system>, else sys1)"
+    )
 
 
 def _mqtt_settings(args: argparse.Namespace) -> object:

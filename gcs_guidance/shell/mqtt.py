@@ -409,6 +409,8 @@ class MqttBridge:
             keepalive=s.keepalive_s,
             timeout=5.0,
             clean_session=True,
+            # Bounded: a flood of commands is dropped by the client, not buffered forever.
+            max_queued_incoming_messages=200,
             tls_context=self._tls_context(),
             logger=logging.getLogger("gcs_guidance.mqtt.client"),
         )

@@ -165,6 +165,16 @@ async def test_invalid_messages_rejected_with_reasons(broker: Broker) -> None:
             ("control json", b"avoid!"),
         ]:
             answers.append((name, await send("control", payload, "control_rejected")))
+        # A valid control message is answered and switches avoidance off and on again.
+        for value in ("off", "on"):
+            n0 = len(rec.events("control_applied"))
+            await publish(broker, PREFIX + "control", json.dumps({"avoidance": value}))
+            await rec.wait_for(
+                lambda n0=n0: len(rec.events("control_applied")) > n0,
+                10.0,
+                value,
+            )
+            retained[f"avoidance_{value}"] = service.engine.config.avoidance_enabled
         await asyncio.sleep(0.3)
         async with Recorder(broker, PREFIX + "obstacles") as fresh:
             await fresh.wait_for(lambda: fresh.messages, 5.0, "retained obstacles")
@@ -212,6 +222,8 @@ async def test_invalid_messages_rejected_with_reasons(broker: Broker) -> None:
         if name in expect_id:
             assert got[name]["id"] == expect_id[name], (name, got[name])
     assert not rec.events("injection_applied")
+    assert (retained["avoidance_off"], retained["avoidance_on"]) == (False, True)
+    assert [e["enabled"] for e in rec.events("avoidance")] == [False, True]
     # Nothing changed: the retained set (as a new subscriber gets it) and the service's world.
     after = retained["after"]
     assert after.retain and after.json() == retained["before"]

@@ -131,8 +131,19 @@ def test_gcs_guidance_rejects_bad_mqtt_url(capsys: pytest.CaptureFixture[str]) -
 
 
 class _FakeService:
-    def __init__(self) -> None:
+    def __init__(self, target_system: int | None = None) -> None:
         self.listeners: list[Any] = []
+        self.config = type("Cfg", (), {"target_system": target_system})()
+
+
+@pytest.mark.parametrize(
+    ("target", "vehicle_id", "expected"),
+    [(None, None, "gcs/sys1/"), (3, None, "gcs/sys3/"), (3, "uav-a", "gcs/uav-a/")],
+)
+def test_default_vehicle_id(target: int | None, vehicle_id: str | None, expected: str) -> None:
+    settings = MqttSettings.from_url("mqtt://h", vehicle_id=vehicle_id, env=NO_ENV)
+    bridge = MqttBridge(settings, _FakeService(target))  # type: ignore[arg-type]
+    assert bridge.prefix == expected
 
 
 def test_queue_drops_oldest_and_keeps_newest_obstacles() -> None:
