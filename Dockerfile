@@ -39,12 +39,11 @@ FROM python:3.11-slim
 LABEL org.opencontainers.image.title="gcs-guidance" \
       org.opencontainers.image.description="Ground-station vision-based obstacle avoidance for fixed-wing MAVs over MAVLink, with a MAVLink SITL stub" \
       org.opencontainers.image.version="0.1.0" \
-      org.opencontainers.image.licenses="MIT" \
-      org.opencontainers.image.documentation="docs/docker.md"
+      org.opencontainers.image.licenses="MIT"
 
 # A fixed, unprivileged uid/gid so bind mounts (e.g. a --tlog directory) can be chowned to it.
-RUN groupadd --system --gid 10001 gcs \
-    && useradd --system --uid 10001 --gid gcs --no-log-init --create-home \
+RUN groupadd --gid 10001 gcs \
+    && useradd --uid 10001 --gid gcs --no-log-init --create-home \
        --home-dir /home/gcs --shell /usr/sbin/nologin gcs
 
 COPY --from=build /opt/venv /opt/venv
