@@ -11,6 +11,10 @@ missing=()
 if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
     missing+=(mosquitto)
 fi
+# mosquitto_sub / mosquitto_pub: the compose health check runs them against a private broker.
+if ! command -v mosquitto_sub >/dev/null 2>&1; then
+    missing+=(mosquitto-clients)
+fi
 if ! python3 -c 'import ensurepip, venv' >/dev/null 2>&1; then
     missing+=(python3-venv)
 fi
