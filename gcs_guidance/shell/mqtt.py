@@ -299,6 +299,18 @@ def _describe(err: BaseException) -> str:
     return text
 
 
+def _close_socket(client: aiomqtt.Client) -> None:
+    """Close the socket of a connection attempt that failed or was abandoned. aiomqtt leaves
+    it open when no CONNACK came (a hung broker would leak one per attempt); paho's
+    ``_reset_sockets`` also closes its wake-up socket pair and unregisters the socket from
+    the event loop."""
+    paho = getattr(client, "_client", None)
+    close = getattr(paho, "_reset_sockets", None) or getattr(paho, "_sock_close", None)
+    if close is not None:
+        with contextlib.suppress(Exception):
+            close()
+
+
 class MqttBridge:
     """Connects one ``GuidanceService`` to the broker until ``run``'s ``stop`` is set.
 
@@ -427,8 +439,11 @@ class MqttBridge:
             connect.cancel()
             with contextlib.suppress(BaseException):
                 await connect
+            _close_socket(client)
             return
-        connect.result()  # raises MqttError if refused or unreachable
+        if connect.exception() is not None:
+            _close_socket(client)
+        connect.result()  # raises MqttError if refused, unreachable or silent
         try:
             await self._serve(client, stop)
         except BaseException as exc:

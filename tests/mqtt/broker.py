@@ -7,6 +7,7 @@ import getpass
 import os
 import shutil
 import socket
+import ssl
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -59,6 +60,7 @@ class Broker:
     port: int
     user: str = USER
     password: str = PASSWORD
+    ca_file: Path | None = None  # set for a TLS broker (its self-signed certificate)
     proc: subprocess.Popen[bytes] | None = None
     starts: int = 0
     logs: list[Path] = field(default_factory=list)
@@ -70,7 +72,11 @@ class Broker:
     def url(self, user: str | None = None, password: str | None = None, query: str = "") -> str:
         u = self.user if user is None else user
         p = self.password if password is None else password
-        return f"mqtt://{u}:{p}@127.0.0.1:{self.port}" + (f"/?{query}" if query else "")
+        scheme = "mqtts" if self.ca_file is not None else "mqtt"
+        return f"{scheme}://{u}:{p}@127.0.0.1:{self.port}" + (f"/?{query}" if query else "")
+
+    def tls_context(self) -> ssl.SSLContext | None:
+        return None if self.ca_file is None else ssl.create_default_context(cafile=self.ca_file)
 
     def start(self) -> None:
         assert self.proc is None or self.proc.poll() is not None, "already running"
@@ -115,7 +121,23 @@ class Broker:
         return "\n".join(p.read_text(errors="replace") for p in self.logs if p.exists())
 
 
-def make_broker(workdir: Path) -> Broker:
+def make_certificate(workdir: Path) -> tuple[Path, Path]:
+    """A self-signed certificate for 127.0.0.1 (it is its own CA): (cert, key)."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        pytest.fail("openssl is required for the TLS test: `apt-get install openssl`")
+    cert, key = workdir / "server.crt", workdir / "server.key"
+    subprocess.run(
+        [openssl, "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
+         "-subj", "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1",
+         "-keyout", str(key), "-out", str(cert)],
+        check=True, capture_output=True, timeout=60,
+    )  # fmt: skip
+    key.chmod(0o600)
+    return cert, key
+
+
+def make_broker(workdir: Path, tls: bool = False) -> Broker:
     exe = _find("mosquitto")
     passwd = _find("mosquitto_passwd")
     if exe is None or passwd is None:
@@ -130,8 +152,12 @@ def make_broker(workdir: Path) -> Broker:
     )
     pwfile.chmod(0o600)
     port = free_tcp_port()
-    lines = [
-        f"listener {port} 127.0.0.1",
+    lines = [f"listener {port} 127.0.0.1"]
+    ca_file: Path | None = None
+    if tls:
+        ca_file, key = make_certificate(workdir)
+        lines += [f"cafile {ca_file}", f"certfile {ca_file}", f"keyfile {key}"]
+    lines += [
         "allow_anonymous false",
         f"password_file {pwfile}",
         "persistence false",
@@ -145,4 +171,4 @@ def make_broker(workdir: Path) -> Broker:
     if os.geteuid() == 0:
         lines.append(f"user {getpass.getuser()}")  # do not drop to 'mosquitto': keep file access
     (workdir / "mosquitto.conf").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return Broker(exe, workdir, port)
+    return Broker(exe, workdir, port, ca_file=ca_file)

@@ -63,7 +63,12 @@ class Recorder:
         while True:
             try:
                 async with aiomqtt.Client(
-                    b.host, b.port, username=b.user, password=b.password, timeout=3.0
+                    b.host,
+                    b.port,
+                    username=b.user,
+                    password=b.password,
+                    timeout=3.0,
+                    tls_context=b.tls_context(),
                 ) as client:
                     await client.subscribe(self.topic, qos=1)
                     self.session += 1
@@ -103,7 +108,12 @@ class Recorder:
 
 async def publish(broker: Broker, topic: str, payload: bytes | str, retain: bool = False) -> None:
     async with aiomqtt.Client(
-        broker.host, broker.port, username=broker.user, password=broker.password, timeout=5.0
+        broker.host,
+        broker.port,
+        username=broker.user,
+        password=broker.password,
+        timeout=5.0,
+        tls_context=broker.tls_context(),
     ) as client:
         await client.publish(topic, payload, qos=1, retain=retain)
 
