@@ -56,12 +56,12 @@ class BrokerAddress:
 
 
 def _redact(url: str) -> str:
+    """``url`` with the password (everything from the user's ':' to the last '@') hidden."""
     scheme, sep, rest = url.partition("://")
-    netloc, slash, tail = rest.partition("/")
-    userinfo, at, hostport = netloc.rpartition("@")
+    userinfo, at, tail = rest.rpartition("@")
     if sep and at and ":" in userinfo:
-        netloc = f"{userinfo.split(':', 1)[0]}:***@{hostport}"
-    return f"{scheme}{sep}{netloc}{slash}{tail}"
+        return f"{scheme}://{userinfo.split(':', 1)[0]}:***@{tail}"
+    return url
 
 
 def _flag(text: str, name: str, shown: str) -> bool:

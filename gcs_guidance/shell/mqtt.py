@@ -255,16 +255,16 @@ class MqttSettings:
 
 
 def _redact(url: str) -> str:
-    """``url`` with any password replaced by ``***`` (for messages)."""
+    """``url`` with any password replaced by ``***`` (for messages). Everything between the
+    user's ':' and the last '@' goes, so a password with unescaped '/', '?' or '@' never
+    shows (at worst a little more than the password is hidden)."""
     scheme, sep, rest = url.partition("://")
     if not sep:
         return url
-    netloc, slash, tail = rest.partition("/")
-    userinfo, at, hostport = netloc.rpartition("@")
+    userinfo, at, tail = rest.rpartition("@")
     if at and ":" in userinfo:
-        user = userinfo.split(":", 1)[0]
-        netloc = f"{user}:***@{hostport}"
-    return f"{scheme}://{netloc}{slash}{tail}"
+        return f"{scheme}://{userinfo.split(':', 1)[0]}:***@{tail}"
+    return url
 
 
 def _finite(value: Any) -> Any:
@@ -460,8 +460,12 @@ class MqttBridge:
         self._last_error = None
         log.info("MQTT connected to %s", self.settings.display_url)
         await client.publish(self.prefix + "status", b"online", qos=1, retain=True)
-        topics = [*INJECTION_TOPICS, CONTROL_TOPIC]
-        await client.subscribe([(self.prefix + t, 1) for t in topics])
+        topics = [self.prefix + t for t in (*INJECTION_TOPICS, CONTROL_TOPIC)]
+        granted = await client.subscribe([(t, 1) for t in topics])
+        for topic, code in zip(topics, granted, strict=False):
+            value = getattr(code, "value", code)
+            if isinstance(value, int) and value >= 0x80:  # SUBACK failure: usually an ACL
+                log.warning("MQTT broker refused the subscription to %s", topic)
         self._obstacles = {"obstacles": self.service.obstacles_snapshot()}
         self._obstacles_dirty = True
         self._put(_WAKE)

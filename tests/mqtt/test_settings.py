@@ -48,6 +48,18 @@ def test_password_never_shown() -> None:
     assert "hunter2" not in str(err.value) and "port" in str(err.value)
 
 
+@pytest.mark.parametrize("secret", ["pa/ss", "pa?ss", "p@ss", "pa#ss", "p:a:ss"])
+def test_unescaped_password_never_in_errors(
+    secret: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url = f"mqtt://op:{secret}@h:1883x"
+    with pytest.raises(ConfigError) as err:
+        MqttSettings.from_url(url, env=NO_ENV)
+    assert secret not in str(err.value)
+    assert obstacles_main(["inject", "--mqtt", url, "--remove", "X"]) == 2
+    assert secret not in capsys.readouterr().err
+
+
 def test_environment_credentials_and_tls(tmp_path: Path) -> None:
     ca = tmp_path / "ca.pem"
     ca.write_text("x")
