@@ -495,12 +495,13 @@ class MqttBridge:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await publisher
         # Clean shutdown: what the service emitted (the hand-back events) goes out first.
+        # 1.5 s + 1.5 s keeps us inside the 5 s the service gives the bridge to stop.
         self._put(("stop", None))
         try:
-            await asyncio.wait_for(publisher, timeout=2.0)
+            await asyncio.wait_for(publisher, timeout=1.5)
         except TimeoutError:
             log.warning("MQTT: %d messages not sent at shutdown", self._queue.qsize())
-        await client.publish(self.prefix + "status", b"offline", qos=1, retain=True, timeout=2.0)
+        await client.publish(self.prefix + "status", b"offline", qos=1, retain=True, timeout=1.5)
         log.info("MQTT offline published; disconnecting")
 
     async def _publish(self, client: aiomqtt.Client, kind: str, payload: Any) -> None:
