@@ -129,12 +129,13 @@ class GuidanceService:
         self._next_frame_s = -math.inf
         self._next_roll_s = -math.inf
         self._last_traj_s = -math.inf
+        self._last_hb_vehicle_s = -math.inf
         self._last_mode_req: tuple[str, float] = ("", -math.inf)
         self._took_vehicle = False
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
-        self._last_plan_key: tuple[float, ...] | None = None
+        self._last_plan_key: tuple[object, ...] | None = None
         self.last_frame: FrameResult | None = None
 
     # -- the bus (MQTT or anything else) -----------------------------------------------------
@@ -437,6 +438,11 @@ class GuidanceService:
         tel = self.telemetry()
         if tel is None:
             return
+        # A heartbeat every second of *vehicle* time too: against an accelerated SITL the
+        # wall-clock heartbeat alone would look like a silent GCS and trip its failsafe.
+        if tel.time_s - self._last_hb_vehicle_s >= 1.0 or tel.time_s < self._last_hb_vehicle_s:
+            self._last_hb_vehicle_s = tel.time_s
+            self._send(cmds.gcs_heartbeat())
         if tel.time_s - self._last_traj_s >= 0.1:
             self._last_traj_s = tel.time_s
             self.stats.trajectory.append((tel.time_s, *tel.pos_ned))
@@ -482,8 +488,9 @@ class GuidanceService:
         if not self.listeners or result.plan is None:
             return
         path = result.path_ned
-        # "Changed" at decimetre resolution, so a replan that moves nothing is not sent.
-        key = tuple(np.round(path[:, :2], 1).ravel().tolist())
+        # "Changed" at decimetre resolution, so a replan that moves nothing is not sent. The
+        # first point is the vehicle itself, which moves every frame: it is left out.
+        key = (result.plan.status, *np.round(path[1:, :2], 1).ravel().tolist())
         if key == self._last_plan_key:
             return
         self._last_plan_key = key

@@ -32,6 +32,8 @@ async def test_scenario_reaches_goal_without_collision(scenario: str, command: s
     # The obstacles are on the way: the service must have taken the vehicle and given it back.
     modes = [m for _, m in report["mode_changes"]]
     assert "GUIDED" in modes and modes[-1] == "AUTO"
+    # The GCS heartbeat keeps pace with the accelerated vehicle: its failsafe never fires.
+    assert "RTL" not in modes
     assert report["wall_time_s"] < 30.0
     if command == "roll":
         assert report["roll_commands"] > 0
