@@ -245,11 +245,20 @@ async def test_link_loss_in_guided_triggers_failsafe_rtl() -> None:
         try:
             await sitl.wait_sim_time(sitl.sim_time_s + 6.0)
             assert sitl.vehicle_state.mode == Mode.GUIDED
+            # The simulated time of the switch, taken inside the physics loop: reading
+            # sim_time_s after wait_for would add the test's own polling delay.
+            rtl_at: list[float] = []
+
+            def note_rtl() -> None:
+                if not rtl_at and sitl.autopilot.mode == Mode.RTL:
+                    rtl_at.append(sitl.autopilot.time_s)
+
+            sitl.on_step(note_rtl)
             sitl.pause_link(12.0)
             await sitl.wait_for(lambda: sitl.vehicle_state.mode == Mode.RTL, timeout_s=10.0)
             last_hb = sitl.autopilot.last_gcs_heartbeat_s
-            assert last_hb is not None
-            lost_for = sitl.sim_time_s - last_hb
+            assert last_hb is not None and rtl_at
+            lost_for = rtl_at[0] - last_hb
             assert sitl.vehicle_state.failsafe_active
 
             def after_loss() -> tuple[Any, Any]:
