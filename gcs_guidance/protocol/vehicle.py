@@ -9,7 +9,6 @@ accelerated SITL; ``*_wall_s`` are the wall-clock values the shell passed in as 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping
@@ -311,7 +310,7 @@ class VehicleTracker:
             return events
         changes = handler(self, msg, now_s, events)
         changes["last_message_wall_s"] = now_s
-        self._state = dataclasses.replace(st, **changes)
+        self._state = _evolve(st, changes)
         self._stats["accepted"] += 1
         return events
 
@@ -476,6 +475,19 @@ class VehicleTracker:
         "SYS_STATUS": _on_sys_status,
         "HOME_POSITION": _on_home_position,
     }
+
+
+_STATE_FIELDS = frozenset(VehicleState.__dataclass_fields__)
+
+
+def _evolve(state: VehicleState, changes: dict[str, Any]) -> VehicleState:
+    """``dataclasses.replace`` without its per-call field introspection (it ran for every
+    telemetry message and cost more than decoding it); the snapshot stays frozen."""
+    assert _STATE_FIELDS.issuperset(changes), set(changes) - _STATE_FIELDS
+    new = object.__new__(VehicleState)
+    new.__dict__.update(state.__dict__)
+    new.__dict__.update(changes)
+    return new
 
 
 def _text(raw: Any) -> str:
