@@ -56,6 +56,9 @@ class EngineConfig:
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     acceptance_radius_m: float = 30.0
     clear_frames_to_rejoin: int = 10
+    # Handing back needs the line to the waypoint clear with this much more margin than
+    # planning uses, so AUTO's own turn onto it does not brush the obstacle and re-block it.
+    rejoin_extra_margin_m: float = 10.0
     rejoin_timeout_s: float = 5.0
     # Waypoint mode: a new DO_REPOSITION when the target moved this much, and a target
     # closer than ``reposition_min_m`` is replaced by the next one (ArduPlane loiters on
@@ -182,11 +185,24 @@ class AvoidanceEngine:
         self._last_reposition: tuple[float, float] | None = None
         self._last_reposition_s = -math.inf
         self._mission_done = False
+        self._mission_items = 0
+        self._handback_seq: int | None = None
 
     # -- helpers -----------------------------------------------------------------------------
-    def set_mission(self, mission: Sequence[Waypoint]) -> None:
+    def set_mission(self, mission: Sequence[Waypoint], items: int | None = None) -> None:
+        """The mission's NAV_WAYPOINTs and its total item count (home included)."""
         self.mission = tuple(mission)
+        self._mission_items = (
+            items if items is not None else (self.mission[-1].seq + 1 if self.mission else 0)
+        )
         self.target_index = None
+        self._mission_done = False
+
+    def reset_timers(self) -> None:
+        """Vehicle time restarted (a reboot): forget every time-stamped decision."""
+        self._rejoin_sent_s = -math.inf
+        self._last_reposition_s = -math.inf
+        self._last_reposition = None
 
     def _index_of_seq(self, seq: int | None) -> int | None:
         if seq is None:
@@ -236,16 +252,17 @@ class AvoidanceEngine:
         events: list[Transition] = []
         commands: list[Command] = []
 
-        if self.state == "monitor" or self.target_index is None:
+        if self.state == "monitor" and tel.mission_seq is not None:
+            # Past the last NAV_WAYPOINT (an RTL or loiter item, say) there is no leg to guard.
             idx = self._index_of_seq(tel.mission_seq)
-            if idx is not None and self.state == "monitor":
-                self.target_index = idx
+            self.target_index = idx if idx is not None else len(self.mission)
         if self.state != "monitor":
             self._advance_if_reached(tel)
         wp = self.target()
         plan: PlanResult | None = None
         path_ned = np.zeros((0, 3))
         leg_clear = True
+        goal_xy = np.zeros(2)
         if wp is not None:
             goal_xy = ned_to_unrolled_xy(
                 np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), tel.yaw_rad
@@ -268,9 +285,15 @@ class AvoidanceEngine:
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
         self._path_ned = path_ned
 
-        if not cfg.avoidance_enabled:
-            if self.state != "monitor":
-                commands += self._hand_back(tel, "avoidance switched off", events)
+        taken_over = tel.mode not in ("AUTO", "GUIDED")
+        if self.state != "monitor" and taken_over:
+            # The pilot or a failsafe (RTL, say) chose a mode: never fight it.
+            why = f"{tel.mode} selected by the pilot or a failsafe: not overriding it"
+            self._transition(tel.time_s, "monitor", why, events)
+        elif self.state == "avoiding" and not cfg.avoidance_enabled:
+            commands += self._hand_back(tel, "avoidance switched off", events)
+        elif self.state == "monitor" and not cfg.avoidance_enabled:
+            pass
         elif self.state == "monitor":
             if wp is not None and not leg_clear and tel.mode == "AUTO":
                 why = (
@@ -284,14 +307,15 @@ class AvoidanceEngine:
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._last_reposition = None
+                self._mission_done = False
                 commands.append(SetMode("GUIDED", why))
         elif self.state == "avoiding":
-            if tel.mode != "GUIDED":
-                # Refused or overridden: ask again (the shell rate-limits through ACKs).
+            if tel.mode == "AUTO":
+                # Not switched yet (or the request was lost): ask again; the shell rate-limits.
                 commands.append(SetMode("GUIDED", "still avoiding"))
             if self._mission_done or wp is None:
                 commands += self._hand_back(tel, "mission complete while avoiding", events)
-            elif leg_clear:
+            elif leg_clear and self._line_clear_with_margin(goal_xy):
                 self._clear_frames += 1
                 if self._clear_frames >= cfg.clear_frames_to_rejoin:
                     commands += self._hand_back(
@@ -305,9 +329,10 @@ class AvoidanceEngine:
             if self.state == "avoiding" and cfg.command == "waypoint":
                 commands += self._reposition(tel)
         elif self.state == "rejoining":
-            if tel.mode == "AUTO" and tel.time_s - self._rejoin_sent_s > 0.5:
+            at_item = self._handback_seq is None or tel.mission_seq == self._handback_seq
+            if tel.mode == "AUTO" and at_item and tel.time_s - self._rejoin_sent_s > 0.5:
                 self._transition(tel.time_s, "monitor", "vehicle back in AUTO", events)
-            elif not leg_clear:
+            elif not leg_clear and cfg.avoidance_enabled:
                 why = "line blocked again while rejoining"
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
@@ -326,11 +351,25 @@ class AvoidanceEngine:
             len(self.memory.obstacles),
         )
 
+    def _line_clear_with_margin(self, goal_xy: FloatArray) -> bool:
+        occ = self.planner.occupancy(self.memory.obstacles, self.config.rejoin_extra_margin_m)
+        return bool(self.geometry.segments_clear(np.zeros(2), goal_xy, occ)[0])
+
     def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Command]:
+        """Set the mission's current item, then AUTO (the shell sends AUTO once the first is
+        acknowledged). Past the last waypoint the item after it, if the mission has one."""
         wp = self.target()
-        seq = wp.seq if wp is not None else (self.mission[-1].seq if self.mission else 1)
+        if wp is not None:
+            seq: int | None = wp.seq
+        elif self.mission and self.mission[-1].seq + 1 < self._mission_items:
+            seq = self.mission[-1].seq + 1
+        else:
+            seq = None  # nothing after the last waypoint: let AUTO finish as it would
         self._rejoin_sent_s = tel.time_s
+        self._handback_seq = seq
         self._transition(tel.time_s, "rejoining", reason, events)
+        if seq is None:
+            return [SetMode("AUTO", reason)]
         return [SetMissionCurrent(seq), SetMode("AUTO", reason)]
 
     def _reposition(self, tel: Telemetry) -> list[Command]:
@@ -357,7 +396,7 @@ class AvoidanceEngine:
     def on_telemetry(self, tel: Telemetry) -> RollCommand | None:
         """Roll command from the vector-field follower on the current plan's first segment,
         while avoiding in roll mode; None otherwise."""
-        if self.state != "avoiding" or self.config.command != "roll":
+        if self.state != "avoiding" or self.config.command != "roll" or tel.mode != "GUIDED":
             return None
         path = self._path_ned
         if path.shape[0] < 2:

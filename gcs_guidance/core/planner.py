@@ -77,7 +77,7 @@ class PlannerConfig:
 
     w: float = 0.005
     k_sigma: float = 2.0
-    safety_margin_m: float = 5.0
+    safety_margin_m: float = 8.0
     at_goal_m: float = 1.0
     goal_exit_half_angle_rad: float = math.radians(90.0)
     risk_cap_m: float = 50.0
@@ -179,8 +179,9 @@ class Planner:
             getattr(getattr(g, "config", None), "forward_sector_rad", math.pi / 2)
         )
 
-    def occupancy(self, obstacles: Sequence[Footprint]) -> BoolArray:
-        """Cells overlapped by an obstacle's points grown by margin + k-sigma."""
+    def occupancy(self, obstacles: Sequence[Footprint], extra_margin_m: float = 0.0) -> BoolArray:
+        """Cells overlapped by an obstacle's points grown by margin (+ ``extra_margin_m``)
+        + k-sigma."""
         if not obstacles:
             return np.zeros(self.geometry.n_cells, dtype=bool)
         pts, rho = [], []
@@ -189,7 +190,8 @@ class Planner:
             pts.append(ob.points_xy)
             rho.append(
                 np.full(
-                    ob.points_xy.shape[0], self.config.safety_margin_m + self.config.k_sigma * sigma
+                    ob.points_xy.shape[0],
+                    self.config.safety_margin_m + extra_margin_m + self.config.k_sigma * sigma,
                 )
             )
         return self.geometry.occupancy(np.concatenate(pts), np.concatenate(rho))

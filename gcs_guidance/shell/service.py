@@ -41,6 +41,7 @@ from gcs_guidance.core.engine import (
     Waypoint,
 )
 from gcs_guidance.core.tracking import FieldOfView
+from gcs_guidance.errors import ConfigError, InvalidInputError
 from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.link_health import LinkHealth, LinkState
@@ -49,6 +50,7 @@ from gcs_guidance.protocol.vehicle import (
     ModeChanged,
     StatusTextReceived,
     VehicleFound,
+    VehicleRebooted,
     VehicleTracker,
 )
 from gcs_guidance.shell.links import open_link
@@ -130,6 +132,8 @@ class GuidanceService:
         self._next_roll_s = -math.inf
         self._last_traj_s = -math.inf
         self._last_hb_vehicle_s = -math.inf
+        self._pending_auto: tuple[int, str] | None = None
+        self.bad_telemetry = 0
         self._last_mode_req: tuple[str, float] = ("", -math.inf)
         self._took_vehicle = False
         self._mission_retry_s = math.inf
@@ -189,6 +193,12 @@ class GuidanceService:
         except InjectionError as err:
             log.warning("injection rejected (%s): %s", err.obstacle_id, err.reason)
             self._event("injection_rejected", id=err.obstacle_id, reason=err.reason, digest=digest)
+            return False
+        except Exception as err:  # a message must never take the service down
+            log.exception("injection failed")
+            self._event(
+                "injection_rejected", id=obstacle_id, reason=f"internal error: {err}", digest=digest
+            )
             return False
         self.world = World(new)
         log.info("injection applied: %s %s", injection.op, obstacle_id or "")
@@ -288,12 +298,33 @@ class GuidanceService:
                 else:
                     self.stats.commands_refused += 1
                     log.warning("command %s", ev.describe())
+                if ev.tag is not None and ev.tag.startswith("mission current"):
+                    self._after_mission_current(ev)
+
+    def _after_mission_current(self, result: cmds.CommandResult) -> None:
+        """Hand-back step two: AUTO only once the current item is set, so the vehicle never
+        resumes at a stale item behind it. A refused DO_SET_MISSION_CURRENT (older firmware)
+        falls back to the MISSION_SET_CURRENT message, which has no ACK."""
+        pending, self._pending_auto = self._pending_auto, None
+        if pending is None:
+            return
+        seq, reason = pending
+        ts, tc = self.tracker.sysid, self.tracker.compid
+        if ts is None or tc is None or not self.link_ok:
+            return
+        if not result.accepted and result.outcome is not cmds.CommandOutcome.SUPERSEDED:
+            self._send(cmds.mission_set_current(ts, tc, seq))
+        log.info("requesting AUTO at item %d: %s", seq, reason)
+        self._submit(cmds.set_mode(ts, tc, "AUTO"), "mode AUTO", supersede=True)
 
     def _execute(self, commands: tuple[Command, ...] | list[Command], tel: Telemetry) -> None:
         ts, tc = self.tracker.sysid, self.tracker.compid
         if ts is None or tc is None or not self.link_ok:
             return  # nothing is commanded while the link is down
+        sets_current = any(isinstance(c, SetMissionCurrent) for c in commands)
         for c in commands:
+            if isinstance(c, SetMode) and c.mode == "AUTO" and sets_current:
+                continue  # sent by _after_mission_current once the item is set
             if isinstance(c, SetMode):
                 last_mode, last_t = self._last_mode_req
                 if c.mode == last_mode and tel.time_s - last_t < 1.0:
@@ -304,7 +335,14 @@ class GuidanceService:
                 log.info("requesting %s: %s", c.mode, c.reason)
                 self._submit(cmds.set_mode(ts, tc, c.mode), f"mode {c.mode}", supersede=True)
             elif isinstance(c, SetMissionCurrent):
-                self._submit(cmds.set_mission_current(ts, tc, c.seq), f"mission current {c.seq}")
+                reason = next((m.reason for m in commands if isinstance(m, SetMode)), "")
+                self._pending_auto = (c.seq, reason)
+                self._last_mode_req = ("AUTO", tel.time_s)
+                self._submit(
+                    cmds.set_mission_current(ts, tc, c.seq),
+                    f"mission current {c.seq}",
+                    supersede=True,
+                )
             elif isinstance(c, Reposition):
                 lat, lon, alt = self.origin.ned_to_geodetic(*c.pos_ned)
                 rel_alt = alt - self.origin.alt_m
@@ -343,6 +381,8 @@ class GuidanceService:
                 self._event("mode", old=ev.old_mode, new=ev.new_mode)
             elif isinstance(ev, StatusTextReceived):
                 log.info("vehicle says: %s", ev.status.text)
+            elif isinstance(ev, VehicleRebooted):
+                self._on_reboot(ev)
         if self.tracker.is_vehicle_heartbeat(msg):
             for change in self.health.on_heartbeat(now):
                 self._on_link_change(change)
@@ -353,6 +393,25 @@ class GuidanceService:
             self._check_mission()
         if msg.get_type() == "GLOBAL_POSITION_INT" and self.tracker.found:
             self._on_position()
+
+    def _on_reboot(self, ev: VehicleRebooted) -> None:
+        """Vehicle time went back: restart every vehicle-time timer, the streams (ArduPilot
+        forgets requested rates) and the mission."""
+        log.warning(
+            "vehicle rebooted (time %.1f s -> %.1f s): re-requesting streams and mission",
+            ev.old_time_boot_s,
+            ev.new_time_boot_s,
+        )
+        self._next_frame_s = self._next_roll_s = self._last_traj_s = -math.inf
+        self._last_hb_vehicle_s = -math.inf
+        self._last_mode_req = ("", -math.inf)
+        self.engine.reset_timers()
+        self._event(
+            "vehicle_rebooted",
+            old_time_boot_s=ev.old_time_boot_s,
+            new_time_boot_s=ev.new_time_boot_s,
+        )
+        self._on_vehicle_found()
 
     def _on_vehicle_found(self) -> None:
         ts, tc = self.tracker.sysid, self.tracker.compid
@@ -377,16 +436,24 @@ class GuidanceService:
             self._mission_retry_s = time.monotonic() + 2.0
             return
         wps = []
+        home_alt = dl.home.alt_m if dl.home is not None else self.origin.alt_m
         for item in dl.items:
             if item.seq == 0 or not item.is_nav_waypoint:
                 continue
             if item.lat_deg is None or item.lon_deg is None:
                 continue
             n, e, _ = self.origin.geodetic_to_ned(item.lat_deg, item.lon_deg, self.origin.alt_m)
-            wps.append(Waypoint(item.seq, (n, e, -float(item.alt_m))))
-        self.engine.set_mission(wps)
+            wps.append(Waypoint(item.seq, (n, e, self._item_down_m(item, home_alt))))
+        self.engine.set_mission(wps, items=len(dl.items))
         self.mission_ready = True
         log.info("mission downloaded: %d waypoints", len(wps))
+
+    def _item_down_m(self, item: Any, home_alt_amsl_m: float) -> float:
+        """NED down (m, from the scenario origin) of a mission item's altitude, by frame:
+        AMSL for MAV_FRAME_GLOBAL(_INT), above home for the relative frames."""
+        if item.frame in (0, 5):  # MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT
+            return -(float(item.alt_m) - self.origin.alt_m)
+        return -(float(item.alt_m) + home_alt_amsl_m - self.origin.alt_m)
 
     def _on_link_change(self, change: Any) -> None:
         t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
@@ -422,6 +489,19 @@ class GuidanceService:
             if st.airspeed_mps and st.airspeed_mps > 1.0
             else max(math.hypot(vn, ve), 1.0)
         )
+        try:
+            return self._make_telemetry(st, n, e, d, course, airspeed)
+        except InvalidInputError as err:
+            # A NaN or inf from the vehicle: this sample is dropped, guidance goes on.
+            self.bad_telemetry += 1
+            if self.bad_telemetry in (1, 10, 100) or self.bad_telemetry % 1000 == 0:
+                log.warning("dropping telemetry sample (%d so far): %s", self.bad_telemetry, err)
+            return None
+
+    @staticmethod
+    def _make_telemetry(
+        st: Any, n: float, e: float, d: float, course: float, airspeed: float
+    ) -> Telemetry:
         return Telemetry(
             time_s=float(st.position_time_boot_s or st.time_boot_s),
             pos_ned=(n, e, d),
@@ -529,29 +609,40 @@ class GuidanceService:
     async def _poll_loop(self) -> None:
         next_status = 0.0
         while True:
-            now = time.monotonic()
-            if now >= next_status:
-                next_status = now + 1.0
-                self._write_status()
-            for change in self.health.poll(now):
-                self._on_link_change(change)
-            self._handle_command_step(self.commands.poll(now))
-            if self.mission_dl is not None and not self.mission_dl.done:
-                for m in self.mission_dl.poll(now):
-                    self._send(m)
-                self._check_mission()
-            if now >= self._mission_retry_s and self.tracker.found:
-                self._mission_retry_s = math.inf
-                self._start_mission_download()
+            try:
+                next_status = self._poll_once(next_status)
+            except Exception:  # timers must outlive any bad state a message left behind
+                log.exception("error in the timer loop")
             await asyncio.sleep(0.05)
+
+    def _poll_once(self, next_status: float) -> float:
+        """One pass of the wall-clock timers; returns when the status file is next due."""
+        now = time.monotonic()
+        if now >= next_status:
+            next_status = now + 1.0
+            self._write_status()
+        for change in self.health.poll(now):
+            self._on_link_change(change)
+        self._handle_command_step(self.commands.poll(now))
+        if self.mission_dl is not None and not self.mission_dl.done:
+            for m in self.mission_dl.poll(now):
+                self._send(m)
+            self._check_mission()
+        if now >= self._mission_retry_s and self.tracker.found:
+            self._mission_retry_s = math.inf
+            self._start_mission_download()
+        return next_status
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set; then hand the vehicle back and close the log."""
         if self.config.tlog_dir is not None:
-            self.config.tlog_dir.mkdir(parents=True, exist_ok=True)
-            self.tlog_file = tlog_path(self.config.tlog_dir, time.time())
-            self.tlog = TlogWriter(self.tlog_file)
+            try:
+                self.config.tlog_dir.mkdir(parents=True, exist_ok=True)
+                self.tlog_file = tlog_path(self.config.tlog_dir, time.time())
+                self.tlog = TlogWriter(self.tlog_file)
+            except OSError as err:
+                raise ConfigError(f"--tlog {self.config.tlog_dir}: cannot write: {err}") from err
         try:
             async with open_link(self.config.connect, on_data=self._on_data) as link:
                 self._link = link
@@ -571,9 +662,7 @@ class GuidanceService:
                 finally:
                     for t in tasks:
                         t.cancel()
-                    for t in tasks:
-                        with contextlib.suppress(asyncio.CancelledError):
-                            await t
+                    await asyncio.gather(*tasks, return_exceptions=True)
                     await self._hand_back_on_exit()
                     if bridge_task is not None:
                         # After the hand-back, so its events still reach the bus; the
@@ -600,9 +689,12 @@ class GuidanceService:
             else (self.engine.mission[-1].seq if self.engine.mission else 1)
         )
         log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
-        for m in cmds.rejoin_mission(ts, tc, seq):
-            self._submit(m, "hand back")
-        deadline = time.monotonic() + 1.5
+        # Same order as in flight: the current item first, AUTO once it is acknowledged.
+        self._pending_auto = (seq, "service shutting down")
+        self._submit(
+            cmds.set_mission_current(ts, tc, seq), f"mission current {seq}", supersede=True
+        )
+        deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             self._handle_command_step(self.commands.poll(time.monotonic()))
             st = self.tracker.state
