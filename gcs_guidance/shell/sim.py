@@ -52,6 +52,8 @@ class SimOptions:
     progress: bool = False
     snapshot_period_s: float = 4.0
     mqtt: Any = None  # gcs_guidance.shell.mqtt.MqttSettings
+    # Initial SITL parameters, e.g. {"FS_LONG_TIMEOUT": 10.0}.
+    sitl_params: dict[str, float] = field(default_factory=dict)
     # Called once the SITL and the service run (tests use it to act mid-flight).
     on_started: Callable[[SitlEndpoint, GuidanceService], Any] | None = None
 
@@ -105,6 +107,7 @@ async def run_sim(options: SimOptions) -> SimResult:
         outs=(f"udp:127.0.0.1:{port}",),
         speedup=options.speedup,
         seed=options.seed,
+        params=options.sitl_params,
     )
     true_track: list[tuple[float, float, float, float]] = []
     stop = asyncio.Event()

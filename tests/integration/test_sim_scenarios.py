@@ -63,6 +63,10 @@ async def test_link_loss_mid_avoidance(tmp_path: Path) -> None:
             speedup=SPEEDUP,
             link_pause_s=5.0,
             link_timeout_s=0.25,
+            # The vehicle's own GCS failsafe (FS_LONG_TIMEOUT, 5 s by default) is set longer
+            # than the outage: at 5 s it would switch to RTL, which the service rightly never
+            # overrides.
+            sitl_params={"FS_LONG_TIMEOUT": 10.0},
             tlog_dir=tmp_path,
         )
     )
