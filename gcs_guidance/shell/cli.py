@@ -123,7 +123,7 @@ async def _run_service(args: argparse.Namespace) -> int:
             scenario=scenario,
             engine=engine,
             target_system=args.target_system,
-            sysid=args.sysid or file_cfg.sysid,
+            sysid=args.sysid if args.sysid is not None else file_cfg.sysid,
             tlog_dir=args.tlog,
             link_timeout_s=file_cfg.link_timeout_s,
             roll_rate_hz=file_cfg.roll_rate_hz,
@@ -142,7 +142,8 @@ async def _run_service(args: argparse.Namespace) -> int:
 async def _run_sim(args: argparse.Namespace) -> int:
     from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
 
-    engine, _ = _engine(args.mode, args.config)
+    engine, file_cfg = _engine(args.mode, args.config)
+    link_timeout_s = getattr(file_cfg, "link_timeout_s", 3.0)
     result = await run_sim(
         SimOptions(
             scenario=args.scenario,
@@ -153,6 +154,7 @@ async def _run_sim(args: argparse.Namespace) -> int:
             time_limit_s=args.time_limit,
             progress=not args.quiet,
             mqtt=_mqtt_settings(args),
+            link_timeout_s=link_timeout_s,
         )
     )
     args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")

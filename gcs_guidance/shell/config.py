@@ -27,17 +27,26 @@ from pathlib import Path
 from typing import Any
 
 from gcs_guidance.core.engine import EngineConfig
-from gcs_guidance.core.guidance import FollowerConfig
-from gcs_guidance.core.planner import PlannerConfig
 from gcs_guidance.errors import ConfigError
 
-_SCHEMA: dict[str, dict[str, type]] = {
-    "service": {"sysid": int, "link_timeout_s": float, "roll_rate_hz": float},
-    "planner": {"w": float, "k_sigma": float, "safety_margin_m": float, "risk_cap_m": float},
+# key -> (type, lowest, highest, lowest allowed itself); "inf" only where it means "no cap".
+_Bound = tuple[type, float, float, bool]
+_SCHEMA: dict[str, dict[str, _Bound]] = {
+    "service": {
+        "sysid": (int, 1, 255, True),
+        "link_timeout_s": (float, 0.0, 3600.0, False),
+        "roll_rate_hz": (float, 0.0, 200.0, False),
+    },
+    "planner": {
+        "w": (float, 0.0, 1e6, True),
+        "k_sigma": (float, 0.0, 10.0, True),
+        "safety_margin_m": (float, 0.0, 1000.0, True),
+        "risk_cap_m": (float, 0.0, math.inf, False),
+    },
     "guidance": {
-        "acceptance_radius_m": float,
-        "roll_limit_deg": float,
-        "clear_frames_to_rejoin": int,
+        "acceptance_radius_m": (float, 0.0, 10000.0, False),
+        "roll_limit_deg": (float, 0.0, 89.0, False),
+        "clear_frames_to_rejoin": (int, 1, 10000, True),
     },
 }
 
@@ -50,16 +59,20 @@ class FileConfig:
     roll_rate_hz: float = 20.0
 
 
-def _value(source: str, key: str, raw: Any, kind: type) -> Any:
-    if kind is float and raw == "inf":
+def _value(source: str, key: str, raw: Any, bound: _Bound) -> Any:
+    kind, lo, hi, lo_ok = bound
+    if kind is float and raw == "inf" and math.isinf(hi):
         return math.inf
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
         raise ConfigError(f"{source}: {key}: expected a number, got {raw!r}")
     if kind is int and not isinstance(raw, int):
         raise ConfigError(f"{source}: {key}: expected an integer, got {raw!r}")
     value = kind(raw)
-    if not (value >= 0):
-        raise ConfigError(f"{source}: {key}: must be >= 0, got {raw!r}")
+    if math.isnan(value) or (math.isinf(value) and not math.isinf(hi)):
+        raise ConfigError(f"{source}: {key}: must be finite, got {raw!r}")
+    if value < lo or (value == lo and not lo_ok) or value > hi:
+        low = f">= {lo:g}" if lo_ok else f"> {lo:g}"
+        raise ConfigError(f"{source}: {key}: must be {low} and <= {hi:g}, got {raw!r}")
     return value
 
 
@@ -86,18 +99,12 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             values.setdefault(section, {})[key] = _value(
                 source, f"{section}.{key}", raw, _SCHEMA[section][key]
             )
-    planner = (
-        replace(engine.planner, **values.get("planner", {}))
-        if "planner" in values
-        else (engine.planner)
-    )
-    g = values.get("guidance", {})
-    follower = engine.follower
-    if "roll_limit_deg" in g:
-        follower = replace(follower, roll_limit_rad=math.radians(g.pop("roll_limit_deg")))
+    g = dict(values.get("guidance", {}))
     try:
-        planner = PlannerConfig(**{f: getattr(planner, f) for f in PlannerConfig.__slots__})
-        follower = FollowerConfig(**{f: getattr(follower, f) for f in FollowerConfig.__slots__})
+        planner = replace(engine.planner, **values.get("planner", {}))
+        follower = engine.follower
+        if "roll_limit_deg" in g:
+            follower = replace(follower, roll_limit_rad=math.radians(g.pop("roll_limit_deg")))
         new_engine = replace(engine, planner=planner, follower=follower, **g)
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{source}: {err}") from err
