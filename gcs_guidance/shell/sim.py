@@ -162,10 +162,14 @@ async def run_sim(options: SimOptions) -> SimResult:
         finally:
             if pause_task is not None:
                 pause_task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    pause_info = await pause_task
+                # A failed outage helper must not keep the service running: swallow it here.
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await pause_task
                 if pause_task.done() and not pause_task.cancelled():
-                    pause_info = pause_task.result()
+                    if pause_task.exception() is None:
+                        pause_info = pause_task.result()
+                    else:
+                        log.warning("link-pause helper failed: %s", pause_task.exception())
             if side_task is not None:
                 side_task.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):
