@@ -8,7 +8,7 @@ roll_rate_hz = 20.0      # roll commands per second of vehicle time while avoidi
 [planner]
 w = 0.005                # length weight of the edge cost J
 k_sigma = 2.0            # sweet-spot ellipse size that counts as occupied
-safety_margin_m = 5.0
+safety_margin_m = 8.0
 risk_cap_m = 50.0        # "inf" for the paper's exact risk measure
 [guidance]
 acceptance_radius_m = 30.0
