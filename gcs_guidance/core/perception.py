@@ -108,6 +108,7 @@ def detect_obstacles(
     rng = np.sqrt(np.einsum("ij,ij->i", p, p))
     r0 = cfg.join_abs_m / cfg.join_rel
     bins = np.floor(np.log1p(rng / r0) / math.log1p(cfg.join_rel)).astype(np.int64)
+    bins -= bins.min()  # only the occupied span of ranges goes into the volume
     vol = np.zeros((seen.shape[0], seen.shape[1], int(bins.max()) + 1), dtype=bool)
     vol[rows, cols, bins] = True
     lab3, n_comp = ndimage.label(vol, structure=_STRUCTURE_26)
