@@ -292,10 +292,8 @@ class AvoidanceEngine:
             self._transition(tel.time_s, "monitor", why, events)
         elif self.state == "avoiding" and not cfg.avoidance_enabled:
             commands += self._hand_back(tel, "avoidance switched off", events)
-        elif self.state == "monitor" and not cfg.avoidance_enabled:
-            pass
         elif self.state == "monitor":
-            if wp is not None and not leg_clear and tel.mode == "AUTO":
+            if cfg.avoidance_enabled and wp is not None and not leg_clear and tel.mode == "AUTO":
                 why = (
                     "no collision-free path"
                     if plan and plan.status == "no_path"

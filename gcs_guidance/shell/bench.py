@@ -29,6 +29,7 @@ from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
 from gcs_guidance.core.perception import detect_obstacles
 from gcs_guidance.core.planner import Planner, PlanResult
 from gcs_guidance.core.polar_map import GridGeometry, MapGeometry, PolarGeometry, PolarMapConfig
+from virtual_obstacles.world import World
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +40,7 @@ class View:
     depth: DepthMap
 
 
-def make_views(count: int, seed: int) -> tuple[list[View], object]:
+def make_views(count: int, seed: int) -> tuple[list[View], World]:
     """Depth maps of the paper-sim field from ``count`` random poses along the leg."""
     from virtual_obstacles.camera import VirtualCamera
     from virtual_obstacles.scenario import load_scenario
@@ -73,7 +74,7 @@ def plan_cycle(planner: Planner, depth: DepthMap, goal_xy: tuple[float, float]) 
 
 
 def _collision_free(
-    res: PlanResult, view: View, world: object, radius_m: float, fov: tuple[float, float] | None
+    res: PlanResult, view: View, world: World, radius_m: float, fov: tuple[float, float] | None
 ) -> bool:
     """The smoothed path inside the map (or, with ``fov`` = (half azimuth rad, range m), only
     the part the camera could see) enters no true obstacle footprint."""
@@ -91,7 +92,7 @@ def _collision_free(
     if xy.shape[0] == 0:
         return True
     ne = unrolled_xy_to_ned(xy, view.yaw_rad) + np.array(view.pos_ned[:2])
-    clear = world.horizontal_clearances_m(ne)  # type: ignore[attr-defined]
+    clear = world.horizontal_clearances_m(ne)
     return bool(np.all(clear > 0.0))
 
 

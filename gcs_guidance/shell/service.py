@@ -89,8 +89,8 @@ class ServiceConfig:
 @dataclass
 class ServiceStats:
     frames: int = 0
-    planning_ms: list[float] = field(default_factory=list)
-    cycle_ms: list[float] = field(default_factory=list)
+    engine_ms: list[float] = field(default_factory=list)  # perception to decision
+    cycle_ms: list[float] = field(default_factory=list)  # camera render included
     latency_ms: list[float] = field(default_factory=list)
     roll_commands: int = 0
     commands_refused: int = 0
@@ -559,7 +559,7 @@ class GuidanceService:
         self._publish_plan(result)
         self._execute(result.commands, tel)
         self.stats.frames += 1
-        self.stats.planning_ms.append(result.planning_ms)
+        self.stats.engine_ms.append(result.planning_ms)
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
         if self.on_frame is not None:
             self.on_frame(result)

@@ -197,7 +197,7 @@ async def run_sim(options: SimOptions) -> SimResult:
         # One planning cycle as the issue counts it: render + perception + map + plan +
         # guidance decision. "engine_ms" is the same without the virtual camera.
         "planning_ms": summarize_ms(service.stats.cycle_ms),
-        "engine_ms": summarize_ms(service.stats.planning_ms),
+        "engine_ms": summarize_ms(service.stats.engine_ms),
         "command_latency_ms": summarize_ms(service.stats.latency_ms),
         "replans": service.stats.frames,
         "mode_changes": [[round(t, 2), m] for t, m in service.stats.mode_changes],
