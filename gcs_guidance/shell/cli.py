@@ -83,7 +83,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="fly a scenario against the in-repo SITL stub")
     sim.add_argument("--scenario", default="paper-sim")
-    sim.add_argument("--speedup", type=_positive, default=10.0)
+    sim.add_argument(
+        "--pacing",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (default): the SITL steps only once the service has handled each step,"
+        " as fast as the CPU allows, the same flight for the same seed; realtime: the SITL"
+        " follows the wall clock times --speedup (demos, latency figures)",
+    )
+    sim.add_argument(
+        "--speedup",
+        type=_positive,
+        default=10.0,
+        help="simulated seconds per wall second with --pacing realtime (default 10)",
+    )
+    sim.add_argument(
+        "--command-delay",
+        type=float,
+        metavar="S",
+        help="telemetry-to-command delay in vehicle seconds (default 0.1 in lockstep, the"
+        " delay of a ground station on a telemetry radio; 0 in real time)",
+    )
     sim.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
     sim.add_argument("--report", type=Path, default=Path("report.json"))
     sim.add_argument("--plot", type=Path, help="PNG like the paper's Fig. 4/5")
@@ -93,6 +113,34 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--config", type=Path, help="service TOML")
     _mqtt_args(sim)
     sim.add_argument("-q", "--quiet", action="store_true")
+
+    ev = sub.add_parser(
+        "eval",
+        help="fly generated fields in lockstep and judge each flight from the vehicle's telemetry",
+        description="Fly every (family, seed, command mode) in lockstep, judge it from the"
+        " vehicle's own GLOBAL_POSITION_INT against the true solids, print a table per family"
+        " and write DIR/summary.json, DIR/worst.png, DIR/fields/*.toml and DIR/runs/*/"
+        " (report.json and tlog). Exit 0 only when every run reached the goal with no"
+        " collision.",
+    )
+    ev.add_argument(
+        "--families",
+        metavar="LIST",
+        help="comma-separated families (see 'gcs-obstacles generate --list'), plus 'shipped'"
+        " for the shipped scenarios (default: every family and shipped)",
+    )
+    ev.add_argument("--seeds", default="0-19", help="seeds, e.g. 0-19 or 0,3,5 (default 0-19)")
+    ev.add_argument(
+        "--command",
+        choices=("roll", "waypoint", "both"),
+        default="both",
+        dest="mode",
+        help="command mode(s) to fly (default both)",
+    )
+    ev.add_argument("--jobs", type=int, default=2, help="parallel flights (default 2)")
+    ev.add_argument("--out", type=Path, default=Path("eval-out"), help="output directory")
+    ev.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     bench = sub.add_parser("bench", help="benchmark one full planning cycle on three map kinds")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON only")
@@ -148,6 +196,8 @@ async def _run_sim(args: argparse.Namespace) -> int:
         SimOptions(
             scenario=args.scenario,
             speedup=args.speedup,
+            pacing=args.pacing,
+            command_delay_s=args.command_delay,
             engine=engine,
             seed=args.seed,
             tlog_dir=args.tlog,
@@ -163,6 +213,31 @@ async def _run_sim(args: argparse.Namespace) -> int:
     print_summary(result.report)
     print(f"report: {args.report}" + (f", plot: {args.plot}" if args.plot else ""))
     return 0 if result.report["reached_goal"] and result.report["collisions"] == 0 else 1
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from gcs_guidance.evaluation.runner import (
+        COMMANDS,
+        SHIPPED,
+        evaluate,
+        parse_seeds,
+        split_list,
+    )
+    from virtual_obstacles.families import FAMILIES
+
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs: must be >= 1, got {args.jobs}")
+    families = split_list(args.families, [*FAMILIES, SHIPPED])
+    commands = list(COMMANDS) if args.mode == "both" else [args.mode]
+    return evaluate(
+        families,
+        parse_seeds(args.seeds),
+        commands,
+        args.out,
+        jobs=args.jobs,
+        as_json=args.json,
+        progress=not args.no_progress,
+    )
 
 
 def _health(path: Path, max_age_s: float, require_link: bool) -> int:
@@ -207,6 +282,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _health(args.status_file, args.max_age, args.require_link)
         if args.command == "sim":
             return asyncio.run(_run_sim(args))
+        if args.command == "eval":
+            return _eval(args)
     except (ConfigError, GuidanceError) as err:
         print(f"gcs-guidance: {err}", file=sys.stderr)
         return 2

@@ -8,7 +8,9 @@ Wiring (all I/O here; the decisions are in ``core.engine`` and ``protocol``):
     engine commands -> protocol encoders -> CommandTracker (ACKed ones) / link
 
 Guidance intervals follow vehicle time (``time_boot_ms``), so an accelerated SITL is flown
-correctly; link health and command retries use the wall clock (``loop.time()``).
+correctly; link health, command retries and every other timer read the service's ``Clock``
+(``shell.clock``): the system clock in ``run``, a virtual clock that the SITL steps in the
+lockstep ``sim``.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ from gcs_guidance.protocol.vehicle import (
     VehicleRebooted,
     VehicleTracker,
 )
-from gcs_guidance.shell.links import open_link
+from gcs_guidance.shell.clock import Clock, SystemClock
+from gcs_guidance.shell.links import Link, open_link
 from gcs_guidance.shell.tlog import TlogWriter, tlog_path
 from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.errors import InjectionError
@@ -104,9 +107,13 @@ class GuidanceService:
     """One vehicle's guidance; ``await service.run(stop)`` until ``stop`` is set."""
 
     def __init__(
-        self, config: ServiceConfig, on_frame: Callable[[FrameResult], None] | None = None
+        self,
+        config: ServiceConfig,
+        on_frame: Callable[[FrameResult], None] | None = None,
+        clock: Clock | None = None,
     ) -> None:
         self.config = config
+        self.clock: Clock = clock if clock is not None else SystemClock()
         scen = config.scenario
         self.origin = scen.origin
         self.world: World = scen.world
@@ -127,7 +134,7 @@ class GuidanceService:
         self.on_frame = on_frame
         self.tlog: TlogWriter | None = None
         self.tlog_file: Path | None = None
-        self._link: Any = None
+        self._link: Link | None = None
         self._next_frame_s = -math.inf
         self._next_roll_s = -math.inf
         self._last_traj_s = -math.inf
@@ -155,7 +162,7 @@ class GuidanceService:
         st = self.tracker.state
         t = st.time_boot_s if st is not None else None
         self._emit(
-            "events", {"type": event_type, "time_boot_s": t, "wall_s": time.time(), **fields}
+            "events", {"type": event_type, "time_boot_s": t, "wall_s": self.clock.wall(), **fields}
         )
 
     def obstacles_snapshot(self) -> list[dict[str, Any]]:
@@ -244,7 +251,7 @@ class GuidanceService:
         st = self.tracker.state
         tel = self.telemetry()
         out: dict[str, Any] = {
-            "wall_s": time.time(),
+            "wall_s": self.clock.wall(),
             "avoidance": self.avoidance_state,
             "link": self.health.state.value,
             "mode": st.mode_name if st is not None else None,
@@ -269,6 +276,11 @@ class GuidanceService:
 
     # -- status ------------------------------------------------------------------------------
     @property
+    def link(self) -> Link | None:
+        """The open MAVLink transport (None before ``run`` opens it and after it closes)."""
+        return self._link
+
+    @property
     def link_ok(self) -> bool:
         return self.health.state is LinkState.OK
 
@@ -277,15 +289,19 @@ class GuidanceService:
         return "link_lost" if self.health.state is LinkState.LINK_LOST else self.engine.state
 
     # -- sending -----------------------------------------------------------------------------
+    def _tlog_us(self) -> int:
+        """Timestamp of a tlog record (us) on the service's clock (simulated in lockstep)."""
+        return int(self.clock.wall() * 1e6)
+
     def _send(self, msg: Any) -> None:
         data = self.codec.encode(msg)
         if self.tlog is not None:
-            self.tlog.write(data)
+            self.tlog.write(data, self._tlog_us())
         if self._link is not None:
             self._link.send(data)
 
     def _submit(self, msg: Any, tag: str, supersede: bool = False) -> None:
-        step = self.commands.submit(msg, time.monotonic(), tag=tag, supersede=supersede)
+        step = self.commands.submit(msg, self.clock.now(), tag=tag, supersede=supersede)
         self._handle_command_step(step)
 
     def _handle_command_step(self, step: cmds.CommandStep) -> None:
@@ -368,8 +384,8 @@ class GuidanceService:
 
     def _on_message(self, msg: Any) -> None:
         if self.tlog is not None:
-            self.tlog.write(bytes(msg.get_msgbuf()))
-        now = time.monotonic()
+            self.tlog.write(bytes(msg.get_msgbuf()), self._tlog_us())
+        now = self.clock.now()
         for ev in self.tracker.on_message(msg, now):
             if isinstance(ev, VehicleFound):
                 log.info("vehicle found: sysid %d compid %d", ev.sysid, ev.compid)
@@ -424,7 +440,7 @@ class GuidanceService:
         ts, tc = self.tracker.sysid, self.tracker.compid
         assert ts is not None and tc is not None
         self.mission_dl = MissionDownloader(ts, tc)
-        for m in self.mission_dl.start(time.monotonic()):
+        for m in self.mission_dl.start(self.clock.now()):
             self._send(m)
 
     def _check_mission(self) -> None:
@@ -433,7 +449,7 @@ class GuidanceService:
             return
         if not dl.succeeded:
             log.warning("mission download failed: %s; retrying in 2 s", dl.error)
-            self._mission_retry_s = time.monotonic() + 2.0
+            self._mission_retry_s = self.clock.now() + 2.0
             return
         wps = []
         home_alt = dl.home.alt_m if dl.home is not None else self.origin.alt_m
@@ -466,7 +482,7 @@ class GuidanceService:
         self._write_status()
         if change.new is LinkState.LINK_LOST:
             log.warning("link lost: %s; commanding stopped", change.reason)
-            self._handle_command_step(self.commands.cancel_all(time.monotonic()))
+            self._handle_command_step(self.commands.cancel_all(self.clock.now()))
         elif change.new is LinkState.OK:
             log.info("link ok: %s", change.reason)
 
@@ -593,7 +609,7 @@ class GuidanceService:
     async def _heartbeat_loop(self) -> None:
         while True:
             self._send(cmds.gcs_heartbeat())
-            await asyncio.sleep(1.0)
+            await self.clock.sleep(1.0)
 
     def _write_status(self) -> None:
         path = self.config.status_file
@@ -613,11 +629,11 @@ class GuidanceService:
                 next_status = self._poll_once(next_status)
             except Exception:  # timers must outlive any bad state a message left behind
                 log.exception("error in the timer loop")
-            await asyncio.sleep(0.05)
+            await self.clock.sleep(0.05)
 
     def _poll_once(self, next_status: float) -> float:
         """One pass of the wall-clock timers; returns when the status file is next due."""
-        now = time.monotonic()
+        now = self.clock.now()
         if now >= next_status:
             next_status = now + 1.0
             self._write_status()
@@ -694,13 +710,13 @@ class GuidanceService:
         self._submit(
             cmds.set_mission_current(ts, tc, seq), f"mission current {seq}", supersede=True
         )
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline:
-            self._handle_command_step(self.commands.poll(time.monotonic()))
+        deadline = self.clock.now() + 3.0
+        while self.clock.now() < deadline:
+            self._handle_command_step(self.commands.poll(self.clock.now()))
             st = self.tracker.state
             if st is not None and st.mode_name == "AUTO":
                 break
-            await asyncio.sleep(0.05)
+            await self.clock.sleep(0.05)
 
 
 # The injection ops each bus topic accepts (``apply_injection_payload``'s ``op_hint``).

@@ -1,9 +1,14 @@
 """``gcs-guidance sim``: the SITL stub and the service together over real loopback UDP.
 
-This is the only place that wires ``sitl`` and ``gcs_guidance`` together (DESIGN.md). The
+This is (with ``eval``) the only place that wires ``sitl`` and ``gcs_guidance`` together. The
 SITL runs in the same event loop through its asyncio endpoint (its own sockets, its own
 simulated clock), the service talks to it over a UDP port on 127.0.0.1 exactly as it
 would to a real autopilot.
+
+Lockstep (the default): the service runs on a ``VirtualClock`` and the SITL awaits a
+``LockstepBarrier`` after every physics step, so the same scenario and seed fly the same
+flight on any machine; a fixed uplink delay in vehicle time stands in for the radio link.
+``pacing="realtime"`` keeps the wall-clock pacing (``speedup``) for demos and latency figures.
 """
 
 from __future__ import annotations
@@ -19,11 +24,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from gcs_guidance.core.engine import EngineConfig, FrameResult
+from gcs_guidance.errors import ConfigError, GuidanceError
+from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.service import GuidanceService, ServiceConfig, summarize_ms
 from sitl.shell.endpoint import SitlConfig, SitlEndpoint
 from virtual_obstacles.scenario import Scenario, load_scenario
@@ -37,8 +44,38 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+Pacing = Literal["lockstep", "realtime"]
+PACINGS: tuple[Pacing, ...] = ("lockstep", "realtime")
+
+#: Telemetry-to-command delay (s of vehicle time) in lockstep: a ground station behind a
+#: telemetry radio sees roughly 40-80 ms each way on a SiK link at 57600 baud plus its own
+#: processing, so a command acts on telemetry about 100 ms old.
+DEFAULT_COMMAND_DELAY_S = 0.1
+
+#: Report keys that measure the machine rather than the flight: everything else in a
+#: lockstep report is the same for the same scenario and seed.
+WALL_CLOCK_KEYS = (
+    "wall_time_s",
+    "realtime_factor",
+    "planning_ms",
+    "engine_ms",
+    "command_latency_ms",
+    "tlog",
+)
+
+
+class SimError(GuidanceError):
+    """The simulation itself failed (not the flight): e.g. the lockstep barrier stalled."""
+
+
 @dataclass(frozen=True)
 class SimOptions:
+    """One ``sim`` run. ``pacing``: ``lockstep`` (default; the SITL steps only once the
+    service has handled everything, deterministic, as fast as the CPU allows) or ``realtime``
+    (the SITL follows the wall clock times ``speedup``). ``command_delay_s``: simulated delay
+    between telemetry and the commands that answer it (None: 0.1 s in lockstep, 0 in real
+    time, where the machine adds its own)."""
+
     scenario: str = "paper-sim"
     speedup: float = 10.0
     engine: EngineConfig = field(default_factory=EngineConfig)
@@ -56,6 +93,18 @@ class SimOptions:
     sitl_params: dict[str, float] = field(default_factory=dict)
     # Called once the SITL and the service run (tests use it to act mid-flight).
     on_started: Callable[[SitlEndpoint, GuidanceService], Any] | None = None
+    pacing: Pacing = "lockstep"
+    command_delay_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.pacing not in PACINGS:
+            raise ConfigError(f"pacing: must be one of {', '.join(PACINGS)}, got {self.pacing!r}")
+
+    @property
+    def effective_command_delay_s(self) -> float:
+        if self.command_delay_s is not None:
+            return self.command_delay_s
+        return DEFAULT_COMMAND_DELAY_S if self.pacing == "lockstep" else 0.0
 
 
 @dataclass
@@ -68,16 +117,92 @@ class SimResult:
     link_pause: dict[str, Any] | None = None
 
 
+class LockstepBarrier:
+    """Makes the SITL wait, after each physics step, until the service is done with it.
+
+    ``settle(t)`` advances the service's virtual clock to the SITL's time ``t`` (waking its
+    due timers), then yields to the event loop until every byte each side sent has been read
+    by the other (loopback UDP delivers in order and, short of a full buffer, never loses a
+    datagram) and the counts have stayed put for a few loop turns, so that tasks woken by the
+    last packet (a timer, the shutdown) have run too. What the service sends in answer is read
+    by the SITL before its next step; no wall-clock timing enters the flight.
+    """
+
+    #: Loop turns with no new bytes, after the counts balance, before the step is settled:
+    #: covers a wake-up chain (event -> future -> task) that sends only a few hops later.
+    QUIET_TURNS = 3
+    #: Wall seconds without progress after which a stalled barrier is an error, not a wait.
+    STALL_S = 30.0
+
+    def __init__(self, clock: VirtualClock, sitl: SitlEndpoint, service: GuidanceService) -> None:
+        self.clock = clock
+        self.sitl = sitl
+        self.service = service
+        self.turns = 0
+
+    def _counts(self) -> tuple[int, int, int, int] | None:
+        link = self.service.link
+        if link is None:
+            return None  # the service is not (or no longer) listening: nothing to wait for
+        st = link.stats
+        return (self.sitl.bytes_sent, st.bytes_in, st.bytes_out, self.sitl.bytes_received)
+
+    async def settle(self, time_s: float) -> None:
+        self.clock.advance_to(time_s)
+        quiet = 0
+        last: tuple[int, int, int, int] | None = None
+        stall_since: float | None = None
+        while True:
+            await asyncio.sleep(0)
+            self.turns += 1
+            counts = self._counts()
+            if counts is None:
+                return
+            balanced = counts[0] == counts[1] and counts[2] == counts[3]
+            quiet = quiet + 1 if balanced and counts == last else 0
+            last = counts
+            if quiet >= self.QUIET_TURNS:
+                return
+            if not balanced:
+                now = time.perf_counter()
+                if stall_since is None:
+                    stall_since = now
+                elif now - stall_since > self.STALL_S:
+                    sent, read, sent_back, read_back = counts
+                    raise SimError(
+                        f"lockstep stalled: SITL sent {sent} bytes, service read {read};"
+                        f" service sent {sent_back}, SITL read {read_back}"
+                    )
+            else:
+                stall_since = None
+
+
+def _route_limit_s(scenario: Scenario) -> float:
+    start = np.array(scenario.vehicle.start_ned)
+    legs = [start, *[np.array(w) for w in scenario.waypoints_ned]]
+    route_m = sum(float(np.hypot(*(b - a)[:2])) for a, b in itertools.pairwise(legs))
+    return 2.5 * route_m / scenario.vehicle.airspeed_mps + 60.0
+
+
+async def _wait_listening(service: GuidanceService, task: asyncio.Task[None]) -> None:
+    """Return once the service's link is open (lockstep: the SITL must not send to a port
+    nobody reads, or its bytes would never balance)."""
+    while service.link is None:
+        if task.done():
+            task.result()  # raises the service's own error
+            raise SimError("the service stopped before opening its link")
+        await asyncio.sleep(0)
+
+
 async def run_sim(options: SimOptions) -> SimResult:
     scenario = load_scenario(options.scenario)
     port = free_udp_port()
     goal = np.array(scenario.waypoints_ned[-1])
-    start = np.array(scenario.vehicle.start_ned)
-    legs = [start, *[np.array(w) for w in scenario.waypoints_ned]]
-    route_m = sum(float(np.hypot(*(b - a)[:2])) for a, b in itertools.pairwise(legs))
-    limit = options.time_limit_s or 2.5 * route_m / scenario.vehicle.airspeed_mps + 60.0
+    limit = options.time_limit_s or _route_limit_s(scenario)
     snapshots: list[tuple[FrameResult, tuple[Any, ...], tuple[float, float, float]]] = []
     last_snap = [-math.inf]
+    lockstep = options.pacing == "lockstep"
+    clock = VirtualClock() if lockstep else None
 
     service: GuidanceService | None = None
 
@@ -101,6 +226,7 @@ async def run_sim(options: SimOptions) -> SimResult:
             mqtt=options.mqtt,
         ),
         on_frame=on_frame,
+        clock=clock,
     )
     sitl_cfg = SitlConfig(
         scenario=options.scenario,
@@ -108,78 +234,84 @@ async def run_sim(options: SimOptions) -> SimResult:
         speedup=options.speedup,
         seed=options.seed,
         params=options.sitl_params,
+        uplink_delay_s=options.effective_command_delay_s,
     )
     true_track: list[tuple[float, float, float, float]] = []
     stop = asyncio.Event()
     wall0 = time.perf_counter()
     pause_info: dict[str, Any] | None = None
-    async with SitlEndpoint(sitl_cfg) as sitl:
+    svc_task = asyncio.create_task(service.run(stop), name="guidance-service")
+    barrier: LockstepBarrier | None = None
+    side_task = None
+    outcome: dict[str, Any] = {"reached": False, "end_s": None}
+    try:
+        if lockstep:
+            await _wait_listening(service, svc_task)
+
+        async def settle(t: float) -> None:
+            assert barrier is not None
+            await barrier.settle(t)
+
+        sitl = SitlEndpoint(sitl_cfg, settle=settle if lockstep else None)
+        if clock is not None:
+            barrier = LockstepBarrier(clock, sitl, service)
         step = [0]
+        next_progress = [0.0]
 
-        def record() -> None:
+        def watch() -> None:
+            """After every physics step: the true track, the goal, the time limit."""
             step[0] += 1
+            t = sitl.autopilot.time_s
+            pos = sitl.autopilot.model.pos_ned
             if step[0] % 5 == 0:  # 10 Hz of the 50 Hz physics
-                vs = sitl.autopilot.model.pos_ned
-                true_track.append((sitl.autopilot.time_s, *vs))
+                true_track.append((t, *pos))
+            if outcome["end_s"] is not None:
+                return
+            dist_m = float(np.hypot(pos[0] - goal[0], pos[1] - goal[1]))
+            if dist_m <= options.acceptance_radius_m or t >= limit:
+                outcome["reached"] = dist_m <= options.acceptance_radius_m
+                outcome["end_s"] = t
+                stop.set()  # the service hands back and closes while the SITL flies on
+            elif options.progress and t >= next_progress[0]:
+                next_progress[0] += 10.0
+                assert service is not None
+                st = service.tracker.state
+                mode = st.mode_name if st is not None else "?"
+                print(
+                    f"t={t:6.1f} s  {service.avoidance_state:<10} mode {mode:<7}"
+                    f" {dist_m:6.0f} m to go",
+                    file=sys.stderr,
+                )
 
-        sitl.on_step(record)
-        svc_task = asyncio.create_task(service.run(stop))
-        side_task = None
-        if options.on_started is not None:
-            started = options.on_started(sitl, service)
-            if asyncio.iscoroutine(started):
-                side_task = asyncio.create_task(started)
-        pause_task = None
-        if options.link_pause_s is not None:
-            pause_task = asyncio.create_task(
-                _pause_when_avoiding(sitl, service, options.link_pause_s)
-            )
-        reached = False
-        next_progress = 0.0
-        try:
-            while sitl.sim_time_s < limit:
-                await asyncio.sleep(0.02)
-                if svc_task.done():
-                    svc_task.result()
-                    break
-                pos = sitl.autopilot.model.pos_ned
-                if float(np.hypot(pos[0] - goal[0], pos[1] - goal[1])) <= (
-                    options.acceptance_radius_m
-                ):
-                    reached = True
-                    break
-                if options.progress and sitl.sim_time_s >= next_progress:
-                    next_progress += 10.0
-                    d = float(np.hypot(pos[0] - goal[0], pos[1] - goal[1]))
-                    st = service.tracker.state
-                    mode = st.mode_name if st is not None else "?"
-                    print(
-                        f"t={sitl.sim_time_s:6.1f} s  {service.avoidance_state:<10} "
-                        f"mode {mode:<7}"
-                        f" {d:6.0f} m to go",
-                        file=sys.stderr,
-                    )
-        finally:
-            if pause_task is not None:
-                pause_task.cancel()
-                # A failed outage helper must not keep the service running: swallow it here.
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await pause_task
-                if pause_task.done() and not pause_task.cancelled():
-                    if pause_task.exception() is None:
-                        pause_info = pause_task.result()
-                    else:
-                        log.warning("link-pause helper failed: %s", pause_task.exception())
-            if side_task is not None:
-                side_task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await side_task
-            stop.set()
-            with contextlib.suppress(asyncio.CancelledError):
-                await svc_task
-        sim_time = sitl.sim_time_s
-        collisions = sitl.stats.collisions
+        sitl.on_step(watch)
+        pause = _LinkPause(sitl, service, options.link_pause_s) if options.link_pause_s else None
+        if pause is not None:
+            sitl.on_step(pause.on_step)
+        async with sitl:
+            if options.on_started is not None:
+                started = options.on_started(sitl, service)
+                if asyncio.iscoroutine(started):
+                    side_task = asyncio.create_task(started)
+            # The service ends once the goal or the time limit sets ``stop`` (or on its own
+            # error); the SITL keeps stepping meanwhile so that the hand-back is flown.
+            await asyncio.wait({svc_task}, return_when=asyncio.FIRST_COMPLETED)
+            sim_time = float(outcome["end_s"] if outcome["end_s"] is not None else sitl.sim_time_s)
+            collisions = sitl.stats.collisions
+        if pause is not None:
+            pause_info = pause.info
+    finally:
+        if side_task is not None:
+            side_task.cancel()
+            # A failed test script must not keep the service running: swallow it here.
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await side_task
+        stop.set()
+        if not svc_task.done():
+            svc_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await svc_task
     wall = time.perf_counter() - wall0
+    reached = bool(outcome["reached"])
     track = np.array(true_track) if true_track else np.zeros((0, 4))
     clear = scenario.world.horizontal_clearances_m(track[:, 1:3]) if track.size else np.array([])
     min_clear = float(clear.min()) if clear.size else math.inf
@@ -188,12 +320,16 @@ async def run_sim(options: SimOptions) -> SimResult:
     report: dict[str, Any] = {
         "scenario": scenario.name,
         "command": options.engine.command,
+        "pacing": options.pacing,
+        "command_delay_s": options.effective_command_delay_s,
+        "seed": options.seed,
         "reached_goal": reached,
         "collisions": len(collisions),
         "min_clearance_m": round(min_clear, 2) if math.isfinite(min_clear) else None,
         "path_length_m": round(path_len, 1),
         "sim_time_s": round(sim_time, 2),
         "wall_time_s": round(wall, 2),
+        "realtime_factor": round(sim_time / wall, 1) if wall > 0 else None,
         # One planning cycle as the issue counts it: render + perception + map + plan +
         # guidance decision. "engine_ms" is the same without the virtual camera.
         "planning_ms": summarize_ms(service.stats.cycle_ms),
@@ -211,30 +347,42 @@ async def run_sim(options: SimOptions) -> SimResult:
     return SimResult(report, scenario, snapshots, service, track, pause_info)
 
 
-async def _pause_when_avoiding(
-    sitl: SitlEndpoint, service: GuidanceService, seconds: float
-) -> dict[str, Any]:
+class _LinkPause:
     """Once the service flies the vehicle, cut the link for ``seconds`` of simulated time and
-    count what the service sent meanwhile (besides its heartbeat)."""
-    await sitl.wait_for(lambda: service.engine.state == "avoiding", timeout_s=120.0)
-    sent_before = service.stats.roll_commands
-    t0 = sitl.sim_time_s
-    sitl.pause_link(seconds)
-    saw_lost = False
-    sent_while_lost = 0
-    while sitl.sim_time_s < t0 + seconds:
-        await asyncio.sleep(0.01)
-        if service.avoidance_state == "link_lost":
-            if not saw_lost:
-                saw_lost = True
-                sent_before = service.stats.roll_commands
-            sent_while_lost = service.stats.roll_commands - sent_before
-    return {
-        "paused_at_s": t0,
-        "seconds": seconds,
-        "saw_link_lost": saw_lost,
-        "roll_commands_while_lost": sent_while_lost,
-    }
+    count the roll commands the service sent meanwhile once it had declared the link lost
+    (checked after every physics step, so the result does not depend on the wall clock)."""
+
+    def __init__(self, sitl: SitlEndpoint, service: GuidanceService, seconds: float) -> None:
+        self.sitl, self.service, self.seconds = sitl, service, seconds
+        self.t0: float | None = None
+        self.saw_lost = False
+        self.sent_before = 0
+        self.sent_while_lost = 0
+
+    def on_step(self) -> None:
+        svc, now = self.service, self.sitl.sim_time_s
+        if self.t0 is None:
+            if svc.engine.state == "avoiding":
+                self.t0 = now
+                self.sent_before = svc.stats.roll_commands
+                self.sitl.pause_link(self.seconds)
+            return
+        if now < self.t0 + self.seconds and svc.avoidance_state == "link_lost":
+            if not self.saw_lost:
+                self.saw_lost = True
+                self.sent_before = svc.stats.roll_commands
+            self.sent_while_lost = svc.stats.roll_commands - self.sent_before
+
+    @property
+    def info(self) -> dict[str, Any] | None:
+        if self.t0 is None:
+            return None
+        return {
+            "paused_at_s": self.t0,
+            "seconds": self.seconds,
+            "saw_link_lost": self.saw_lost,
+            "roll_commands_while_lost": self.sent_while_lost,
+        }
 
 
 def write_plot(result: SimResult, path: Path) -> None:
@@ -301,5 +449,6 @@ def print_summary(report: dict[str, Any], out: Callable[[str], None] = print) ->
         f"{report['scenario']} [{report['command']}]: reached_goal={report['reached_goal']} "
         f"collisions={report['collisions']} min_clearance={report['min_clearance_m']} m "
         f"path={report['path_length_m']} m sim={report['sim_time_s']} s "
-        f"wall={report['wall_time_s']} s planning median {p['median']} ms p99 {p['p99']} ms"
+        f"wall={report['wall_time_s']} s ({report.get('realtime_factor')}x real time,"
+        f" {report.get('pacing', 'realtime')}) planning median {p['median']} ms p99 {p['p99']} ms"
     )

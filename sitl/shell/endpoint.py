@@ -9,16 +9,24 @@ Usage from asyncio code (tests, the ``sim`` command)::
 
 Simulated time advances in fixed physics steps; step ``k`` is due at wall time
 ``start + k * dt / speedup`` (``speedup=math.inf``: as fast as possible). Messages that arrive
-are handled at once, at the current simulated time.
+are handled at once, at the current simulated time, or ``uplink_delay_s`` of simulated time
+later.
+
+Lockstep: given a ``settle`` coroutine function, the endpoint ignores the wall clock and
+awaits ``settle(sim_time_s)`` after every physics step; the next step comes only once it
+returns. Whoever drives the simulation (``gcs-guidance sim``) makes ``settle`` return when its
+side has handled everything the step sent, so the flight no longer depends on how fast the
+machine is. The vehicle knows nothing of what ``settle`` waits for.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import heapq
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 
@@ -64,6 +72,9 @@ class SitlConfig:
     params: Mapping[str, float] = field(default_factory=dict)
     duration_s: float | None = None
     setup: SimSetup | None = None
+    #: Simulated seconds between a packet's arrival and its handling: the command delay of a
+    #: ground station on a radio link, in vehicle time (0: handled on arrival).
+    uplink_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.outs, str):
@@ -78,6 +89,8 @@ class SitlConfig:
             raise SitlConfigError(f"physics_hz: must be 1..1000, got {self.physics_hz}")
         if self.duration_s is not None and not self.duration_s >= 0.0:
             raise SitlConfigError(f"duration_s: must be >= 0, got {self.duration_s}")
+        if not 0.0 <= self.uplink_delay_s <= 10.0:
+            raise SitlConfigError(f"uplink_delay_s: must be 0..10 s, got {self.uplink_delay_s}")
         self.connection_specs()  # raises on a bad connection string
         try:
             Parameters(self.params)
@@ -164,8 +177,13 @@ class SitlEndpoint:
     ``protocol`` expose the core.
     """
 
-    def __init__(self, config: SitlConfig) -> None:
+    def __init__(
+        self,
+        config: SitlConfig,
+        settle: Callable[[float], Awaitable[None]] | None = None,
+    ) -> None:
         self.config = config
+        self._settle = settle
         setup = config.setup if config.setup is not None else load_setup(config.scenario)
         params = Parameters(config.params)
         self.autopilot = Autopilot(setup, params, dt_s=1.0 / config.physics_hz, seed=config.seed)
@@ -180,6 +198,11 @@ class SitlEndpoint:
         self._task: asyncio.Task[None] | None = None
         self._done: asyncio.Event | None = None
         self._step_hooks: list[Callable[[], None]] = []
+        self._waiters: list[tuple[Callable[[], bool], asyncio.Future[None]]] = []
+        self._bytes_sent = 0
+        # Packets received but not yet due (uplink delay): (due time, order, link, message).
+        self._delayed: list[tuple[float, int, int, Message]] = []
+        self._delayed_seq = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -226,6 +249,16 @@ class SitlEndpoint:
     @property
     def sim_time_s(self) -> float:
         return self.autopilot.time_s
+
+    @property
+    def bytes_received(self) -> int:
+        """Bytes read from every socket so far (dropped ones included)."""
+        return self._bytes_in
+
+    @property
+    def bytes_sent(self) -> int:
+        """Bytes handed to the sockets so far (the lockstep driver compares both counts)."""
+        return self._bytes_sent
 
     @property
     def local_addresses(self) -> dict[str, tuple[str, int]]:
@@ -303,10 +336,31 @@ class SitlEndpoint:
         await self.wait_for(lambda: self.autopilot.time_s >= time_s, timeout_s)
 
     async def wait_for(self, predicate: Callable[[], bool], timeout_s: float = 60.0) -> None:
-        """Wait until ``predicate()`` holds, checked every few milliseconds of wall time."""
-        async with asyncio.timeout(timeout_s):
-            while not predicate():
-                await asyncio.sleep(0.005)
+        """Wait until ``predicate()`` holds, checked now and after every physics step, so the
+        waiter resumes at a definite simulated time (TimeoutError after ``timeout_s`` wall)."""
+        if predicate():
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        entry = (predicate, fut)
+        self._waiters.append(entry)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await fut
+        finally:
+            with contextlib.suppress(ValueError):
+                self._waiters.remove(entry)
+
+    def _check_waiters(self) -> None:
+        for predicate, fut in list(self._waiters):
+            if fut.done():
+                continue
+            try:
+                ok = predicate()
+            except Exception as err:  # the waiter sees its own predicate's error
+                fut.set_exception(err)
+                continue
+            if ok:
+                fut.set_result(None)
 
     # -- links -------------------------------------------------------------------------------
 
@@ -345,8 +399,26 @@ class SitlEndpoint:
         if not link.active:
             link.active = True
             self.protocol.add_link(link_id, now)
+        delay = self.config.uplink_delay_s
+        if delay > 0.0:
+            for msg in msgs:
+                self._delayed_seq += 1
+                heapq.heappush(self._delayed, (now + delay, self._delayed_seq, link_id, msg))
+            return
         handle = self.protocol.handle
         for msg in msgs:
+            out = handle(link_id, msg, now)
+            if out:
+                self._dispatch(out)
+
+    def _handle_due(self) -> None:
+        """Handle the delayed packets whose time has come, in arrival order."""
+        now = self.autopilot.time_s
+        handle = self.protocol.handle
+        while self._delayed and self._delayed[0][0] <= now + 1e-9:
+            _, _, link_id, msg = heapq.heappop(self._delayed)
+            if link_id not in self._links:
+                continue
             out = handle(link_id, msg, now)
             if out:
                 self._dispatch(out)
@@ -367,18 +439,32 @@ class SitlEndpoint:
         if self._pauses and self._paused(link):
             self._paused_dropped += 1
             return
-        link.sender.send(link.codec.pack(msg))
+        data = link.codec.pack(msg)
+        if link.sender.send(data):
+            self._bytes_sent += len(data)
 
     # -- simulation loop ---------------------------------------------------------------------
 
     def _step(self) -> None:
         ap = self.autopilot
         ap.step()
+        if self._delayed:
+            self._handle_due()
         out = self.protocol.poll(ap.time_s)
         if out:
             self._dispatch(out)
         for hook in self._step_hooks:
             hook()
+        if self._waiters:
+            self._check_waiters()
+
+    async def _run_lockstep(self, settle: Callable[[float], Awaitable[None]]) -> None:
+        ap = self.autopilot
+        end = self.config.duration_s
+        await settle(ap.time_s)  # what start() sent is handled before the first step
+        while end is None or ap.time_s < end - 1e-9:
+            self._step()
+            await settle(ap.time_s)
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -388,6 +474,9 @@ class SitlEndpoint:
         end = self.config.duration_s
         anchor_wall, anchor_sim = loop.time(), ap.time_s
         try:
+            if self._settle is not None:
+                await self._run_lockstep(self._settle)
+                return
             while end is None or ap.time_s < end - 1e-9:
                 if math.isinf(speed):
                     n = _MAX_BATCH

@@ -77,12 +77,16 @@ class Sender:
         self.describe = describe
         self.closed = False
 
-    def send(self, data: bytes) -> None:
-        if not self.closed:
-            try:
-                self._send(data)
-            except OSError as err:  # e.g. ICMP port unreachable reported on the next send
-                log.debug("send to %s failed: %s", self.describe, err)
+    def send(self, data: bytes) -> bool:
+        """Send ``data``; False when the sender is closed or the socket refused it."""
+        if self.closed:
+            return False
+        try:
+            self._send(data)
+        except OSError as err:  # e.g. ICMP port unreachable reported on the next send
+            log.debug("send to %s failed: %s", self.describe, err)
+            return False
+        return True
 
 
 class _UdpOut(asyncio.DatagramProtocol):

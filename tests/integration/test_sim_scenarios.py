@@ -1,4 +1,5 @@
-"""Closed-loop acceptance: the service flies the real SITL stub over loopback UDP."""
+"""Closed-loop acceptance: the service flies the real SITL stub over loopback UDP, in lockstep
+(the default) unless a test says otherwise."""
 
 from __future__ import annotations
 
@@ -10,9 +11,8 @@ from pymavlink import mavutil
 
 from gcs_guidance.core.engine import EngineConfig
 from gcs_guidance.shell.cli import main
-from gcs_guidance.shell.sim import SimOptions, run_sim
-
-SPEEDUP = 10.0
+from gcs_guidance.shell.sim import WALL_CLOCK_KEYS, SimOptions, run_sim
+from sitl.shell.endpoint import SitlEndpoint
 
 
 def assert_safe_arrival(report: dict) -> None:
@@ -25,7 +25,7 @@ def assert_safe_arrival(report: dict) -> None:
 @pytest.mark.parametrize("scenario", ["paper-sim", "flight-test"])
 async def test_scenario_reaches_goal_without_collision(scenario: str, command: str) -> None:
     res = await run_sim(
-        SimOptions(scenario=scenario, speedup=SPEEDUP, engine=EngineConfig(command=command))
+        SimOptions(scenario=scenario, engine=EngineConfig(command=command))
     )
     report = res.report
     assert_safe_arrival(report)
@@ -41,12 +41,12 @@ async def test_scenario_reaches_goal_without_collision(scenario: str, command: s
 
 @pytest.mark.parametrize("seed", range(10))
 async def test_flight_test_for_noise_seeds(seed: int) -> None:
-    res = await run_sim(SimOptions(scenario="flight-test", speedup=SPEEDUP, seed=seed))
+    res = await run_sim(SimOptions(scenario="flight-test", seed=seed))
     assert_safe_arrival(res.report)
 
 
 async def test_empty_scenario_never_leaves_auto() -> None:
-    res = await run_sim(SimOptions(scenario="empty", speedup=SPEEDUP))
+    res = await run_sim(SimOptions(scenario="empty"))
     report = res.report
     assert report["reached_goal"]
     assert {m for _, m in report["mode_changes"]} == {"AUTO"}
@@ -55,14 +55,13 @@ async def test_empty_scenario_never_leaves_auto() -> None:
 
 
 async def test_link_loss_mid_avoidance(tmp_path: Path) -> None:
-    # 5 s of simulated silence is 0.5 s of wall time at 10x: a 0.25 s heartbeat timeout
-    # (the link-health clock is the wall clock) sees it.
+    # In lockstep the link-health clock is the simulated one: 5 s of silence trips the
+    # service's 3 s heartbeat timeout.
     res = await run_sim(
         SimOptions(
             scenario="flight-test",
-            speedup=SPEEDUP,
             link_pause_s=5.0,
-            link_timeout_s=0.25,
+            link_timeout_s=3.0,
             # The vehicle's own GCS failsafe (FS_LONG_TIMEOUT, 5 s by default) is set longer
             # than the outage: at 5 s it would switch to RTL, which the service rightly never
             # overrides.
@@ -79,7 +78,7 @@ async def test_link_loss_mid_avoidance(tmp_path: Path) -> None:
 
 
 async def test_tlog_reads_back_with_the_commands(tmp_path: Path) -> None:
-    res = await run_sim(SimOptions(scenario="flight-test", speedup=SPEEDUP, tlog_dir=tmp_path))
+    res = await run_sim(SimOptions(scenario="flight-test", tlog_dir=tmp_path))
     path = res.report["tlog"]
     assert path and Path(path).stat().st_size > 0
     log = mavutil.mavlink_connection(path)
@@ -102,8 +101,6 @@ def test_sim_command_writes_report_and_plot(tmp_path: Path) -> None:
             "sim",
             "--scenario",
             "flight-test",
-            "--speedup",
-            str(SPEEDUP),
             "-q",
             "--report",
             str(report),
@@ -133,3 +130,66 @@ def test_sim_command_writes_report_and_plot(tmp_path: Path) -> None:
     times = [row[0] for row in data["trajectory"]]
     assert len(times) / (times[-1] - times[0]) >= 5.0  # sampled at >= 5 Hz
     assert plot.stat().st_size > 10_000 and plot.read_bytes()[:4] == b"\x89PNG"
+
+
+def _flight(report: dict) -> dict:
+    return {k: v for k, v in report.items() if k not in WALL_CLOCK_KEYS}
+
+
+async def test_lockstep_is_deterministic_and_seed_matters() -> None:
+    first = await run_sim(SimOptions(scenario="paper-sim", seed=3))
+    again = await run_sim(SimOptions(scenario="paper-sim", seed=3))
+    other = await run_sim(SimOptions(scenario="paper-sim", seed=4))
+    assert _flight(first.report) == _flight(again.report)
+    assert _flight(other.report)["trajectory"] != _flight(first.report)["trajectory"]
+    assert first.report["realtime_factor"] > 1.0
+
+
+def test_lockstep_is_deterministic_across_processes(tmp_path: Path) -> None:
+    """Two processes (each with its own hash seed and event loop) write equal reports."""
+    import os
+    import subprocess
+    import sys
+
+    reports = []
+    for k in range(2):
+        out = tmp_path / f"r{k}.json"
+        env = {**os.environ, "PYTHONHASHSEED": str(k + 1)}
+        cmd = [sys.executable, "-m", "gcs_guidance.shell.cli", "sim", "--scenario", "flight-test",
+               "--command", "waypoint", "-q", "--report", str(out)]  # fmt: skip
+        subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=240)
+        reports.append(_flight(json.loads(out.read_text())))
+    assert reports[0] == reports[1]
+
+
+async def test_realtime_pacing_still_flies() -> None:
+    res = await run_sim(SimOptions(scenario="flight-test", pacing="realtime", speedup=10.0))
+    assert res.report["pacing"] == "realtime" and res.report["command_delay_s"] == 0.0
+    assert_safe_arrival(res.report)
+
+
+async def test_command_delay_is_vehicle_time() -> None:
+    """The uplink delay is simulated: the vehicle enters GUIDED that long after the service
+    decided to avoid (both in vehicle time)."""
+
+    async def lag_s(delay_s: float) -> float:
+        entered: list[float] = []
+
+        def hook(sitl: SitlEndpoint, _service: object) -> None:
+            def on_step() -> None:
+                if not entered and sitl.vehicle_state.mode.name == "GUIDED":
+                    entered.append(sitl.sim_time_s)
+
+            sitl.on_step(on_step)
+
+        res = await run_sim(
+            SimOptions(scenario="flight-test", command_delay_s=delay_s, on_started=hook)
+        )
+        decided = next(t for t, new, _ in res.report["transitions"] if new == "avoiding")
+        return entered[0] - float(decided)
+
+    fast, slow = await lag_s(0.0), await lag_s(0.5)
+    # One 20 ms physics step (the roll command goes out with the frame's telemetry) plus
+    # the position report's own age, both the same in the two runs.
+    assert 0.0 <= fast <= 0.1, fast
+    assert abs((slow - fast) - 0.5) <= 0.021, (fast, slow)

@@ -88,7 +88,13 @@ async def test_mid_flight_box_injection_is_avoided(broker: Broker) -> None:
     script = Script(inject_ahead)
     async with Recorder(broker) as rec:
         res = await run_sim(
-            SimOptions(scenario="empty", speedup=10.0, mqtt=settings(broker), on_started=script)
+            SimOptions(
+                scenario="empty",
+                speedup=10.0,
+                mqtt=settings(broker),
+                on_started=script,
+                pacing="realtime",
+            )
         )
         await rec.wait_for(lambda: rec.on("status") and rec.on("status")[-1].text == "offline")
     script.check()
@@ -189,6 +195,7 @@ async def test_invalid_messages_rejected_with_reasons(broker: Broker) -> None:
                 speedup=5.0,
                 mqtt=settings(broker),
                 on_started=script,
+                pacing="realtime",
                 time_limit_s=90.0,
             )
         )
@@ -243,7 +250,9 @@ async def test_wrong_password_refused_and_guidance_goes_on(
 
     caplog.set_level(logging.DEBUG, logger="gcs_guidance")
     bad = MqttSettings.from_url(broker.url(password="wrong-pw"), env={})
-    res = await run_sim(SimOptions(scenario="flight-test", speedup=10.0, mqtt=bad))
+    res = await run_sim(
+        SimOptions(scenario="flight-test", speedup=10.0, mqtt=bad, pacing="realtime")
+    )
     assert res.report["reached_goal"] and res.report["collisions"] == 0
     text = caplog.text
     assert "refused" in text and "check the MQTT username and password" in text, text[-2000:]
@@ -270,7 +279,11 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:
     async with Recorder(broker) as rec:
         res = await run_sim(
             SimOptions(
-                scenario="flight-test", speedup=5.0, mqtt=settings(broker), on_started=script
+                scenario="flight-test",
+                speedup=5.0,
+                mqtt=settings(broker),
+                on_started=script,
+                pacing="realtime",
             )
         )
     script.check()
