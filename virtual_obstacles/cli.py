@@ -1,4 +1,5 @@
-"""``gcs-obstacles``: check, list, render and plot scenarios; benchmark the camera.
+"""``gcs-obstacles``: check, list, render and plot scenarios; generate scenarios of a family;
+benchmark the camera.
 
 Exit status: 0 on success, 2 for an invalid scenario or invalid arguments (argparse's own
 convention), so scripts and CI can tell bad input from a crash.
@@ -9,17 +10,27 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
 from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.errors import ObstaclesError, ScenarioError
-from virtual_obstacles.scenario import CameraConfig, Scenario, list_scenarios, load_scenario
+from virtual_obstacles.scenario import (
+    CameraConfig,
+    Scenario,
+    list_scenarios,
+    load_scenario,
+    scenario_to_toml,
+)
 from virtual_obstacles.solids import Box
+
+if TYPE_CHECKING:
+    from virtual_obstacles.families import Family
 
 EXIT_OK = 0
 EXIT_INVALID = 2
@@ -43,6 +54,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return value
 
 
@@ -81,6 +102,20 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="plot a scenario from above")
     p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE")
     p.add_argument("--png", type=Path, required=True, metavar="FILE")
+
+    p = sub.add_parser(
+        "generate",
+        help="generate a scenario of a family (a random field per seed)",
+        description="Write the scenario TOML of FAMILY for --seed (deterministic). Every"
+        " field has clear start and waypoints and a path with >= 15 m clearance."
+        " --list shows the families and their parameters.",
+    )
+    p.add_argument("family", nargs="?", metavar="FAMILY", help="family name (see --list)")
+    p.add_argument("--seed", type=_seed, metavar="N", help="integer >= 0 (required)")
+    p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: stdout)")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a family parameter, repeatable (see --list)")  # fmt: skip
+    p.add_argument("--list", action="store_true", help="list the families and parameters")
 
     p = sub.add_parser("bench", help="time the camera (prints figures; asserts nothing)")
     p.add_argument("--repeat", type=int, default=2000, help="renders per case (default 2000)")
@@ -146,6 +181,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _plot(args)
         if args.command == "inject":
             return _inject(args, sys.stdout, sys.stderr)
+        if args.command == "generate":
+            return _generate(args, sys.stdout, sys.stderr)
         return _bench(max(1, args.repeat), sys.stdout)
     except ObstaclesError as exc:
         lines = exc.problems if isinstance(exc, ScenarioError) else (str(exc),)
@@ -316,6 +353,58 @@ def _inject(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     print(f"gcs-obstacles inject: no answer on {prefix}events within {args.timeout:g} s"
           f" (service status: {status})", file=err)  # fmt: skip
     return EXIT_REJECTED
+
+
+def _generate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    # Imported here: the visibility graph pulls in scipy.sparse, which other commands skip.
+    from virtual_obstacles.families import FAMILIES, FamilyError, generate, parse_params
+
+    if args.list:
+        _list_families(FAMILIES.values(), out)
+        return EXIT_OK
+    problem = None
+    if args.family is None:
+        problem = "FAMILY is required (families: " + ", ".join(FAMILIES) + ")"
+    elif args.seed is None:
+        problem = "--seed N is required"
+    if problem is not None:
+        print(f"gcs-obstacles generate: {problem}", file=err)
+        return EXIT_INVALID
+    try:
+        params = parse_params(args.family, args.param)
+        scenario = generate(args.family, args.seed, **params)
+    except FamilyError as exc:
+        print(f"gcs-obstacles generate: {exc}", file=err)
+        return EXIT_INVALID
+    command = ["gcs-obstacles", "generate", args.family, "--seed", str(args.seed)]
+    for pair in args.param:
+        command += ["--param", pair]
+    # The command line first: the file says how to make it again.
+    text = f"# Generated by: {shlex.join(command)}\n" + scenario_to_toml(scenario)
+    if args.out is None:
+        out.write(text)
+        return EXIT_OK
+    try:
+        args.out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        print(f"gcs-obstacles generate: cannot write {args.out}: {exc}", file=err)
+        return EXIT_INVALID
+    n_obs, n_wp = len(scenario.obstacles), len(scenario.waypoints_ned)
+    print(f"{args.out}: {scenario.name!r}, {n_obs} obstacle{'s' * (n_obs != 1)}, "
+          f"{n_wp} waypoint{'s' * (n_wp != 1)}", file=out)  # fmt: skip
+    return EXIT_OK
+
+
+def _list_families(families: Iterable[Family], out: TextIO) -> None:
+    """Each family, its description, then one line per parameter: default and range."""
+    for family in families:
+        print(f"{family.name}: {family.description}", file=out)
+        rows = [(p.name, p.describe_default(), f"[{p.low:g}, {p.high:g}]", p.help)
+                for p in family.params]  # fmt: skip
+        widths = [max(len(r[i]) for r in rows) for i in range(3)]
+        for name, default, span, text in rows:
+            print(f"    {name:<{widths[0]}} = {default:<{widths[1]}}  {span:<{widths[2]}}  {text}",
+                  file=out)  # fmt: skip
 
 
 def _bench(repeat: int, out: TextIO) -> int:

@@ -24,9 +24,7 @@ def assert_safe_arrival(report: dict) -> None:
 @pytest.mark.parametrize("command", ["roll", "waypoint"])
 @pytest.mark.parametrize("scenario", ["paper-sim", "flight-test"])
 async def test_scenario_reaches_goal_without_collision(scenario: str, command: str) -> None:
-    res = await run_sim(
-        SimOptions(scenario=scenario, engine=EngineConfig(command=command))
-    )
+    res = await run_sim(SimOptions(scenario=scenario, engine=EngineConfig(command=command)))
     report = res.report
     assert_safe_arrival(report)
     # The obstacles are on the way: the service must have taken the vehicle and given it back.
