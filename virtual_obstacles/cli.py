@@ -228,6 +228,7 @@ def _render(args: argparse.Namespace) -> int:
         cfg.pixels, cfg.fov_rad, cfg.max_range_m, cfg.rate_hz,
         cfg.noise if args.noise is None else args.noise,
         cfg.seed if args.seed is None else args.seed,
+        cfg.supersample,
     )  # fmt: skip
     cam = VirtualCamera(config)
     dm = cam.render(s.world, pos, roll, pitch, yaw, airspeed)

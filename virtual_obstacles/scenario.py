@@ -35,6 +35,7 @@ Schema (every key shown; ``camera`` and ``wind`` tables and ``obstacles`` are op
     rate_hz = 10.0
     noise = true
     seed = 0
+    supersample = 3                      # s x s rays per pixel, nearest hit wins; 1..8
     [wind]
     ned_mps = [0.0, 0.0]
 """
@@ -43,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import os
 import tomllib
 from collections.abc import Callable, Mapping
@@ -76,6 +78,9 @@ from virtual_obstacles.world import World
 #: (focal length from the horizontal FOV) to within this many degrees.
 FOV_TOLERANCE_DEG = 0.5
 
+#: Largest ``CameraConfig.supersample`` (rays per pixel side): 64 rays per pixel.
+MAX_SUPERSAMPLE = 8
+
 _T = TypeVar("_T")
 
 
@@ -95,7 +100,9 @@ class CameraConfig:
     The focal length comes from the horizontal FOV (``focal_px``); pixels are square, so the
     vertical FOV is implied by it and only checked for consistency. ``max_range_m``: farthest
     hit reported. ``rate_hz``: frame rate. ``noise``: apply sweet-spot noise. ``seed``: seed
-    of the camera's own noise generator.
+    of the camera's own noise generator. ``supersample``: s, in 1..``MAX_SUPERSAMPLE``; each
+    pixel reports the nearest hit of an s x s grid of rays spread over its footprint (1: the
+    single pixel-centre ray), see ``virtual_obstacles.camera``.
     """
 
     pixels: tuple[int, int] = (20, 20)
@@ -104,6 +111,7 @@ class CameraConfig:
     rate_hz: float = 10.0
     noise: bool = True
     seed: int = 0
+    supersample: int = 3
 
     def __post_init__(self) -> None:
         rx, ry = (int(v) for v in self.pixels)
@@ -119,6 +127,16 @@ class CameraConfig:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"CameraConfig.{name} must be finite and positive, got {value}")
             object.__setattr__(self, name, value)
+        try:  # an integer (numpy ones too), never a bool or a float
+            s = -1 if isinstance(self.supersample, bool) else operator.index(self.supersample)
+        except TypeError:
+            s = -1
+        if not 1 <= s <= MAX_SUPERSAMPLE:
+            raise ValueError(
+                f"CameraConfig.supersample must be an integer in 1..{MAX_SUPERSAMPLE}, "
+                f"got {self.supersample!r}"
+            )
+        object.__setattr__(self, "supersample", s)
 
     @property
     def focal_px(self) -> float:
@@ -139,10 +157,11 @@ class CameraConfig:
         rate_hz: float = 10.0,
         noise: bool = True,
         seed: int = 0,
+        supersample: int = 3,
     ) -> CameraConfig:
         """A config whose vertical FOV is the one implied by ``hfov_rad`` and square pixels."""
         vfov = 2.0 * math.atan((pixels[1] / 2.0) / focal_px_from_fov(pixels[0], hfov_rad))
-        return cls(pixels, (hfov_rad, vfov), max_range_m, rate_hz, noise, seed)
+        return cls(pixels, (hfov_rad, vfov), max_range_m, rate_hz, noise, seed, supersample)
 
 
 @dataclass(frozen=True)
@@ -171,7 +190,7 @@ _TOP_KEYS = ("name", "description", "origin", "vehicle", "waypoints", "obstacles
 _ORIGIN_KEYS = ("lat_deg", "lon_deg", "alt_m")
 _VEHICLE_KEYS = ("airspeed_mps", "start_ned", "heading_deg")
 _WAYPOINT_KEYS = ("ned",)
-_CAMERA_KEYS = ("pixels", "fov_deg", "max_range_m", "rate_hz", "noise", "seed")
+_CAMERA_KEYS = ("pixels", "fov_deg", "max_range_m", "rate_hz", "noise", "seed", "supersample")
 _WIND_KEYS = ("ned_mps",)
 
 
@@ -247,13 +266,24 @@ def _parse_camera(doc: Mapping[str, object]) -> CameraConfig:
     rate = as_positive(table.get("rate_hz", default.rate_hz), "camera.rate_hz")
     noise = as_bool(table.get("noise", default.noise), "camera.noise")
     seed = as_int(table.get("seed", default.seed), "camera.seed", minimum=0)
-    config = CameraConfig(pixels, fov_rad, max_range, rate, noise, seed)
+    supersample = as_int(
+        table.get("supersample", default.supersample), "camera.supersample", minimum=1
+    )
+    if supersample > MAX_SUPERSAMPLE:
+        raise FieldError("camera.supersample", f"must be <= {MAX_SUPERSAMPLE}, got {supersample}")
+    config = CameraConfig(pixels, fov_rad, max_range, rate, noise, seed, supersample)
     implied = config.implied_vfov_rad
     if abs(implied - fov_rad[1]) > math.radians(FOV_TOLERANCE_DEG):
         if not explicit_fov:
             # Non-square default FOV for a non-square image: derive the vertical one.
             return CameraConfig.square(
-                pixels, fov_rad[0], max_range_m=max_range, rate_hz=rate, noise=noise, seed=seed
+                pixels,
+                fov_rad[0],
+                max_range_m=max_range,
+                rate_hz=rate,
+                noise=noise,
+                seed=seed,
+                supersample=supersample,
             )
         raise FieldError(
             "camera.fov_deg",
@@ -394,7 +424,8 @@ def scenario_to_toml(scenario: Scenario) -> str:
     lines += ["", "[camera]", f"pixels = {_toml_value(list(c.pixels))}",
               f"fov_deg = {_toml_value([math.degrees(a) for a in c.fov_rad])}",
               f"max_range_m = {c.max_range_m!r}", f"rate_hz = {c.rate_hz!r}",
-              f"noise = {_toml_value(c.noise)}", f"seed = {c.seed}"]  # fmt: skip
+              f"noise = {_toml_value(c.noise)}", f"seed = {c.seed}",
+              f"supersample = {c.supersample}"]  # fmt: skip
     lines += ["", "[wind]", f"ned_mps = {_toml_value(list(s.wind_ned_mps))}", ""]
     return "\n".join(lines)
 

@@ -4,12 +4,18 @@ It is the flight test's logic as a state machine, pure apart from its own state 
 no clock; ``time_s`` is always vehicle time handed in):
 
 - ``monitor``: the vehicle flies its own AUTO mission untouched while the straight line to
-  the current mission waypoint (what ArduPlane's AUTO flies) crosses no occupied cell.
+  the current mission waypoint (what ArduPlane's AUTO flies) crosses no occupied cell. Once
+  the vehicle has reached the mission's last waypoint the engine stays here (and commands
+  nothing) until the mission restarts at an earlier item or a new mission is downloaded.
 - ``avoiding``: that line is blocked, so the engine asks for GUIDED and commands the
   smoothed plan (roll commands, or DO_REPOSITION waypoints), replanning every frame and
   advancing its own copy of the mission index as waypoints are reached.
-- ``rejoining``: the line to the current waypoint has been clear for ``clear_frames_to_rejoin``
-  frames: the engine sets the mission's current item and asks for AUTO, then waits for it.
+- ``rejoining``: what AUTO would fly from the current pose (a turn of the vehicle's radius
+  toward the waypoint, then the line to it, ``auto_rejoin_path_xy``) has been clear, with
+  ``rejoin_extra_margin_m`` more than planning uses, for ``clear_frames_to_rejoin`` frames while
+  the vehicle heads toward the waypoint: the engine sets the mission's current item and asks
+  for AUTO, then waits for it. Checking the turn, not only the line, is what keeps AUTO from
+  turning back across the obstacles and re-blocking its own line.
 
 Outputs are command values (``SetMode``, ``RollCommand``, ``Reposition``,
 ``SetMissionCurrent``) for the shell to encode, and ``Transition`` events with reasons.
@@ -28,7 +34,12 @@ from numpy.typing import NDArray
 
 from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
-from gcs_guidance.core.guidance import FollowerConfig, follow_line_roll
+from gcs_guidance.core.guidance import (
+    FollowerConfig,
+    auto_rejoin_path_xy,
+    follow_line_roll,
+    turn_radius_m,
+)
 from gcs_guidance.core.perception import PerceptionConfig, detect_obstacles
 from gcs_guidance.core.planner import Planner, PlannerConfig, PlanResult
 from gcs_guidance.core.polar_map import PolarGeometry, PolarMapConfig
@@ -60,12 +71,24 @@ class EngineConfig:
     # planning uses, so AUTO's own turn onto it does not brush the obstacle and re-block it.
     rejoin_extra_margin_m: float = 10.0
     rejoin_timeout_s: float = 5.0
+    # AUTO's turns onto a new leg, for the rejoin check: the bank it turns with (ArduPlane's
+    # default ROLL_LIMIT_DEG is 45, the stub's 30; the vector field rarely saturates) and a
+    # factor on the resulting radius for the wind and the controller's overshoot.
+    auto_bank_rad: float = math.radians(30.0)
+    auto_turn_slack: float = 1.3
+    # Rejoin only while the waypoint's bearing is within this of the heading.
+    rejoin_max_bearing_rad: float = math.radians(100.0)
     # Waypoint mode: a new DO_REPOSITION when the target moved this much, and a target
     # closer than ``reposition_min_m`` is replaced by the next one (ArduPlane loiters on
     # arrival, so the target must stay ahead of the vehicle).
     reposition_shift_m: float = 15.0
     reposition_min_m: float = 45.0
     reposition_period_s: float = 1.0
+    reposition_max_m: float = 200.0
+    # Plan commitment (``AvoidanceEngine._commit``): the path in force is kept while clear
+    # and at most this much longer (ratio, plus metres) than the new plan.
+    commit_ratio: float = 1.15
+    commit_slack_m: float = 20.0
     avoidance_enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -187,6 +210,11 @@ class AvoidanceEngine:
         self._mission_done = False
         self._mission_items = 0
         self._handback_seq: int | None = None
+        # Mission sequence number at which the last waypoint was reached (None: not done).
+        self._completed_at_seq: int | None = None
+        self._occupied: NDArray[np.bool_] | None = None
+        # The path being flown (NED north/east, (K, 2)) and the waypoint it leads to.
+        self._committed: tuple[int, FloatArray] | None = None
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(self, mission: Sequence[Waypoint], items: int | None = None) -> None:
@@ -197,6 +225,12 @@ class AvoidanceEngine:
         )
         self.target_index = None
         self._mission_done = False
+        self._completed_at_seq = None
+
+    @property
+    def mission_complete(self) -> bool:
+        """The vehicle has reached the mission's last waypoint: nothing is guarded any more."""
+        return self._completed_at_seq is not None
 
     def reset_timers(self) -> None:
         """Vehicle time restarted (a reboot): forget every time-stamped decision."""
@@ -238,6 +272,9 @@ class AvoidanceEngine:
                 self.target_index += 1
                 if self.target_index >= len(self.mission):
                     self._mission_done = True
+                    self._completed_at_seq = (
+                        tel.mission_seq if tel.mission_seq is not None else wp.seq
+                    )
             else:
                 break
 
@@ -256,26 +293,32 @@ class AvoidanceEngine:
             # Past the last NAV_WAYPOINT (an RTL or loiter item, say) there is no leg to guard.
             idx = self._index_of_seq(tel.mission_seq)
             self.target_index = idx if idx is not None else len(self.mission)
+            self._update_completion(tel)
         if self.state != "monitor":
             self._advance_if_reached(tel)
-        wp = self.target()
+        wp = None if self.mission_complete and self.state == "monitor" else self.target()
         plan: PlanResult | None = None
         path_ned = np.zeros((0, 3))
         leg_clear = True
+        line_cells = 0
         goal_xy = np.zeros(2)
         if wp is not None:
             goal_xy = ned_to_unrolled_xy(
                 np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), tel.yaw_rad
             )
-            plan = self.planner.plan(self.memory.obstacles, goal_xy)
-            # The straight line to the waypoint is the smoothed path itself when it is clear.
-            leg_clear = plan.status == "at_goal" or (
-                plan.status == "ok"
-                and plan.smoothed_xy.shape[0] == 2
-                and bool(np.allclose(plan.smoothed_xy[-1], goal_xy))
+            plan = self.planner.plan(
+                self.memory.obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
             )
+            # Blocked means occupied cells on what AUTO flies from here (the turn toward the
+            # waypoint, then the line), nothing else: a plan that curves for its own reasons
+            # is no obstacle on the leg. Right after a hand-back, that turn is the one the
+            # rejoin checked with extra margin, so the leg does not block again at once.
+            line_cells = self._cells_on_auto_path(tel, goal_xy, plan.occupied)
+            leg_clear = plan.status == "at_goal" or line_cells == 0
             if plan.status == "ok":
                 ne = unrolled_xy_to_ned(plan.smoothed_xy, tel.yaw_rad) + np.array(tel.pos_ned[:2])
+                if self.state != "monitor":
+                    ne = self._commit(tel, wp, ne, plan)
                 path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
             elif plan.status == "no_path":
                 # Fly the least-risk heading for a stretch; the next frame replans.
@@ -284,6 +327,9 @@ class AvoidanceEngine:
                 p1 = p0 + 100.0 * np.array([math.cos(head), math.sin(head)])
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
         self._path_ned = path_ned
+        self._occupied = plan.occupied if plan is not None else None
+        if plan is None or plan.status != "ok" or self.state == "monitor":
+            self._committed = None
 
         taken_over = tel.mode not in ("AUTO", "GUIDED")
         if self.state != "monitor" and taken_over:
@@ -294,14 +340,9 @@ class AvoidanceEngine:
             commands += self._hand_back(tel, "avoidance switched off", events)
         elif self.state == "monitor":
             if cfg.avoidance_enabled and wp is not None and not leg_clear and tel.mode == "AUTO":
-                why = (
-                    "no collision-free path"
-                    if plan and plan.status == "no_path"
-                    else (
-                        f"line to waypoint {wp.seq} blocked ({plan.occupied_count if plan else 0}"
-                        " occupied cells)"
-                    )
-                )
+                why = f"line to waypoint {wp.seq} blocked ({line_cells} occupied cells on it)"
+                if plan is not None and plan.status == "no_path":
+                    why += ", no collision-free path"
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._last_reposition = None
@@ -313,7 +354,7 @@ class AvoidanceEngine:
                 commands.append(SetMode("GUIDED", "still avoiding"))
             if self._mission_done or wp is None:
                 commands += self._hand_back(tel, "mission complete while avoiding", events)
-            elif leg_clear and self._line_clear_with_margin(goal_xy):
+            elif leg_clear and self._rejoin_clear(tel, goal_xy):
                 self._clear_frames += 1
                 if self._clear_frames >= cfg.clear_frames_to_rejoin:
                     commands += self._hand_back(
@@ -349,9 +390,63 @@ class AvoidanceEngine:
             len(self.memory.obstacles),
         )
 
-    def _line_clear_with_margin(self, goal_xy: FloatArray) -> bool:
-        occ = self.planner.occupancy(self.memory.obstacles, self.config.rejoin_extra_margin_m)
-        return bool(self.geometry.segments_clear(np.zeros(2), goal_xy, occ)[0])
+    def _update_completion(self, tel: Telemetry) -> None:
+        """Monitor: latch the mission as complete once the vehicle is at its last waypoint;
+        unlatch when the mission restarts at an earlier item (a DO_JUMP, an operator)."""
+        if not self.mission or tel.mission_seq is None:
+            return
+        if self._completed_at_seq is not None:
+            if tel.mission_seq < min(self._completed_at_seq, self.mission[-1].seq):
+                self._completed_at_seq = None
+            return
+        last = self.mission[-1]
+        if tel.mission_seq > last.seq:
+            return  # an item after the last waypoint: target() is None already
+        if tel.mission_seq == last.seq:
+            d = math.hypot(last.pos_ned[0] - tel.pos_ned[0], last.pos_ned[1] - tel.pos_ned[1])
+            if d <= self.config.acceptance_radius_m:
+                self._completed_at_seq = tel.mission_seq
+
+    def _clip_to_map(self, goal_xy: FloatArray) -> FloatArray:
+        r = float(np.hypot(goal_xy[0], goal_xy[1]))
+        limit = self.geometry.radius_m - 1.0
+        return goal_xy * (limit / r) if r > limit else goal_xy
+
+    def _auto_path_xy(self, tel: Telemetry, goal_xy: FloatArray) -> FloatArray:
+        """AUTO's way to the goal from the current pose (``auto_rejoin_path_xy``), cut at the
+        map's edge; the straight line when the goal is inside a turn circle."""
+        path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
+        if path.shape[0] < 2:
+            path = np.stack([np.zeros(2), goal_xy])
+        r = np.hypot(path[:, 0], path[:, 1])
+        inside = r < self.geometry.radius_m - 1.0
+        last = int(np.argmin(inside)) if not np.all(inside) else path.shape[0] - 1
+        pts = path[: last + 1].copy()
+        pts[-1] = self._clip_to_map(path[last])
+        return pts
+
+    def _cells_on_auto_path(
+        self, tel: Telemetry, goal_xy: FloatArray, occupied: NDArray[np.bool_]
+    ) -> int:
+        """Occupied cells crossed by AUTO's way to the goal (inside the map)."""
+        if not np.any(occupied):
+            return 0
+        pts = self._auto_path_xy(tel, goal_xy)
+        crossed = np.asarray(self.geometry.segments_cells(pts[:-1], pts[1:]).sum(axis=0)).ravel()
+        return int(np.count_nonzero((crossed > 0) & occupied))
+
+    def _rejoin_clear(self, tel: Telemetry, goal_xy: FloatArray) -> bool:
+        """AUTO's own way to the waypoint from here (turn, then line) is clear with the
+        extra rejoin margin, and the vehicle is not heading away from the waypoint."""
+        cfg = self.config
+        if abs(math.atan2(goal_xy[1], goal_xy[0])) > cfg.rejoin_max_bearing_rad:
+            return False
+        if auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel)).shape[0] < 2:
+            return False  # inside a turn circle: AUTO would circle the waypoint
+        # Inside the map only: beyond it nothing is known, as for the leg test.
+        pts = self._auto_path_xy(tel, goal_xy)
+        occ = self.planner.occupancy(self.memory.obstacles, cfg.rejoin_extra_margin_m)
+        return bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], occ)))
 
     def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Command]:
         """Set the mission's current item, then AUTO (the shell sends AUTO once the first is
@@ -370,21 +465,106 @@ class AvoidanceEngine:
             return [SetMode("AUTO", reason)]
         return [SetMissionCurrent(seq), SetMode("AUTO", reason)]
 
-    def _reposition(self, tel: Telemetry) -> list[Command]:
+    def _commit(
+        self, tel: Telemetry, wp: Waypoint, new_ne: FloatArray, plan: PlanResult
+    ) -> FloatArray:
+        """Plan commitment: keep flying the previous path while it is still clear and not
+        much longer than the new one (``commit_ratio``, ``commit_slack_m``).
+
+        Dijkstra's best route can flip between two near-equal ways round an obstacle from one
+        frame to the next; a multicopter can follow that, a fixed wing ends up circling
+        between them. Returns the path to fly (NED north/east, the vehicle first)."""
+        pos = np.array(tel.pos_ned[:2])
+        goal = np.array(wp.pos_ned[:2])
+        cfg = self.config
+        old = self._committed
+        chosen = new_ne
+        if old is not None and old[0] == wp.seq:
+            rest = _remaining_path(old[1], pos)
+            if rest.shape[0] >= 2:
+                xy = ned_to_unrolled_xy(np.vstack([rest, goal]) - pos, tel.yaw_rad)
+                pts = np.array([self._clip_to_map(p) for p in xy])
+                clear = bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], plan.occupied)))
+                if clear and _length_m(np.vstack([rest, goal])) <= (
+                    cfg.commit_ratio * _length_m(np.vstack([new_ne, goal])) + cfg.commit_slack_m
+                ):
+                    chosen = rest
+        self._committed = (wp.seq, chosen)
+        return chosen
+
+    def _turn_radius_m(self, tel: Telemetry) -> float:
+        cfg = self.config
+        return cfg.auto_turn_slack * turn_radius_m(max(tel.airspeed_mps, 5.0), cfg.auto_bank_rad)
+
+    def _flights_clear(self, tel: Telemetry, targets_ne: FloatArray) -> NDArray[np.bool_]:
+        """For each target (K, 2) NED north/east: whether the autopilot's own way to it from
+        the current pose, a turn then the straight line, crosses no occupied cell of the last
+        plan. One segment test for all of them."""
+        occ = self._occupied
+        targets = np.atleast_2d(targets_ne)
+        if occ is None or not np.any(occ):
+            return np.ones(targets.shape[0], dtype=bool)
+        goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
+        radius = self._turn_radius_m(tel)
+        ok = np.ones(targets.shape[0], dtype=bool)
+        a_list, b_list, owner = [], [], []
+        for k, goal in enumerate(np.atleast_2d(goals)):
+            # 0.2 rad steps: chords within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m.
+            path = auto_rejoin_path_xy(goal, radius, step_rad=0.2)
+            if path.shape[0] < 2:
+                ok[k] = False
+                continue
+            path[-1] = self._clip_to_map(path[-1])
+            a_list.append(path[:-1])
+            b_list.append(path[1:])
+            owner.append(np.full(path.shape[0] - 1, k))
+        if a_list:
+            clear = self.geometry.segments_clear(np.vstack(a_list), np.vstack(b_list), occ)
+            blocked = np.unique(np.concatenate(owner)[~clear])
+            ok[blocked] = False
+        return ok
+
+    def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
+        """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies
+        straight at it from wherever it is, not along our plan, so the target is the farthest
+        point along the smoothed plan (at least ``reposition_min_m`` away, every 10 m up to
+        ``reposition_max_m``) whose turn-then-line from here is clear; else the plan's first
+        corner, which the plan's own first segment reaches clear."""
         path = self._path_ned
         if path.shape[0] < 2:
-            return []
+            return None
         pos = np.array(tel.pos_ned[:2])
-        target = path[1]
-        for cand in path[1:]:
-            target = cand
-            if np.hypot(*(cand[:2] - pos)) >= self.config.reposition_min_m:
-                break
+        seg = np.diff(path[:, :2], axis=0)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        cfg = self.config
+        stations = np.arange(cfg.reposition_min_m, min(cum[-1], cfg.reposition_max_m) + 1e-9, 10.0)
+        stations = np.unique(np.concatenate([stations, cum[1:][cum[1:] <= cfg.reposition_max_m]]))
+        k = np.minimum(np.searchsorted(cum, stations, side="right") - 1, seg.shape[0] - 1)
+        frac = np.where(seg_len[k] > 0, (stations - cum[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
+        cands = path[k, :2] + frac[:, None] * seg[k]
+        far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= cfg.reposition_min_m
+        cands, k = cands[far], k[far]
+        if cands.shape[0]:
+            ok = np.flatnonzero(self._flights_clear(tel, cands))
+            if ok.size:
+                best = int(ok.max())  # the farthest along the plan
+                return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
+        return np.asarray(path[1], dtype=np.float64)
+
+    def _reposition(self, tel: Telemetry) -> list[Command]:
+        target = self._reposition_target(tel)
+        if target is None:
+            return []
         last = self._last_reposition
         moved = last is None or np.hypot(target[0] - last[0], target[1] - last[1]) > (
             self.config.reposition_shift_m
         )
         due = tel.time_s - self._last_reposition_s >= self.config.reposition_period_s
+        # The target in force no longer flies clear (an obstacle seen late): replace it now.
+        stale = last is not None and not bool(self._flights_clear(tel, np.array(last))[0])
+        if stale and tel.time_s - self._last_reposition_s >= 0.3:
+            due = moved = True
         if moved and due:
             self._last_reposition = (float(target[0]), float(target[1]))
             self._last_reposition_s = tel.time_s
@@ -399,9 +579,12 @@ class AvoidanceEngine:
         path = self._path_ned
         if path.shape[0] < 2:
             return None
+        # A first leg of a few metres (the MAV to an inner cell's centre) points anywhere;
+        # follow the next one then, which starts there.
+        k = 1 if path.shape[0] > 2 and _length_m(path[:2, :2]) < 15.0 else 0
         roll = follow_line_roll(
-            path[0, :2],
-            path[1, :2],
+            path[k, :2],
+            path[k + 1, :2],
             tel.pos_ned[:2],
             tel.course_rad,
             tel.airspeed_mps,
@@ -412,3 +595,20 @@ class AvoidanceEngine:
     @property
     def path_ned(self) -> FloatArray:
         return self._path_ned
+
+
+def _length_m(path_ne: FloatArray) -> float:
+    d = np.diff(path_ne, axis=0)
+    return float(np.hypot(d[:, 0], d[:, 1]).sum())
+
+
+def _remaining_path(path_ne: FloatArray, pos_ne: FloatArray) -> FloatArray:
+    """The part of a polyline (K, 2) still ahead of ``pos_ne``: the vehicle, then the
+    vertices after the segment nearest to it."""
+    a, b = path_ne[:-1], path_ne[1:]
+    d = b - a
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", pos_ne - a, d) / dd, 0.0, 1.0)
+    gap = np.hypot(*(a + t[:, None] * d - pos_ne).T)
+    k = int(np.argmin(gap))
+    return np.vstack([pos_ne, path_ne[k + 1 :]])

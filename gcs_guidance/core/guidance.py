@@ -80,3 +80,35 @@ def follow_line_roll(
     t = np.asarray(target_ne, dtype=np.float64)
     chi_c = line_course_command(o, t - o, pos_ne, course_rad, config)
     return roll_for_course(chi_c, course_rad, airspeed_mps, config)
+
+
+def turn_radius_m(airspeed_mps: float, bank_rad: float) -> float:
+    """Radius (m) of a coordinated level turn: R = V^2 / (g tan(phi))."""
+    return airspeed_mps**2 / (GRAVITY_MPS2 * math.tan(bank_rad))
+
+
+def auto_rejoin_path_xy(goal_xy: ArrayLike, radius_m: float, step_rad: float = 0.05) -> np.ndarray:
+    """What an autopilot's AUTO flies to a waypoint from the current pose, in the unrolled
+    body frame (x forward, y right, metres): a turn of ``radius_m`` from the current heading
+    toward the waypoint until it points at it, then the straight line to it.
+
+    Returns the polyline (K, 2), the vehicle (0, 0) first and the goal last. When the goal is
+    inside the turn circle no such path exists (the autopilot would circle it): returns an
+    empty (0, 2) array. ArduPlane's AUTO, handed a new current item, starts the leg at the
+    vehicle's position, so the turn and then that line is what it flies.
+    """
+    g = np.asarray(goal_xy, dtype=np.float64).reshape(2)
+    side = 1.0 if g[1] >= 0.0 else -1.0  # right turn for a goal on the right
+    gy = g[1] * side  # mirror a left turn onto a right one
+    centre_to_goal = math.hypot(g[0], gy - radius_m)
+    if centre_to_goal < radius_m:
+        return np.zeros((0, 2))
+    psi = np.arange(0.0, 2.0 * math.pi, step_rad)
+    px, py = radius_m * np.sin(psi), radius_m * (1.0 - np.cos(psi))
+    dx, dy = g[0] - px, gy - py
+    # Pointing at the goal: the goal's bearing from the arc point has caught up with the
+    # heading psi (cross product of heading and line of sight crosses zero).
+    cross = np.cos(psi) * dy - np.sin(psi) * dx
+    k = int(np.argmax(cross <= 0.0)) if np.any(cross <= 0.0) else len(psi) - 1
+    arc = np.column_stack([px[: k + 1], py[: k + 1] * side])
+    return np.vstack([arc, g[None, :]])

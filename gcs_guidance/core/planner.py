@@ -81,11 +81,27 @@ class PlannerConfig:
     at_goal_m: float = 1.0
     goal_exit_half_angle_rad: float = math.radians(90.0)
     risk_cap_m: float = 50.0
+    # Coarse cells (bounding radius above ``coarse_bound_m``: the 45 deg outer level of the
+    # default map) are occupied only when at least ``coarse_block_fraction`` of their area
+    # lies within an obstacle's disk, measured on a ``coarse_spacing_m`` lattice. One pole
+    # grown by margin and k-sigma would otherwise fill a cell 80 m wide at 100 m and close
+    # every gap; the cells near the MAV stay exact ("any overlap"), and a far cell is
+    # replaced by finer ones as the MAV approaches. ``coarse_block_fraction = 0`` restores
+    # the plain overlap rule everywhere.
+    # Share of the turn radius kept out of the path on each side (``Planner.plan``).
+    turn_keepout: float = 0.85
+    coarse_bound_m: float = 30.0
+    coarse_block_fraction: float = 0.0
+    coarse_spacing_m: float = 4.0
 
     def __post_init__(self) -> None:
         for name in (
             "w",
             "k_sigma",
+            "coarse_bound_m",
+            "coarse_block_fraction",
+            "turn_keepout",
+            "coarse_spacing_m",
             "safety_margin_m",
             "at_goal_m",
             "goal_exit_half_angle_rad",
@@ -194,21 +210,66 @@ class Planner:
                     self.config.safety_margin_m + extra_margin_m + self.config.k_sigma * sigma,
                 )
             )
-        return self.geometry.occupancy(np.concatenate(pts), np.concatenate(rho))
+        points, radii = np.concatenate(pts), np.concatenate(rho)
+        occupied = self.geometry.occupancy(points, radii)
+        cfg = self.config
+        if cfg.coarse_block_fraction > 0.0:
+            coarse = np.flatnonzero(occupied & (self.geometry.cell_bound_m > cfg.coarse_bound_m))
+            if coarse.size:
+                frac = self.geometry.covered_fraction(
+                    points, radii, cfg.coarse_bound_m, cfg.coarse_spacing_m, coarse
+                )
+                occupied[coarse[frac < cfg.coarse_block_fraction]] = False
+        return occupied
 
-    def plan(self, obstacles: Sequence[Footprint], goal_xy: ArrayLike) -> PlanResult:
-        """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres)."""
+    def plan(
+        self,
+        obstacles: Sequence[Footprint],
+        goal_xy: ArrayLike,
+        turn_radius_m: float | None = None,
+    ) -> PlanResult:
+        """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres).
+
+        ``turn_radius_m``: the vehicle's turn radius R. A fixed wing cannot reach what lies
+        inside the two circles of radius R tangent to its heading without flying round them,
+        so the cells whose centre lies within ``turn_keepout`` x R of either centre (0, +-R)
+        are not entered by the path (departure from the paper, which plans for a point that
+        turns on the spot). They are not obstacles: ``PlanResult.occupied`` leaves them out.
+        """
         goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
             raise InvalidInputError(f"goal must be a finite (x, y) pair in metres, got {goal_xy!r}")
         occupied = self.occupancy(obstacles)
-        return self.plan_on(occupied, goal, obstacles)
+        keepout = None
+        if turn_radius_m is not None and turn_radius_m > 0.0:
+            keepout = self.turn_keepout(turn_radius_m, goal)
+        return self.plan_on(occupied, goal, obstacles, keepout)
+
+    def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
+        """Cells inside either turn circle (see ``plan``); a circle holding the goal is left
+        out, or the goal could never be reached."""
+        c = self.geometry.centres_xy
+        r_in = self.config.turn_keepout * turn_radius_m
+        out = np.zeros(self.geometry.n_cells, dtype=bool)
+        for side in (1.0, -1.0):
+            if math.hypot(goal[0], goal[1] - side * turn_radius_m) <= turn_radius_m:
+                continue
+            out |= np.hypot(c[:, 0], c[:, 1] - side * turn_radius_m) < r_in
+        return out
 
     def plan_on(
-        self, occupied: BoolArray, goal: FloatArray, obstacles: Sequence[Footprint] = ()
+        self,
+        occupied: BoolArray,
+        goal: FloatArray,
+        obstacles: Sequence[Footprint] = (),
+        keepout: BoolArray | None = None,
     ) -> PlanResult:
-        """Plan on a given occupancy (N,) bool array; see ``plan``."""
+        """Plan on a given occupancy (N,) bool array; see ``plan``. ``keepout``: more cells
+        the path may not enter, reported as free."""
         g, cfg = self.geometry, self.config
+        obstacle_occupied = occupied
+        if keepout is not None:
+            occupied = occupied | keepout
         n = g.n_cells
         risk = risk_measure(g.centres_xy, occupied, cfg.risk_cap_m)
         empty_path = np.zeros((1, 2))
@@ -257,7 +318,7 @@ class Planner:
         )
         cost = float(dist[self.goal_node])
         if not math.isfinite(cost):
-            heading = self._least_risk_heading(obstacles, occupied)
+            heading = self._least_risk_heading(obstacles, obstacle_occupied)
             return PlanResult(
                 "no_path",
                 empty_path,
@@ -267,7 +328,7 @@ class Planner:
                 heading,
                 goal,
                 goal_in_map,
-                occupied,
+                obstacle_occupied,
                 risk,
             )
         cells = []
@@ -298,7 +359,16 @@ class Planner:
         )
         heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
         return PlanResult(
-            "ok", path, smoothed, cells_arr, cost, heading, goal, goal_in_map, occupied, risk
+            "ok",
+            path,
+            smoothed,
+            cells_arr,
+            cost,
+            heading,
+            goal,
+            goal_in_map,
+            obstacle_occupied,
+            risk,
         )
 
     def _least_risk_heading(self, obstacles: Sequence[Footprint], occupied: BoolArray) -> float:

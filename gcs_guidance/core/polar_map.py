@@ -215,6 +215,54 @@ class MapGeometry:
         occ[cand[np.any(dist <= rho[None, :], axis=1)]] = True
         return occ
 
+    def coarse_samples(self, min_bound_m: float, spacing_m: float) -> tuple[FloatArray, IntArray]:
+        """Sample points (S, 2) on a square lattice of ``spacing_m`` over every cell whose
+        bounding radius exceeds ``min_bound_m``, with the cell of each (S,). Built once per
+        (geometry, arguments): the free fraction of a coarse cell is measured on them."""
+        key = (float(min_bound_m), float(spacing_m))
+        cache: dict[tuple[float, float], tuple[FloatArray, IntArray]] = self.__dict__.setdefault(
+            "_coarse_cache", {}
+        )
+        if key not in cache:
+            r = self.radius_m
+            axis = np.arange(-r + spacing_m / 2, r, spacing_m)
+            gx, gy = np.meshgrid(axis, axis, indexing="ij")
+            pts = np.column_stack([gx.ravel(), gy.ravel()])
+            cells = self.locate(pts)
+            big = np.flatnonzero(self.cell_bound_m > min_bound_m)
+            keep = np.isin(cells, big)
+            cache[key] = (pts[keep], cells[keep].astype(np.int64))
+        return cache[key]
+
+    def covered_fraction(
+        self,
+        points_xy: FloatArray,
+        inflate_m: FloatArray,
+        min_bound_m: float,
+        spacing_m: float,
+        cells: IntArray,
+    ) -> FloatArray:
+        """Fraction of each of ``cells`` (coarse ones, see ``coarse_samples``) lying within
+        ``inflate_m`` (P,) of some point (P, 2). A cell without samples counts as covered."""
+        from scipy.spatial import cKDTree
+
+        samples, owner = self.coarse_samples(min_bound_m, spacing_m)
+        out = np.ones(len(cells))
+        sel = np.isin(owner, cells)
+        if not np.any(sel) or points_xy.shape[0] == 0:
+            return out
+        sub, sub_owner = samples[sel], owner[sel]
+        hits = cKDTree(sub).query_ball_point(points_xy, r=inflate_m)
+        covered = np.zeros(sub.shape[0], dtype=bool)
+        idx = [np.asarray(h, dtype=np.int64) for h in hits if len(h)]
+        if idx:
+            covered[np.concatenate(idx)] = True
+        total = np.bincount(sub_owner, minlength=self.n_cells)
+        cov = np.bincount(sub_owner[covered], minlength=self.n_cells)
+        has = total[cells] > 0
+        out[has] = cov[cells][has] / total[cells][has]
+        return out
+
     def _segment_cells_dense(self, a_xy: ArrayLike, b_xy: ArrayLike) -> tuple[IntArray, BoolArray]:
         """Cells crossed by segments a -> b as (S, T) cell indices and a (S, T) validity mask.
 

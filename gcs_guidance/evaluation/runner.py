@@ -22,7 +22,7 @@ import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ class RunSpec:
     command: str
     out_dir: str
     scenario: str | None = None  # shipped scenario name (family "shipped")
+    engine: EngineConfig | None = None  # None: the defaults (the command mode set from above)
 
     @property
     def name(self) -> str:
@@ -78,7 +79,11 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def plan_runs(
-    families: Sequence[str], seeds: Sequence[int], commands: Sequence[str], out_dir: Path
+    families: Sequence[str],
+    seeds: Sequence[int],
+    commands: Sequence[str],
+    out_dir: Path,
+    engine: EngineConfig | None = None,
 ) -> list[RunSpec]:
     """Every run of an evaluation, in a fixed order (family, seed, command)."""
     from virtual_obstacles.families import FAMILIES
@@ -94,10 +99,13 @@ def plan_runs(
     for family in families:
         if family == SHIPPED:
             for name in list_scenarios():
-                runs += [RunSpec(SHIPPED, 0, c, str(out_dir), scenario=name) for c in commands]
+                runs += [
+                    RunSpec(SHIPPED, 0, c, str(out_dir), scenario=name, engine=engine)
+                    for c in commands
+                ]
             continue
         for seed in seeds:
-            runs += [RunSpec(family, seed, c, str(out_dir)) for c in commands]
+            runs += [RunSpec(family, seed, c, str(out_dir), engine=engine) for c in commands]
     return runs
 
 
@@ -129,7 +137,7 @@ def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
             SimOptions(
                 scenario=str(field_path),
                 seed=spec.seed,
-                engine=EngineConfig(command=spec.command),  # type: ignore[arg-type]
+                engine=replace(spec.engine or EngineConfig(), command=spec.command),  # type: ignore[arg-type]
                 tlog_dir=run_dir,
             )
         )
@@ -383,10 +391,12 @@ def evaluate(
     as_json: bool = False,
     progress: bool = True,
     out: Callable[[str], None] = print,
+    engine: EngineConfig | None = None,
 ) -> int:
-    """The whole ``eval`` command; returns its exit status."""
+    """The whole ``eval`` command; returns its exit status. ``engine``: the configuration
+    every run flies with (its command mode is set per run)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = plan_runs(families, seeds, commands, out_dir)
+    runs = plan_runs(families, seeds, commands, out_dir, engine)
     t0 = time.perf_counter()
     records = run_all(runs, jobs, progress=progress)
     rows = summarize(records)

@@ -139,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--jobs", type=int, default=2, help="parallel flights (default 2)")
     ev.add_argument("--out", type=Path, default=Path("eval-out"), help="output directory")
+    ev.add_argument("--config", type=Path, help="service TOML every run flies with")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -229,6 +230,7 @@ def _eval(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs: must be >= 1, got {args.jobs}")
     families = split_list(args.families, [*FAMILIES, SHIPPED])
     commands = list(COMMANDS) if args.mode == "both" else [args.mode]
+    engine, _ = _engine("roll", args.config)
     return evaluate(
         families,
         parse_seeds(args.seeds),
@@ -237,6 +239,7 @@ def _eval(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         as_json=args.json,
         progress=not args.no_progress,
+        engine=engine,
     )
 
 

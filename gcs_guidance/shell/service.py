@@ -143,6 +143,8 @@ class GuidanceService:
         self.bad_telemetry = 0
         self._last_mode_req: tuple[str, float] = ("", -math.inf)
         self._took_vehicle = False
+        # Set when shutdown begins: from then on only the hand-back commands the vehicle.
+        self._stopping = False
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
@@ -335,8 +337,8 @@ class GuidanceService:
 
     def _execute(self, commands: tuple[Command, ...] | list[Command], tel: Telemetry) -> None:
         ts, tc = self.tracker.sysid, self.tracker.compid
-        if ts is None or tc is None or not self.link_ok:
-            return  # nothing is commanded while the link is down
+        if ts is None or tc is None or not self.link_ok or self._stopping:
+            return  # nothing is commanded while the link is down, nor once shutdown began
         sets_current = any(isinstance(c, SetMissionCurrent) for c in commands)
         for c in commands:
             if isinstance(c, SetMode) and c.mode == "AUTO" and sets_current:
@@ -542,7 +544,7 @@ class GuidanceService:
         if tel.time_s - self._last_traj_s >= 0.1:
             self._last_traj_s = tel.time_s
             self.stats.trajectory.append((tel.time_s, *tel.pos_ned))
-        if not self.mission_ready or not self.link_ok:
+        if not self.mission_ready or not self.link_ok or self._stopping:
             return
         # The roll command goes out first, on the current plan: it is what the autopilot
         # waits for, while a new frame (up to a few ms) only refines the plan.
@@ -676,6 +678,9 @@ class GuidanceService:
                 try:
                     await stop.wait()
                 finally:
+                    # The engine is no longer fed: it would otherwise take the vehicle back
+                    # (GUIDED) right after the hand-back's AUTO.
+                    self._stopping = True
                     for t in tasks:
                         t.cancel()
                     await asyncio.gather(*tasks, return_exceptions=True)
@@ -710,13 +715,20 @@ class GuidanceService:
         self._submit(
             cmds.set_mission_current(ts, tc, seq), f"mission current {seq}", supersede=True
         )
-        deadline = self.clock.now() + 3.0
+        deadline = self.clock.now() + 5.0
+        next_hb = self.clock.now() + 1.0
         while self.clock.now() < deadline:
             self._handle_command_step(self.commands.poll(self.clock.now()))
             st = self.tracker.state
-            if st is not None and st.mode_name == "AUTO":
+            if st is not None and st.mode_name == "AUTO" and st.mission_seq == seq:
+                log.info("vehicle back in AUTO at item %d", seq)
                 break
+            if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the GCS
+                next_hb += 1.0  # visible while the vehicle is still in GUIDED
+                self._send(cmds.gcs_heartbeat())
             await self.clock.sleep(0.05)
+        else:
+            log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
 
 
 # The injection ops each bus topic accepts (``apply_injection_payload``'s ``op_hint``).

@@ -52,6 +52,9 @@ PACINGS: tuple[Pacing, ...] = ("lockstep", "realtime")
 #: processing, so a command acts on telemetry about 100 ms old.
 DEFAULT_COMMAND_DELAY_S = 0.1
 
+#: Simulated seconds flown past the goal (or the time limit) before the service is stopped.
+RUN_OUT_S = 1.0
+
 #: Report keys that measure the machine rather than the flight: everything else in a
 #: lockstep report is the same for the same scenario and seed.
 WALL_CLOCK_KEYS = (
@@ -266,12 +269,15 @@ async def run_sim(options: SimOptions) -> SimResult:
             if step[0] % 5 == 0:  # 10 Hz of the 50 Hz physics
                 true_track.append((t, *pos))
             if outcome["end_s"] is not None:
+                # A second's run-out past the goal, so the telemetry in the tlog (what the
+                # eval judges) crosses the acceptance circle too, not only the true track.
+                if t >= outcome["end_s"] + RUN_OUT_S and not stop.is_set():
+                    stop.set()  # the service hands back and closes while the SITL flies on
                 return
             dist_m = float(np.hypot(pos[0] - goal[0], pos[1] - goal[1]))
             if dist_m <= options.acceptance_radius_m or t >= limit:
                 outcome["reached"] = dist_m <= options.acceptance_radius_m
                 outcome["end_s"] = t
-                stop.set()  # the service hands back and closes while the SITL flies on
             elif options.progress and t >= next_progress[0]:
                 next_progress[0] += 10.0
                 assert service is not None

@@ -76,3 +76,33 @@ def test_past_the_last_waypoint_there_is_no_leg_to_guard() -> None:
     res = eng.on_frame(tel(0.0, 1300.0, "AUTO", seq=3), blocked_view())
     assert eng.target() is None
     assert eng.state == "monitor" and res.commands == ()
+
+
+def test_mission_complete_latches_no_avoidance_at_the_last_waypoint() -> None:
+    """At the last waypoint (the stub keeps it current) a pole ahead is no reason to take
+    the vehicle: the mission is over. Restarting the mission unlatches it."""
+    eng = AvoidanceEngine(MISSION)
+    eng.on_frame(tel(0.0, 1190.0, "AUTO", seq=2), clear_view())
+    assert eng.mission_complete
+    for k in range(1, 20):
+        res = eng.on_frame(tel(0.1 * k, 1190.0 + 13.0 * 0.1 * k, "AUTO", seq=2), blocked_view())
+        assert res.commands == () and eng.state == "monitor"
+    eng.on_frame(tel(3.0, 0.0, "AUTO", seq=1), blocked_view())
+    assert not eng.mission_complete and eng.state == "avoiding"
+
+
+def test_waypoint_behind_with_nothing_in_the_way_is_not_blocked() -> None:
+    """A plan that must turn (the waypoint is behind) is no obstacle on the leg."""
+    eng = AvoidanceEngine(MISSION)
+    heading_west = Telemetry(0.0, (0.0, 300.0, -40.0), 0.0, 0.0, -math.pi / 2, -math.pi / 2,
+                             13.0, "AUTO", 1)  # fmt: skip
+    res = eng.on_frame(heading_west, clear_view())
+    assert eng.state == "monitor" and res.commands == ()
+
+
+def test_blocked_reason_counts_the_cells_on_the_line() -> None:
+    eng = AvoidanceEngine(MISSION)
+    res = eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+    (event,) = res.events
+    cells = int(event.reason.split("(")[1].split()[0])
+    assert cells >= 1 and "on it" in event.reason

@@ -218,3 +218,35 @@ def test_graph_search_equals_networkx_on_random_weights(seed: int) -> None:
     for node, d in expected.items():
         assert math.isclose(dist[node], d, rel_tol=1e-9)
     assert np.isfinite(dist).sum() == len(expected)
+
+
+def test_auto_rejoin_path_by_hand() -> None:
+    from gcs_guidance.core.guidance import auto_rejoin_path_xy, turn_radius_m
+
+    # 13 m/s at 30 deg bank: R = 169 / (9.80665 tan 30 deg) = 29.85 m.
+    assert turn_radius_m(13.0, math.radians(30.0)) == pytest.approx(29.85, abs=0.01)
+    r = 30.0
+    ahead = auto_rejoin_path_xy((100.0, 0.0), r)
+    assert ahead.tolist() == [[0.0, 0.0], [100.0, 0.0]]
+    # A goal on the right-turn circle (centre (0, R)) is reached by a quarter turn: the arc
+    # ends at (R, R) heading 90 deg, pointing straight at a goal further along y.
+    path = auto_rejoin_path_xy((r, 3 * r), r, step_rad=0.01)
+    assert np.hypot(*(path[-2] - [r, r])) < 0.5
+    assert np.allclose(np.hypot(path[:-1, 0], path[:-1, 1] - r), r)
+    left = auto_rejoin_path_xy((r, -3 * r), r, step_rad=0.01)
+    assert np.allclose(left[:, 1], -path[:, 1]) and np.allclose(left[:, 0], path[:, 0])
+    assert auto_rejoin_path_xy((0.0, 40.0), r).shape == (0, 2)  # inside the turn circle
+
+
+def test_turn_keepout_cells_are_never_entered() -> None:
+    geo = PolarGeometry()
+    planner = Planner(geo)
+    r = 40.0
+    goal = np.array([-200.0, 0.0])  # straight behind: the plan must turn round
+    res = planner.plan([], goal, turn_radius_m=r)
+    assert res.status == "ok" and not res.occupied.any()  # the keep-out is not an obstacle
+    keep = planner.turn_keepout(r, goal)
+    assert keep.any() and not np.isin(res.cells, np.flatnonzero(keep)).any()
+    # Without a radius the planner may turn on the spot, through those cells.
+    free = planner.plan([], goal)
+    assert np.isin(free.cells, np.flatnonzero(keep)).any()

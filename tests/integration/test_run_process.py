@@ -31,6 +31,17 @@ def wait_mode(watch: mavutil.mavfile, mode: int, timeout_s: float) -> bool:
     return False
 
 
+def modes_seen(watch: mavutil.mavfile, seconds: float) -> set[int]:
+    """Every custom mode the vehicle reports in its heartbeats for ``seconds``."""
+    seen: set[int] = set()
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        msg = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if msg is not None and msg.get_srcSystem() == 1:
+            seen.add(int(msg.custom_mode))
+    return seen
+
+
 def test_sigterm_mid_avoidance_hands_the_vehicle_back(tmp_path: Path) -> None:
     svc_port, watch_port = free_port(), free_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -89,6 +100,10 @@ def test_sigterm_mid_avoidance_hands_the_vehicle_back(tmp_path: Path) -> None:
         assert wait_mode(watch, 10, 10.0), "vehicle not back in AUTO after SIGTERM"
         cur = watch.recv_match(type="MISSION_CURRENT", blocking=True, timeout=5)
         assert cur is not None and cur.seq >= 1
+        # And it stays there: nothing takes it back to GUIDED once the service has exited
+        # (15 s of wall time is 60 s of the vehicle's at speedup 4).
+        modes = modes_seen(watch, 15.0)
+        assert modes and modes <= {10}, modes
     finally:
         for proc in (guidance, sitl):
             if proc.poll() is None:

@@ -137,9 +137,9 @@ async def test_guidance_never_waits_on_the_broker(
         settings = MqttSettings.from_url(f"mqtt://u:p@127.0.0.1:{port}", env={})
         # At 5x the flight lasts longer than the 5 s CONNACK timeout of the silent broker.
         speedup = 5.0 if broker_kind == "silent listener" else 10.0
-        res = await run_sim(SimOptions(
-                scenario="flight-test", speedup=speedup, mqtt=settings, pacing="realtime"
-            ))
+        res = await run_sim(
+            SimOptions(scenario="flight-test", speedup=speedup, mqtt=settings, pacing="realtime")
+        )
     report = res.report
     assert report["reached_goal"] and report["collisions"] == 0, report
     assert "reconnecting" in caplog.text

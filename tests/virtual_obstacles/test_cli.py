@@ -67,8 +67,10 @@ def test_list(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_render_json(capsys: pytest.CaptureFixture[str]) -> None:
     # Level, heading north at 40 m from (100, 0): single-on-path's tower (r = 15 m, axis at
-    # north 300) is 200 m ahead. With 20 x 20 pixels the rays nearest the axis have
-    # tan(eta) = tan(theta) = k = 0.5 / f; horizontally they meet the circle where
+    # north 300) is 200 m ahead. With 20 x 20 pixels and 3 x 3 sub-rays per pixel (the
+    # default supersampling) the rays nearest the axis sit a third of a pixel inside the
+    # central pixels' corners: tan(eta) = tan(theta) = k = (0.5 - 1/3) / f; horizontally
+    # they meet the circle where
     # x^2 (1 + k^2) - 400 x + (200^2 - 15^2) = 0, at range x sqrt(1 + 2 k^2).
     argv = ["render", "--scenario", "single-on-path", "--at", "100,0,-40",
             "--attitude", "0,0,0", "--airspeed", "10", "--json", "--no-noise"]  # fmt: skip
@@ -79,7 +81,7 @@ def test_render_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert doc["focal_px"] == pytest.approx(10.0 / math.tan(math.radians(30.0)))
     values = [v for row in doc["ttc_s"] for v in row if v is not None]
     assert any(v is None for row in doc["ttc_s"] for v in row)
-    k = 0.5 / doc["focal_px"]
+    k = (0.5 - 1.0 / 3.0) / doc["focal_px"]
     a = 1.0 + k * k
     x = (400.0 - math.sqrt(400.0**2 - 4.0 * a * (200.0**2 - 15.0**2))) / (2.0 * a)
     assert min(values) == pytest.approx(x * math.sqrt(1.0 + 2.0 * k * k) / 10.0)
