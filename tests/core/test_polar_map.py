@@ -1,4 +1,5 @@
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -175,3 +176,34 @@ def test_point_to_cell_distance_matches_sampled_cell(cell: int, x: float, y: flo
     step = max(float(r[1] - r[0]), float(MULTI.cell_r1[cell] * (b[1] - b[0])))
     assert exact <= sampled + 1e-9
     assert sampled <= exact + step
+
+
+def test_covered_fraction_of_a_coarse_cell_by_hand() -> None:
+    """A 15 m disk at the centre of an outer-level cell (45 deg, rings 96-128 m) covers
+    pi 15^2 / (pi/8 (128^2 - 96^2)) = 0.251 of it; the lattice estimate is within 0.05."""
+    geo = PolarGeometry()
+    cell = int(geo.locate(np.array([[112.0, 0.0]]))[0])
+    assert geo.cell_bound_m[cell] > 30.0
+    span_rad = geo.cell_b1[cell] - geo.cell_b0[cell]
+    area = span_rad / 2 * (geo.cell_r1[cell] ** 2 - geo.cell_r0[cell] ** 2)
+    centre = geo.centres_xy[cell][None, :]
+    frac = geo.covered_fraction(centre, np.array([15.0]), 30.0, 2.0, np.array([cell]))
+    assert frac[0] == pytest.approx(math.pi * 15.0**2 / area, abs=0.05)
+    far = geo.covered_fraction(centre + 500.0, np.array([15.0]), 30.0, 2.0, np.array([cell]))
+    assert far[0] == 0.0
+
+
+def test_coarse_rule_frees_a_far_cell_a_pole_only_grazes() -> None:
+    from gcs_guidance.core.planner import Planner, PlannerConfig
+
+    geo = PolarGeometry()
+    cell = int(geo.locate(np.array([[112.0, 0.0]]))[0])
+    # A pole point near the cell's outer corner: its disk overlaps the cell a little.
+    corner = 127.0 * np.array([math.cos(geo.cell_b1[cell]), math.sin(geo.cell_b1[cell])])
+    ob = SimpleNamespace(points_xy=corner[None, :], cov_xy=np.eye(2) * 1e-6)
+    exact = Planner(geo, PlannerConfig(coarse_block_fraction=0.0)).occupancy([ob])
+    lenient = Planner(geo, PlannerConfig(coarse_block_fraction=0.5)).occupancy([ob])
+    assert exact[cell] and not lenient[cell]
+    # Cells near the MAV keep the exact rule whatever the setting.
+    near = np.flatnonzero(exact & (geo.cell_bound_m <= 30.0))
+    assert np.all(lenient[near])

@@ -43,11 +43,13 @@ def test_one_run_is_judged_from_its_tlog(tmp_path: Path) -> None:
     v = rec["verdict"]
     assert v["reached_goal"] and not v["collisions"]
     assert Path(rec["tlog"]).stat().st_size > 0 and Path(rec["report"]).is_file()
-    # flight-test's line runs into its obstacles: one group, one GUIDED episode.
-    assert v["guided_episodes"] == 1 and v["groups"] >= 1
+    report = json.loads(Path(rec["report"]).read_text())
+    # flight-test's line runs into its obstacles (a group); the judge counts the GUIDED
+    # episodes the vehicle itself reported, as the service saw them in its heartbeats.
+    guided = [m for _, m in report["mode_changes"]].count("GUIDED")
+    assert v["groups"] >= 1 and v["guided_episodes"] == guided >= 1
     assert 1.0 <= v["length_ratio"] < 1.3
     # The judge's own clearance agrees with the SITL's true track to a sample's spacing.
-    report = json.loads(Path(rec["report"]).read_text())
     assert abs(v["min_clearance_m"] - report["min_clearance_m"]) < 1.0
 
 
