@@ -432,7 +432,12 @@ class AvoidanceEngine:
         if not np.any(occupied):
             return 0
         pts = self._auto_path_xy(tel, goal_xy)
-        crossed = np.asarray(self.geometry.segments_cells(pts[:-1], pts[1:]).sum(axis=0)).ravel()
+        clear = self.geometry.segments_clear(pts[:-1], pts[1:], occupied)
+        if np.all(clear):  # the usual case, and the cheap test (bounding circles first)
+            return 0
+        crossed = np.asarray(
+            self.geometry.segments_cells(pts[:-1][~clear], pts[1:][~clear]).sum(axis=0)
+        ).ravel()
         return int(np.count_nonzero((crossed > 0) & occupied))
 
     def _rejoin_clear(self, tel: Telemetry, goal_xy: FloatArray) -> bool:
