@@ -407,17 +407,20 @@ class AvoidanceEngine:
             if d <= self.config.acceptance_radius_m:
                 self._completed_at_seq = tel.mission_seq
 
-    def _clip_to_map(self, goal_xy: FloatArray) -> FloatArray:
-        r = float(np.hypot(goal_xy[0], goal_xy[1]))
+    def _clip_to_map(self, xy: FloatArray) -> FloatArray:
+        """Points (..., 2) beyond the map's edge pulled in radially onto it (less 1 m)."""
+        r = np.hypot(xy[..., 0], xy[..., 1])
         limit = self.geometry.radius_m - 1.0
-        return goal_xy * (limit / r) if r > limit else goal_xy
+        scale = np.where(r > limit, limit / np.maximum(r, 1e-12), 1.0)
+        return np.asarray(xy * scale[..., None], dtype=np.float64)
 
-    def _auto_path_xy(self, tel: Telemetry, goal_xy: FloatArray) -> FloatArray:
-        """AUTO's way to the goal from the current pose (``auto_rejoin_path_xy``), cut at the
-        map's edge; the straight line when the goal is inside a turn circle."""
+    def _auto_path_xy(self, tel: Telemetry, goal_xy: FloatArray) -> FloatArray | None:
+        """AUTO's way to the goal from the current pose (``auto_rejoin_path_xy``, chords of
+        0.2 rad: within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m), cut at the map's
+        edge; None when the goal is inside a turn circle (AUTO would circle it)."""
         path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
         if path.shape[0] < 2:
-            path = np.stack([np.zeros(2), goal_xy])
+            return None
         r = np.hypot(path[:, 0], path[:, 1])
         inside = r < self.geometry.radius_m - 1.0
         last = int(np.argmin(inside)) if not np.all(inside) else path.shape[0] - 1
@@ -432,6 +435,8 @@ class AvoidanceEngine:
         if not np.any(occupied):
             return 0
         pts = self._auto_path_xy(tel, goal_xy)
+        if pts is None:  # the straight line, as far as the map reaches
+            pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy)])
         clear = self.geometry.segments_clear(pts[:-1], pts[1:], occupied)
         if np.all(clear):  # the usual case, and the cheap test (bounding circles first)
             return 0
@@ -446,10 +451,10 @@ class AvoidanceEngine:
         cfg = self.config
         if abs(math.atan2(goal_xy[1], goal_xy[0])) > cfg.rejoin_max_bearing_rad:
             return False
-        if auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel)).shape[0] < 2:
-            return False  # inside a turn circle: AUTO would circle the waypoint
         # Inside the map only: beyond it nothing is known, as for the leg test.
         pts = self._auto_path_xy(tel, goal_xy)
+        if pts is None:
+            return False
         occ = self.planner.occupancy(self.memory.obstacles, cfg.rejoin_extra_margin_m)
         return bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], occ)))
 
@@ -488,7 +493,7 @@ class AvoidanceEngine:
             rest = _remaining_path(old[1], pos)
             if rest.shape[0] >= 2:
                 xy = ned_to_unrolled_xy(np.vstack([rest, goal]) - pos, tel.yaw_rad)
-                pts = np.array([self._clip_to_map(p) for p in xy])
+                pts = self._clip_to_map(xy)
                 clear = bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], plan.occupied)))
                 if clear and _length_m(np.vstack([rest, goal])) <= (
                     cfg.commit_ratio * _length_m(np.vstack([new_ne, goal])) + cfg.commit_slack_m
@@ -510,16 +515,13 @@ class AvoidanceEngine:
         if occ is None or not np.any(occ):
             return np.ones(targets.shape[0], dtype=bool)
         goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
-        radius = self._turn_radius_m(tel)
         ok = np.ones(targets.shape[0], dtype=bool)
         a_list, b_list, owner = [], [], []
         for k, goal in enumerate(np.atleast_2d(goals)):
-            # 0.2 rad steps: chords within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m.
-            path = auto_rejoin_path_xy(goal, radius, step_rad=0.2)
-            if path.shape[0] < 2:
+            path = self._auto_path_xy(tel, goal)
+            if path is None:
                 ok[k] = False
                 continue
-            path[-1] = self._clip_to_map(path[-1])
             a_list.append(path[:-1])
             b_list.append(path[1:])
             owner.append(np.full(path.shape[0] - 1, k))

@@ -249,7 +249,10 @@ class MapGeometry:
         samples, owner = self.coarse_samples(min_bound_m, spacing_m)
         out = np.ones(len(cells))
         sel = np.isin(owner, cells)
-        if not np.any(sel) or points_xy.shape[0] == 0:
+        if points_xy.shape[0] == 0:  # nothing to cover the cells with
+            out[np.isin(cells, owner)] = 0.0
+            return out
+        if not np.any(sel):
             return out
         sub, sub_owner = samples[sel], owner[sel]
         hits = cKDTree(sub).query_ball_point(points_xy, r=inflate_m)

@@ -236,29 +236,34 @@ def _ok(record: dict[str, Any]) -> bool:
 
 
 def summarize_family(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """One row of the table: a family in one command mode."""
+    """One row of the table: a family in one command mode. The verdict figures come from
+    ``judge.summarize`` (rounded here for the table); the rest needs the run records."""
+    from gcs_guidance.evaluation.judge import summarize as summarize_verdicts
+
     verdicts = [r["verdict"] for r in records if "verdict" in r]
-    clear = [v["min_clearance_m"] for v in verdicts if v["min_clearance_m"] is not None]
-    ratios = [v["length_ratio"] for v in verdicts if v.get("length_ratio") is not None]
-    modes = [v["mode_changes"] for v in verdicts]
+    v = summarize_verdicts(verdicts)
+    clear = [x["min_clearance_m"] for x in verdicts if x["min_clearance_m"] is not None]
     p99 = [r["planning_p99_ms"] for r in records if _finite(r.get("planning_p99_ms"))]
-    # At most one GUIDED episode per group of obstacles the mission line runs into.
-    over = [v for v in verdicts if v["guided_episodes"] > v["groups"]]
+
+    def rounded(key: str, digits: int) -> float | None:
+        return None if v[key] is None else _round(v[key], digits)
+
     return {
         "runs": len(records),
         "errors": sum(1 for r in records if "error" in r),
-        "reached": sum(1 for v in verdicts if v["reached_goal"]),
-        "collided": sum(1 for v in verdicts if v["collisions"]),
-        "clearance_min_m": _round(min(clear)) if clear else None,
-        "clearance_median_m": _round(float(np.median(clear))) if clear else None,
+        "reached": v["reached"],
+        "collided": v["collided"],
+        "clearance_min_m": rounded("min_clearance_min_m", 1),
+        "clearance_median_m": rounded("min_clearance_median_m", 1),
         "under_5m": sum(1 for c in clear if c < 5.0),
-        "length_ratio_median": _round(float(np.median(ratios)), 3) if ratios else None,
-        "length_ratio_max": _round(max(ratios), 3) if ratios else None,
-        "mode_changes_median": float(np.median(modes)) if modes else None,
-        "mode_changes_max": max(modes) if modes else None,
-        "loops": sum(int(v["loops"]) for v in verdicts),
-        "runs_with_loops": sum(1 for v in verdicts if v["loops"]),
-        "guided_over_groups": len(over),
+        "length_ratio_median": rounded("length_ratio_median", 3),
+        "length_ratio_max": rounded("length_ratio_max", 3),
+        "mode_changes_median": v["mode_changes_median"],
+        "mode_changes_max": v["mode_changes_max"],
+        "loops": v["loops_total"],
+        "runs_with_loops": sum(1 for x in verdicts if x["loops"]),
+        # At most one GUIDED episode per group of obstacles the mission line runs into.
+        "guided_over_groups": v["guided_violations"],
         "planning_p99_ms_median": _round(float(np.median(p99)), 2) if p99 else None,
         "planning_p99_ms_max": _round(max(p99), 2) if p99 else None,
     }

@@ -720,7 +720,8 @@ class GuidanceService:
         while self.clock.now() < deadline:
             self._handle_command_step(self.commands.poll(self.clock.now()))
             st = self.tracker.state
-            if st is not None and st.mode_name == "AUTO" and st.mission_seq == seq:
+            # At the item, or already past it: AUTO has taken the leg back.
+            if st is not None and st.mode_name == "AUTO" and (st.mission_seq or 0) >= seq:
                 log.info("vehicle back in AUTO at item %d", seq)
                 break
             if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the GCS
