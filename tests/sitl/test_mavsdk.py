@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
@@ -32,6 +33,13 @@ FIELDS = (
 class Session:
     sitl: SitlEndpoint
     system: Any
+    plugins: list[Any] = field(default_factory=list)
+
+    def plugin(self, cls: Any) -> Any:
+        """A MAVSDK plugin on the system, destroyed with the session."""
+        made = cls(self.system)
+        self.plugins.append(made)
+        return made
 
 
 @pytest.fixture
@@ -44,7 +52,18 @@ async def session() -> AsyncIterator[Session]:
             await mavsdk.add_any_connection(f"udpin://0.0.0.0:{port}")
             system = await mavsdk.first_autopilot(timeout_s=15.0)
             assert system is not None, "MAVSDK found no autopilot"
-            yield Session(sitl, system)
+            sess = Session(sitl, system)
+            try:
+                yield sess
+            finally:
+                # Plugins go before MAVSDK itself, here on this thread: left to the garbage
+                # collector, one can be destroyed in an executor thread while MAVSDK is torn
+                # down, and the native library aborts the whole test process (seen on a
+                # loaded 2-core machine).
+                for made in sess.plugins:
+                    made.destroy()
+                sess.plugins.clear()
+                gc.collect()
 
 
 async def first(gen: Any) -> Any:
@@ -63,7 +82,7 @@ async def test_discovered_as_an_ardupilot_fixed_wing(session: Session) -> None:
 
 
 async def test_telemetry_matches_the_model(session: Session) -> None:
-    tel = TelemetryAsync(session.system)
+    tel = session.plugin(TelemetryAsync)
     pos = await first(tel.subscribe_position())
     state = session.sitl.vehicle_state
     # 10 Hz position at 13 m/s: the model has moved on by at most a couple of metres.
@@ -96,7 +115,7 @@ async def test_mission_raw_upload_downloads_back_identical(session: Session) -> 
             MissionItem(seq, 3, 16, 1 if seq == 1 else 0, 1, 0.0, 0.0, 0.0, 0.0,
                         round(lat * 1e7), round(lon * 1e7), 30.0 + seq, 0)
         )  # fmt: skip
-    mission = MissionRawAsync(session.system)
+    mission = session.plugin(MissionRawAsync)
     await mission.upload_mission(items)
     assert len(sitl.autopilot.mission) == 4
     back = await mission.download_mission()
@@ -113,8 +132,8 @@ async def test_mission_raw_upload_downloads_back_identical(session: Session) -> 
 
 async def test_mode_changes_and_arming_are_acknowledged(session: Session) -> None:
     sitl = session.sitl
-    action = ActionAsync(session.system)
-    tel = TelemetryAsync(session.system)
+    action = session.plugin(ActionAsync)
+    tel = session.plugin(TelemetryAsync)
     await action.arm()  # already armed in flight: accepted
     await action.hold()
     assert sitl.vehicle_state.mode == Mode.LOITER
