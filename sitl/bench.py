@@ -113,10 +113,16 @@ async def _bench(
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gcs-sitl bench", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenario", default="paper-sim")
-    p.add_argument("--minutes", type=float, default=10.0, help="simulated flight of the fast run")
-    p.add_argument("--rate-hz", type=float, default=50.0, help="stream rate of the fast run")
-    p.add_argument("--realtime-s", type=float, default=20.0, help="wall seconds of the 1x run")
+    p.add_argument("--scenario", default="paper-sim", help="scenario flown (default paper-sim)")
+    p.add_argument(
+        "--minutes", type=float, default=10.0, help="simulated flight of the fast run (default 10)"
+    )
+    p.add_argument(
+        "--rate-hz", type=float, default=50.0, help="stream rate of the fast run (default 50)"
+    )
+    p.add_argument(
+        "--realtime-s", type=float, default=20.0, help="wall seconds of the 1x run (default 20)"
+    )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     return p
 

@@ -3,6 +3,7 @@
     gcs-sitl --scenario flight-test --out udp:127.0.0.1:14550 [--master tcpin:0.0.0.0:5760]
              [--speedup 1] [--sysid 1] [--param NAME=VALUE ...] [--duration S]
 
+prints a start banner (scenario, endpoints, speedup; a warning when it has nowhere to send),
 runs until interrupted (SIGINT/SIGTERM stop it cleanly) or for ``--duration`` simulated seconds.
 """
 
@@ -15,10 +16,11 @@ import logging
 import math
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from sitl.errors import SitlError
 from sitl.shell.endpoint import SitlConfig, SitlStats, run_sitl
+from sitl.shell.links import parse_connection
 
 
 def _speedup(text: str) -> float:
@@ -43,28 +45,77 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
 
 
+def _connection(option: str) -> Callable[[str], str]:
+    """A ``--out`` / ``--master`` value, checked by the SITL's own parser before it starts."""
+
+    def check(text: str) -> str:
+        scheme, sep, rest = text.partition("://")
+        if sep:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is written as a URL; connection strings are MAVProxy-style, with no"
+                f" '//': {scheme}:{rest}"
+            )
+        try:
+            parse_connection(text, option=option)
+        except SitlError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        return text
+
+    check.__name__ = "connection string"
+    return check
+
+
+def _version() -> str:
+    """The installed distribution's version (the SITL never imports gcs_guidance, which holds
+    the version source; the metadata is built from it)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("gcs-guidance")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree, not installed
+        return "unknown (not installed)"
+
+
 def run_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gcs-sitl",
         description="MAVLink fixed-wing SITL stub with ArduPlane conventions. "
         "'gcs-sitl bench --help' for the benchmark.",
     )
-    p.add_argument("--scenario", help="virtual_obstacles scenario name or TOML file")
+    p.add_argument(
+        "--version", action="version", version=f"%(prog)s {_version()}", help="print the version"
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="NAME_OR_FILE",
+        help="virtual_obstacles scenario name or TOML file: world, start pose and mission"
+        " (default: no obstacles, no mission, airborne 100 m above home heading north)",
+    )
     p.add_argument(
         "--out",
         action="append",
         default=[],
+        type=_connection("--out"),
         metavar="CONN",
-        help="send to a ground station: udp:HOST:PORT (repeatable; also udpin:, tcp:, tcpin:)",
+        help="send to a ground station: udp:HOST:PORT (repeatable; also udpin:, tcp:, tcpin:);"
+        " default: none",
     )
     p.add_argument(
-        "--master", metavar="CONN", help="listen for ground stations, e.g. tcpin:0.0.0.0:5760"
+        "--master",
+        type=_connection("--master"),
+        metavar="CONN",
+        help="listen for ground stations, e.g. tcpin:0.0.0.0:5760 (default: none)",
     )
     p.add_argument(
-        "--speedup", type=_speedup, default=1.0, help="simulated s per wall s ('max': no pacing)"
+        "--speedup",
+        type=_speedup,
+        default=1.0,
+        help="simulated seconds per wall second, 'max' for no pacing (default 1)",
     )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
-    p.add_argument("--physics-hz", type=float, default=50.0, help="fixed physics rate")
+    p.add_argument(
+        "--physics-hz", type=float, default=50.0, help="fixed physics rate, Hz (default 50)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the (optional) gust model")
     p.add_argument(
         "--param",
@@ -72,11 +123,40 @@ def run_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="initial parameter value (repeatable)",
+        help="initial parameter value (repeatable); default: ArduPlane's defaults",
     )
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
-    p.add_argument("-v", "--verbose", action="store_true", help="log links and warnings")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="stop after this many simulated seconds (default: run until interrupted)",
+    )
+    p.add_argument(
+        "-v", "--verbose", action="store_true", help="log links and warnings (default: quiet)"
+    )
+    p.add_argument(
+        "-q", "--quiet", action="store_true", help="no start banner (default: print one)"
+    )
     return p
+
+
+def _banner(config: SitlConfig) -> list[str]:
+    """What the SITL is about to do, for stderr: and a warning when it sends nowhere."""
+    speed = "as fast as possible" if math.isinf(config.speedup) else f"{config.speedup:g}x"
+    ends = [f"sending to {out}" for out in config.outs]
+    if config.master:
+        ends.append(f"listening on {config.master}")
+    stop = f", stopping after {config.duration_s:g} s" if config.duration_s is not None else ""
+    lines = [
+        f"gcs-sitl {_version()}: scenario {config.scenario or '(built-in default)'}, sysid"
+        f" {config.sysid}, speedup {speed}, {'; '.join(ends) or 'no endpoints'}{stop}"
+    ]
+    if not config.outs and not config.master:
+        lines.append(
+            "gcs-sitl: warning: nowhere to send telemetry (no --out and no --master); add"
+            " --out udp:127.0.0.1:14550 or --master tcpin:0.0.0.0:5760"
+        )
+    return lines
 
 
 def _summary(stats: SitlStats) -> str:
@@ -127,6 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             params=dict(args.param),
             duration_s=args.duration,
         )
+        for line in _banner(config):
+            if not args.quiet or "warning" in line:
+                print(line, file=sys.stderr, flush=True)
         stats = asyncio.run(_run(config))
     except SitlError as err:
         print(f"gcs-sitl: error: {err}", file=sys.stderr)

@@ -67,10 +67,46 @@ def _seed(text: str) -> int:
     return value
 
 
+def _output_file(text: str) -> Path:
+    """A file to write: its directory must exist now, so a typo fails before any work."""
+    path = Path(text)
+    if not text or path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file name")
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(path.parent)!r} does not exist")
+    return path
+
+
+PLOT_EXTRA_HINT = "pip install 'gcs-guidance[plot]'"
+
+
+def _require_matplotlib(what: str) -> None:
+    """matplotlib is an optional extra: name the command and the extra when it is missing."""
+    import importlib.util
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise ObstaclesError(
+            f"gcs-obstacles {what} needs matplotlib, which is not installed: {PLOT_EXTRA_HINT}"
+        )
+
+
+def _version() -> str:
+    """The installed distribution's version (its source is gcs_guidance/_version.py)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("gcs-guidance")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree, not installed
+        return "unknown (not installed)"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gcs-obstacles",
         description="Virtual obstacle scenarios and the synthetic TTC camera.",
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {_version()}", help="print the version"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -85,7 +121,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list the shipped scenarios")
 
     p = sub.add_parser("render", help="render the depth map seen from a pose")
-    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE")
+    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE",
+                   help="shipped scenario name or TOML file (required)")  # fmt: skip
     p.add_argument("--at", type=_triple, metavar="N,E,D",
                    help="camera position, NED metres (default: the scenario's start)")  # fmt: skip
     p.add_argument("--attitude", type=_triple, metavar="ROLL,PITCH,YAW",
@@ -95,13 +132,17 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=None,
                    help="sweet-spot noise (default: the scenario's camera.noise)")  # fmt: skip
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's camera.seed)")
-    p.add_argument("--png", type=Path, metavar="FILE", help="write the depth map image (Fig. 1)")
+    p.add_argument("--png", type=_output_file, metavar="FILE",
+                   help="write the depth map image (Fig. 1; needs the [plot] extra);"
+                   " default: print the depth map as text")  # fmt: skip
     p.add_argument("--json", action="store_true",
                    help='print {"ttc_s": [[...]], "pixels": [rx, ry], "focal_px": f}')  # fmt: skip
 
-    p = sub.add_parser("plot", help="plot a scenario from above")
-    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE")
-    p.add_argument("--png", type=Path, required=True, metavar="FILE")
+    p = sub.add_parser("plot", help="plot a scenario from above (needs the [plot] extra)")
+    p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE",
+                   help="shipped scenario name or TOML file (required)")  # fmt: skip
+    p.add_argument("--png", type=_output_file, required=True, metavar="FILE",
+                   help="the image to write (required)")  # fmt: skip
 
     p = sub.add_parser(
         "generate",
@@ -216,6 +257,8 @@ def _list(out: TextIO) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    if args.png is not None:
+        _require_matplotlib("render --png")
     s = load_scenario(args.scenario)
     pos = args.at if args.at is not None else s.vehicle.start_ned
     if args.attitude is not None:
@@ -276,6 +319,7 @@ def _depth_png(ttc_s: np.ndarray, path: Path, title: str) -> None:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    _require_matplotlib("plot")
     s = load_scenario(args.scenario)
     _scenario_png(s, args.png)
     return EXIT_OK

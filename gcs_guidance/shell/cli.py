@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib.util
 import json
 import logging
+import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from gcs_guidance._version import __version__
 from gcs_guidance.core.engine import EngineConfig
 from gcs_guidance.errors import ConfigError, GuidanceError
 
@@ -26,11 +29,108 @@ def _positive(text: str) -> float:
     return value
 
 
+def _at_least(low: int) -> Callable[[str], int]:
+    def check(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text}")
+        return value
+
+    check.__name__ = f"integer >= {low}"
+    return check
+
+
+# The MAVProxy / pymavlink connection strings `run --connect` takes, for error messages.
+CONNECT_FORMS = (
+    "udpin:0.0.0.0:14550 (listen for the autopilot on UDP 14550), udpout:HOST:PORT (send to"
+    " it), tcp:HOST:PORT (connect), tcpin:0.0.0.0:5760 (accept), or DEVICE,BAUD for a serial"
+    " port (/dev/ttyUSB0,57600)"
+)
+
+
+def _connection(text: str) -> str:
+    """A ``--connect`` value, checked with the service's own parser before anything starts."""
+    from gcs_guidance.shell.links import ConnectionSpec
+
+    scheme, sep, rest = text.partition("://")
+    if sep:
+        hint = ""
+        if scheme in ("udp", "udpin", "udpout", "tcp", "tcpin"):
+            hint = f" ({scheme}:{rest} is the form meant)"
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is written as a URL; connection strings are MAVProxy-style, with no"
+            f" '//'{hint}: {CONNECT_FORMS}"
+        )
+    try:
+        ConnectionSpec.parse(text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(f"{err}; expected {CONNECT_FORMS}") from None
+    return text
+
+
+def _output_file(text: str) -> Path:
+    """A file to write at the end of the work: its directory must exist and be writable now,
+    so a typo fails at once rather than after the whole flight."""
+    path = Path(text)
+    if not text or path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} is not writable")
+    return path
+
+
+# What matplotlib's Agg backend writes, by file name suffix ("" = PNG).
+PLOT_SUFFIXES = frozenset(
+    {".eps", ".jpeg", ".jpg", ".pdf", ".pgf", ".png", ".ps", ".raw", ".rgba", ".svg", ".svgz"}
+    | {".tif", ".tiff", ".webp"}
+)
+
+
+def _plot_file(text: str) -> Path:
+    path = _output_file(text)
+    if path.suffix and path.suffix.lower() not in PLOT_SUFFIXES:
+        raise argparse.ArgumentTypeError(
+            f"{text}: unknown image type {path.suffix!r} (use .png, .pdf or .svg)"
+        )
+    return path
+
+
+def _directory(text: str) -> Path:
+    """A directory the command creates if needed: it must not be an existing file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
+    return path
+
+
+def _existing_file(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return path
+
+
+PLOT_EXTRA_HINT = "pip install 'gcs-guidance[plot]'"
+
+
+def require_matplotlib(what: str) -> None:
+    """Raise ConfigError naming ``what`` and the extra to install when matplotlib is missing
+    (it is an optional dependency: the service and the Docker image do without it)."""
+    if importlib.util.find_spec("matplotlib") is None:
+        raise ConfigError(f"{what} needs matplotlib, which is not installed: {PLOT_EXTRA_HINT}")
+
+
 def _mqtt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mqtt",
         metavar="URL",
-        help="MQTT broker, mqtt://user:pass@host:1883 (mqtts:// for TLS); off if unset."
+        help="MQTT broker, mqtt://user:pass@host:1883 (mqtts:// for TLS); default: no broker."
         " Options: ?keepalive=S&ca_file=PEM&insecure=1&client_id=ID. From the environment:"
         " MQTT_USERNAME / MQTT_PASSWORD (when the URL has no user), MQTT_CA_FILE,"
         " MQTT_TLS_INSECURE",
@@ -49,40 +149,119 @@ def _mqtt_settings(args: argparse.Namespace) -> object:
     return MqttSettings.from_url(args.mqtt, prefix=args.mqtt_prefix, vehicle_id=args.vehicle_id)
 
 
+def _command_mode(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--command",
+        choices=("roll", "waypoint"),
+        default="roll",
+        dest="mode",
+        help="how to steer round obstacles: roll (SET_ATTITUDE_TARGET roll commands in GUIDED)"
+        " or waypoint (MAV_CMD_DO_REPOSITION targets); default roll",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gcs-guidance",
         description="Ground-station vision-based obstacle avoidance for fixed-wing MAVs.",
     )
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}", help="print the version"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="guide a vehicle on a MAVLink link")
+    run = sub.add_parser(
+        "run",
+        help="guide a vehicle on a MAVLink link",
+        description="The guidance service beside a real autopilot link (or gcs-sitl): runs"
+        " until SIGINT/SIGTERM, then hands the vehicle back to AUTO.",
+    )
     run.add_argument(
         "--connect",
         required=True,
-        help="udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:..., /dev/ttyUSB0,57600",
+        type=_connection,
+        metavar="CONN",
+        help=f"the autopilot's MAVLink link (required), MAVProxy-style: {CONNECT_FORMS}",
     )
-    run.add_argument("--scenario", required=True, help="virtual obstacles: name or TOML file")
-    run.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
-    run.add_argument("--config", type=Path, help="service TOML (see gcs_guidance.shell.config)")
-    run.add_argument("--tlog", type=Path, help="directory for the .tlog of all packets")
-    run.add_argument("--target-system", type=int, help="vehicle sysid (default: first seen)")
-    run.add_argument("--sysid", type=int, help="our GCS sysid (default 255)")
+    run.add_argument(
+        "--scenario",
+        required=True,
+        metavar="NAME_OR_FILE",
+        help="virtual obstacles: a shipped scenario name ('gcs-obstacles list') or a TOML file"
+        " (required)",
+    )
+    _command_mode(run)
+    run.add_argument(
+        "--config",
+        type=_existing_file,
+        metavar="FILE",
+        help="service TOML (every key: docs/config.toml); default: built-in values",
+    )
+    run.add_argument(
+        "--tlog",
+        type=_directory,
+        metavar="DIR",
+        help="write every packet in and out to a .tlog in DIR (created); default: no tlog",
+    )
+    run.add_argument(
+        "--target-system",
+        type=_at_least(1),
+        metavar="N",
+        help="the vehicle's MAVLink system id (default: the first vehicle heard)",
+    )
+    run.add_argument(
+        "--sysid",
+        type=_at_least(1),
+        metavar="N",
+        help="our own (GCS) MAVLink system id (default 255, or [service] sysid of --config)",
+    )
     _mqtt_args(run)
     run.add_argument(
-        "--status-file", type=Path, help="rewrite this JSON status every second (see 'health')"
+        "--status-file",
+        type=_output_file,
+        metavar="FILE",
+        help="rewrite this JSON status every second, for 'gcs-guidance health'; default: none",
     )
-    run.add_argument("-v", "--verbose", action="store_true")
+    run.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
 
-    health = sub.add_parser("health", help="exit 0 if a running service's status is fresh")
-    health.add_argument("--status-file", type=Path, required=True)
-    health.add_argument("--max-age", type=_positive, default=10.0, help="seconds (default 10)")
+    health = sub.add_parser(
+        "health",
+        help="exit 0 if a running service's status is fresh",
+        description="Exit 0 when the status file of a running 'gcs-guidance run --status-file'"
+        " is fresh (a container health check), 1 otherwise.",
+    )
     health.add_argument(
-        "--require-link", action="store_true", help="also fail unless the vehicle link is ok"
+        "--status-file",
+        type=Path,
+        required=True,
+        metavar="FILE",
+        help="the --status-file of the running service (required)",
+    )
+    health.add_argument(
+        "--max-age",
+        type=_positive,
+        default=10.0,
+        metavar="S",
+        help="oldest status that counts as fresh, seconds (default 10)",
+    )
+    health.add_argument(
+        "--require-link",
+        action="store_true",
+        help="also fail unless the vehicle link is ok (default: the service alone counts)",
     )
 
-    sim = sub.add_parser("sim", help="fly a scenario against the in-repo SITL stub")
-    sim.add_argument("--scenario", default="paper-sim")
+    sim = sub.add_parser(
+        "sim",
+        help="fly a scenario against the in-repo SITL stub",
+        description="The SITL stub and the service together over real loopback UDP until the"
+        " last waypoint is reached; exit 0 when reached without collision.",
+    )
+    sim.add_argument(
+        "--scenario",
+        default="paper-sim",
+        metavar="NAME_OR_FILE",
+        help="shipped scenario name or TOML file (default paper-sim, the paper's 16 obstacles)",
+    )
     sim.add_argument(
         "--pacing",
         choices=("lockstep", "realtime"),
@@ -104,15 +283,44 @@ def build_parser() -> argparse.ArgumentParser:
         help="telemetry-to-command delay in vehicle seconds (default 0.1 in lockstep, the"
         " delay of a ground station on a telemetry radio; 0 in real time)",
     )
-    sim.add_argument("--command", choices=("roll", "waypoint"), default="roll", dest="mode")
-    sim.add_argument("--report", type=Path, default=Path("report.json"))
-    sim.add_argument("--plot", type=Path, help="PNG like the paper's Fig. 4/5")
-    sim.add_argument("--tlog", type=Path, help="directory for the .tlog")
-    sim.add_argument("--seed", type=int, default=0, help="camera noise seed")
-    sim.add_argument("--time-limit", type=_positive, help="simulated seconds (default: auto)")
-    sim.add_argument("--config", type=Path, help="service TOML")
+    _command_mode(sim)
+    sim.add_argument(
+        "--report",
+        type=_output_file,
+        default=Path("report.json"),
+        metavar="FILE",
+        help="write the flight's JSON report here (default report.json)",
+    )
+    sim.add_argument(
+        "--plot",
+        type=_plot_file,
+        metavar="FILE",
+        help="draw the flight like the paper's Fig. 4/5 (.png, .pdf, .svg; needs the [plot]"
+        " extra); default: no plot",
+    )
+    sim.add_argument(
+        "--tlog",
+        type=_directory,
+        metavar="DIR",
+        help="write the service's .tlog in DIR (created); default: no tlog",
+    )
+    sim.add_argument("--seed", type=int, default=0, help="seed of the camera noise (default 0)")
+    sim.add_argument(
+        "--time-limit",
+        type=_positive,
+        metavar="S",
+        help="give up after this many simulated seconds (default: from the mission's length)",
+    )
+    sim.add_argument(
+        "--config",
+        type=_existing_file,
+        metavar="FILE",
+        help="service TOML (every key: docs/config.toml); default: built-in values",
+    )
     _mqtt_args(sim)
-    sim.add_argument("-q", "--quiet", action="store_true")
+    sim.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress line (default: print progress)"
+    )
 
     ev = sub.add_parser(
         "eval",
@@ -121,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
         " vehicle's own GLOBAL_POSITION_INT against the true solids, print a table per family"
         " and write DIR/summary.json, DIR/worst.png, DIR/fields/*.toml and DIR/runs/*/"
         " (report.json and tlog). Exit 0 only when every run reached the goal with no"
-        " collision.",
+        " collision. Needs the [plot] extra for worst.png.",
     )
     ev.add_argument(
         "--families",
@@ -137,17 +345,48 @@ def build_parser() -> argparse.ArgumentParser:
         dest="mode",
         help="command mode(s) to fly (default both)",
     )
-    ev.add_argument("--jobs", type=int, default=2, help="parallel flights (default 2)")
-    ev.add_argument("--out", type=Path, default=Path("eval-out"), help="output directory")
-    ev.add_argument("--config", type=Path, help="service TOML every run flies with")
-    ev.add_argument("--json", action="store_true", help="print the summary as JSON")
-    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.add_argument("--jobs", type=_at_least(1), default=2, help="parallel flights (default 2)")
+    ev.add_argument(
+        "--out",
+        type=_directory,
+        default=Path("eval-out"),
+        metavar="DIR",
+        help="output directory, created if needed (default eval-out)",
+    )
+    ev.add_argument(
+        "--config",
+        type=_existing_file,
+        metavar="FILE",
+        help="service TOML every run flies with (default: built-in values)",
+    )
+    ev.add_argument(
+        "--json", action="store_true", help="print the summary as JSON (default: tables)"
+    )
+    ev.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (default: a progress bar on stderr)",
+    )
 
-    bench = sub.add_parser("bench", help="benchmark one full planning cycle on three map kinds")
-    bench.add_argument("--json", action="store_true", help="print the figures as JSON only")
-    bench.add_argument("--views", type=int, default=200, help="number of replayed views")
-    bench.add_argument("--repeats", type=int, default=5, help="timed passes over the views")
-    bench.add_argument("--seed", type=int, default=0)
+    bench = sub.add_parser(
+        "bench",
+        help="benchmark one full planning cycle on three map kinds",
+        description="One full planning cycle on the multi-resolution map, the finest uniform"
+        " polar map and an 8 m grid, side by side.",
+    )
+    bench.add_argument(
+        "--json", action="store_true", help="print the figures as JSON only (default: a table)"
+    )
+    bench.add_argument(
+        "--views", type=_at_least(1), default=200, help="number of replayed views (default 200)"
+    )
+    bench.add_argument(
+        "--repeats",
+        type=_at_least(1),
+        default=5,
+        help="timed passes over the views (default 5)",
+    )
+    bench.add_argument("--seed", type=int, default=0, help="seed of the views (default 0)")
     return parser
 
 
@@ -191,6 +430,8 @@ async def _run_service(args: argparse.Namespace) -> int:
 async def _run_sim(args: argparse.Namespace) -> int:
     from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
 
+    if args.plot is not None:
+        require_matplotlib("gcs-guidance sim --plot")
     engine, file_cfg = _engine(args.mode, args.config)
     link_timeout_s = getattr(file_cfg, "link_timeout_s", 3.0)
     result = await run_sim(
@@ -226,8 +467,7 @@ def _eval(args: argparse.Namespace) -> int:
     )
     from virtual_obstacles.families import FAMILIES
 
-    if args.jobs < 1:
-        raise ConfigError(f"--jobs: must be >= 1, got {args.jobs}")
+    require_matplotlib("gcs-guidance eval (it draws DIR/worst.png)")
     families = split_list(args.families, [*FAMILIES, SHIPPED])
     commands = list(COMMANDS) if args.mode == "both" else [args.mode]
     engine, _ = _engine("roll", args.config)
