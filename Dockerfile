@@ -4,7 +4,7 @@
 # obstacle tool (`gcs-obstacles`) in one image. compose.yaml runs it twice (sitl, guidance)
 # next to a Mosquitto broker; see docs/docker.md.
 #
-#   docker build -t gcs-guidance .
+#   docker build -t gcs-guidance .        (DOCKER_BUILDKIT=0 with the legacy builder)
 #   docker run --rm gcs-guidance gcs-sitl --help
 #
 # The base is pinned by tag (Python 3.11, the project's minimum). For reproducible builds pin
@@ -17,21 +17,45 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /src
-# Only what the wheel needs (pyproject.toml reads README.md as the long description);
-# .dockerignore keeps everything else out of the build context.
-COPY pyproject.toml README.md ./
+# Only what the wheel needs (pyproject.toml reads README.md as the long description and
+# ships LICENSE); .dockerignore keeps everything else out of the build context.
+COPY pyproject.toml README.md LICENSE ./
 COPY gcs_guidance/ gcs_guidance/
 COPY sitl/ sitl/
 COPY virtual_obstacles/ virtual_obstacles/
 
-# A non-editable install: the venv holds the package, so /src is not needed at run time.
-# Every dependency ships manylinux wheels, so no compiler is needed. No pip cache is kept
-# (--no-cache-dir); the installer itself is removed from the venv. The bytecode pip compiles
-# stays on purpose: the venv is read-only for the runtime user, and the health check starts
-# a Python process every few seconds.
+# A non-editable install without extras: the venv holds the package (so /src is not needed
+# at run time) and no matplotlib (the [plot] extra; nothing in the image plots). Every
+# dependency ships manylinux wheels, so no compiler is needed. No pip cache (--no-cache-dir)
+# and no bytecode yet (--no-compile): see below.
 RUN python -m venv /opt/venv \
-    && /opt/venv/bin/pip install --no-cache-dir --compile . \
-    && /opt/venv/bin/pip uninstall --yes pip setuptools
+    && /opt/venv/bin/pip install --no-cache-dir --no-compile .
+
+# What the three commands never load, removed from the venv (only /opt/venv reaches the
+# runtime stage, so these layers cost nothing there):
+# - numpy's and scipy's own test suites;
+# - pymavlink's generated dialects other than ardupilotmega (the one both sides speak) and
+#   the ones it is built on, and lxml, which only pymavlink's code generator and its
+#   DataFlash-log parameter docs import;
+# - pip and setuptools: nothing is installed at run time.
+RUN find /opt/venv/lib/python3*/site-packages/numpy /opt/venv/lib/python3*/site-packages/scipy \
+         -depth -type d -name tests -exec rm -rf {} + \
+    && find /opt/venv/lib/python3*/site-packages/pymavlink/dialects -mindepth 2 -maxdepth 2 \
+         -type f -name '*.*' ! -name '__init__.py' ! -name 'ardupilotmega.*' \
+         ! -name 'common.*' ! -name 'minimal.*' ! -name 'standard.*' -delete \
+    && /opt/venv/bin/pip uninstall --yes lxml pip setuptools
+
+# Bytecode only for what the commands import (the venv is read-only for the runtime user, and
+# the service, the SITL and the health check start Python processes): importing every module
+# of the three packages writes the .pyc of each module they and their dependencies load at
+# import time, not of all of scipy. It also proves the image imports without matplotlib.
+RUN /opt/venv/bin/python -c "import importlib, pkgutil; \
+[importlib.import_module(m.name) for p in ('gcs_guidance', 'sitl', 'virtual_obstacles') \
+ for m in pkgutil.walk_packages(importlib.import_module(p).__path__, p + '.') \
+ if not m.name.endswith('__main__')]" \
+    && /opt/venv/bin/gcs-guidance --version \
+    && /opt/venv/bin/gcs-sitl --version \
+    && /opt/venv/bin/gcs-obstacles --version
 
 # ---- runtime ------------------------------------------------------------------------------
 FROM python:3.11-slim
@@ -50,8 +74,7 @@ COPY --from=build /opt/venv /opt/venv
 
 ENV PATH="/opt/venv/bin:${PATH}" \
     PYTHONUNBUFFERED=1 \
-    PYTHONDONTWRITEBYTECODE=1 \
-    MPLCONFIGDIR=/tmp/matplotlib
+    PYTHONDONTWRITEBYTECODE=1
 
 USER 10001:10001
 WORKDIR /home/gcs
@@ -61,7 +84,8 @@ EXPOSE 14550/udp
 
 # Healthy while the service rewrites its status file (every second; stale after 10 s). The
 # default command and compose's guidance service both write it to this path; compose turns
-# the check off for the sitl service, which writes no status file.
+# the check off for the sitl service, which writes no status file. `health` imports neither
+# numpy nor the planner, so the check costs a fraction of a second every 10 s.
 HEALTHCHECK --interval=10s --timeout=5s --start-period=20s --retries=3 \
     CMD ["gcs-guidance", "health", "--status-file", "/tmp/gcs-status.json"]
 

@@ -1,13 +1,13 @@
 # gcs-guidance demo stack: a Mosquitto broker, the SITL stub flying the flight-test scenario,
 # and the guidance service avoiding its virtual obstacles and publishing on MQTT.
 #
-#   docker compose up --build
+#   docker compose up --build        (Compose v2; with Compose v1.29: docker-compose up --build)
 #   mosquitto_sub -h localhost -u gcs -P gcs-demo -t 'gcs/#' -v
 #
 # See docs/docker.md. The commands below are checked against the real command-line parsers
-# by tests/docker (no Docker engine is needed for that).
-
-name: gcs-guidance
+# by tests/docker, and tests/docker/test_engine.py runs the stack under a real engine.
+# Written for Compose v1.29 and v2 alike: no top-level `name:` (v1 refuses it; the project
+# is named after the directory, or -p NAME).
 
 # The MQTT login, given to the services as environment variables so the password stays out
 # of command lines (`docker ps`, `ps`). DEMO CREDENTIAL: user "gcs", password "gcs-demo", the
@@ -30,8 +30,9 @@ services:
       - ./docker/mosquitto/mosquitto.conf:/mosquitto/config/mosquitto.conf:ro
       - ./docker/mosquitto/passwd:/mosquitto/config/passwd:ro
     ports:
-      # Loopback only: the broker is for this machine's mosquitto_sub / gcs-obstacles.
-      - "127.0.0.1:1883:1883"
+      # Loopback only: the broker is for this machine's mosquitto_sub / gcs-obstacles. The
+      # host port is MQTT_HOST_PORT (default 1883), for machines that run a broker already.
+      - "127.0.0.1:${MQTT_HOST_PORT:-1883}:1883"
     environment: *mqtt-credentials
     healthcheck:
       # Healthy once the broker accepts the demo login and a subscription (-E: exit then).

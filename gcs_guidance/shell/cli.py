@@ -13,10 +13,13 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gcs_guidance._version import __version__
-from gcs_guidance.core.engine import EngineConfig
 from gcs_guidance.errors import ConfigError, GuidanceError
+
+if TYPE_CHECKING:  # numpy and the planning core stay out of `health`, the container check
+    from gcs_guidance.core.engine import EngineConfig
 
 
 def _positive(text: str) -> float:
@@ -391,6 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _engine(mode: str, config: Path | None) -> tuple[EngineConfig, object]:
+    from gcs_guidance.core.engine import EngineConfig
     from gcs_guidance.shell.config import load_config
 
     file_cfg = load_config(config, EngineConfig(command=mode))  # type: ignore[arg-type]

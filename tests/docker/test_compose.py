@@ -21,6 +21,7 @@ from tests.docker.files import (
     SCHEMA,
     compose,
     compose_text,
+    interpolate,
     option,
     service_command,
     service_environment,
@@ -142,11 +143,26 @@ def test_mosquitto_is_reachable_from_the_host_and_checks_its_health() -> None:
     service = _services()["mosquitto"]
     listeners = [w for w in _conf_lines(MOSQUITTO_CONF) if w[0] == "listener"]
     assert [w[1] for w in listeners] == ["1883"], "one listener, port 1883"
-    published = [str(p).rsplit(":", 2) for p in service["ports"]]
-    assert any(p[-2:] == ["1883", "1883"] for p in published), service["ports"]
+    published = [interpolate(str(p)).rsplit(":", 2) for p in service["ports"]]
+    assert any(p == ["127.0.0.1", "1883", "1883"] for p in published), service["ports"]
     test = service["healthcheck"]["test"]
     assert test[0] in ("CMD", "CMD-SHELL") and "mosquitto_sub" in " ".join(test[1:])
     assert not service["healthcheck"].get("disable")
+
+
+def test_the_broker_host_port_is_configurable() -> None:
+    """A machine that runs its own broker on 1883 moves the stack's with MQTT_HOST_PORT."""
+    ports = _services()["mosquitto"]["ports"]
+    moved = [interpolate(str(p), {"MQTT_HOST_PORT": "18830"}) for p in ports]
+    assert moved == ["127.0.0.1:18830:1883"], ports
+
+
+def test_compose_v1_reads_the_file() -> None:
+    """Compose v1.29 (Debian's docker-compose) refuses a top-level `name:` and needs no
+    `version:`; v2 takes both forms."""
+    data = compose()
+    assert "name" not in data, "Compose v1.29 rejects a top-level name:"
+    assert "version" not in data
 
 
 def test_depends_on_waits_for_health_where_a_health_check_exists() -> None:
