@@ -1,11 +1,14 @@
-"""Service figures for issue 5: CPU use of ``gcs-guidance run`` at real time against the SITL,
-and per-cycle planning time and telemetry-to-command latency from a simulation.
+"""Service figures: CPU use of ``gcs-guidance run`` at real time against the SITL, and
+per-cycle planning time and telemetry-to-command latency from a simulation.
 
     python benchmarks/service.py [--seconds 30] [--json]
 
+Any Python with the package installed runs it; started with another one (such as the system's
+``python``), it re-runs itself with the checkout's ``.venv/bin/python`` when there is one.
+
 CPU is read from /proc (user + system time of the process) over a window that starts once the
-service flies the vehicle, so it covers 10 Hz planning, 50 Hz telemetry and 20 Hz roll
-commands. The SITL's own CPU is printed beside it for scale.
+service reports the vehicle linked, so it covers 10 Hz planning, 50 Hz telemetry and 20 Hz
+roll commands. The SITL's own CPU is printed beside it for scale.
 """
 
 from __future__ import annotations
@@ -17,10 +20,29 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+VENV = REPO / ".venv"
+START_TIMEOUT_S = 120.0  # imports, vehicle found, mission downloaded; generous under load
+
+
+def _ensure_package() -> None:
+    """Re-run under the checkout's venv when this Python lacks the package; else explain."""
+    try:
+        import gcs_guidance  # noqa: F401
+        import sitl  # noqa: F401
+    except ImportError:
+        python = VENV / "bin" / "python"
+        if python.exists() and Path(sys.prefix).resolve() != VENV.resolve():
+            os.execv(python, [str(python), str(Path(__file__).resolve()), *sys.argv[1:]])
+        sys.exit(
+            f"benchmarks/service.py: gcs-guidance is not installed for {sys.executable};"
+            " install it (python3 -m venv .venv && .venv/bin/pip install .) or run this"
+            " script with the Python that has it"
+        )
 
 
 def _cpu_s(pid: int) -> float:
@@ -34,16 +56,38 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _wait_linked(status: Path, procs: list[subprocess.Popen[bytes]]) -> None:
+    """Until the service's status file says the vehicle link is up."""
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while True:
+        try:
+            if json.loads(status.read_text(encoding="utf-8")).get("link") == "ok":
+                return
+        except (OSError, ValueError):
+            pass
+        if any(p.poll() is not None for p in procs):
+            raise SystemExit("benchmarks/service.py: the service or the SITL exited early")
+        if time.monotonic() > deadline:
+            raise SystemExit(f"benchmarks/service.py: no vehicle link in {START_TIMEOUT_S:.0f} s")
+        time.sleep(0.2)
+
+
 def cpu_at_real_time(seconds: float, scenario: str = "flight-test") -> dict[str, float]:
     port = _free_port()
-    sitl = subprocess.Popen([str(BIN / "gcs-sitl"), "--scenario", scenario, "--speedup", "1",
-                             "--out", f"udp:127.0.0.1:{port}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    svc = subprocess.Popen([str(BIN / "gcs-guidance"), "run", "--connect",
-                            f"udpin:127.0.0.1:{port}", "--scenario", scenario],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    status = Path(tempfile.mkdtemp(prefix="gcs-bench-")) / "status.json"
+    # `python -m`: the same interpreter (and installation) as this script.
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "sitl", "--scenario", scenario, "--speedup", "1", "--quiet",
+         "--out", f"udp:127.0.0.1:{port}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    svc = subprocess.Popen(
+        [sys.executable, "-m", "gcs_guidance", "run", "--connect", f"udpin:127.0.0.1:{port}",
+         "--scenario", scenario, "--status-file", str(status)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
     try:
-        time.sleep(5.0)  # start-up: imports, vehicle found, mission downloaded
+        _wait_linked(status, [svc, sitl])
         c0, s0, t0 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
         time.sleep(seconds)
         c1, s1, t1 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
@@ -52,8 +96,11 @@ def cpu_at_real_time(seconds: float, scenario: str = "flight-test") -> dict[str,
             p.terminate()
             p.wait(timeout=10)
     wall = t1 - t0
-    return {"service_cpu_pct": round(100 * (c1 - c0) / wall, 2),
-            "sitl_cpu_pct": round(100 * (s1 - s0) / wall, 2), "window_s": round(wall, 1)}
+    return {
+        "service_cpu_pct": round(100 * (c1 - c0) / wall, 2),
+        "sitl_cpu_pct": round(100 * (s1 - s0) / wall, 2),
+        "window_s": round(wall, 1),
+    }
 
 
 def sim_figures(scenario: str) -> dict[str, object]:
@@ -61,29 +108,43 @@ def sim_figures(scenario: str) -> dict[str, object]:
 
     res = asyncio.run(run_sim(SimOptions(scenario=scenario, speedup=10.0)))
     r = res.report
-    return {"scenario": scenario, "planning_ms": r["planning_ms"], "engine_ms": r["engine_ms"],
-            "command_latency_ms": r["command_latency_ms"], "wall_time_s": r["wall_time_s"],
-            "sim_time_s": r["sim_time_s"]}
+    return {
+        "scenario": scenario,
+        "planning_ms": r["planning_ms"],
+        "engine_ms": r["engine_ms"],
+        "command_latency_ms": r["command_latency_ms"],
+        "wall_time_s": r["wall_time_s"],
+        "sim_time_s": r["sim_time_s"],
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--seconds", type=float, default=30.0, help="CPU window at real time (default 30)"
+    )
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    _ensure_package()
     args = ap.parse_args()
-    out = {"cpu_real_time": cpu_at_real_time(args.seconds),
-           "sim": [sim_figures("paper-sim"), sim_figures("flight-test")]}
+    out = {
+        "cpu_real_time": cpu_at_real_time(args.seconds),
+        "sim": [sim_figures("paper-sim"), sim_figures("flight-test")],
+    }
     if args.json:
         print(json.dumps(out))
     else:
         cpu = out["cpu_real_time"]
-        print(f"run at real time (flight-test, {cpu['window_s']} s): service "
-              f"{cpu['service_cpu_pct']} % of a core, SITL {cpu['sitl_cpu_pct']} %")
+        print(
+            f"run at real time (flight-test, {cpu['window_s']} s): service "
+            f"{cpu['service_cpu_pct']} % of a core, SITL {cpu['sitl_cpu_pct']} %"
+        )
         for s in out["sim"]:
             assert isinstance(s, dict)
-            print(f"{s['scenario']}: planning cycle (render+perception+map+plan) "
-                  f"{s['planning_ms']}, without render {s['engine_ms']}, telemetry->command "
-                  f"{s['command_latency_ms']} (ms)")
+            print(
+                f"{s['scenario']}: planning cycle (render+perception+map+plan) "
+                f"{s['planning_ms']}, without render {s['engine_ms']}, telemetry->command "
+                f"{s['command_latency_ms']} (ms)"
+            )
     return 0
 
 
