@@ -435,7 +435,7 @@ async def _run_sim(args: argparse.Namespace) -> int:
     from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
 
     if args.plot is not None:
-        require_matplotlib("gcs-guidance sim --plot")
+        require_matplotlib("sim --plot")
     engine, file_cfg = _engine(args.mode, args.config)
     link_timeout_s = getattr(file_cfg, "link_timeout_s", 3.0)
     result = await run_sim(
@@ -471,7 +471,7 @@ def _eval(args: argparse.Namespace) -> int:
     )
     from virtual_obstacles.families import FAMILIES
 
-    require_matplotlib("gcs-guidance eval (it draws DIR/worst.png)")
+    require_matplotlib("eval (it draws DIR/worst.png)")
     families = split_list(args.families, [*FAMILIES, SHIPPED])
     commands = list(COMMANDS) if args.mode == "both" else [args.mode]
     engine, _ = _engine("roll", args.config)
