@@ -22,6 +22,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NoReturn
 
 import pytest
@@ -31,7 +32,7 @@ from tests.docker.files import REPO, compose, service_environment
 
 pytestmark = [pytest.mark.docker, pytest.mark.timeout(1800)]
 
-IMAGE = f"gcs-guidance:{__version__}"
+IMAGE = f"gcs-guidance:{__version__}"  # compose.yaml's tag
 BASES = ("python:3.11-slim", "eclipse-mosquitto:2")
 # Our layers on top of the base, a guard against the image growing back: matplotlib alone
 # added about 100 MB, numpy and scipy need about 150.
@@ -107,13 +108,20 @@ def _wait(what: str, timeout: float, probe: Callable[[], Any], describe: Callabl
 
 @dataclass
 class Stack:
-    """One compose project of the repository's compose.yaml, on its own broker port."""
+    """One compose project of the repository's compose.yaml, on its own broker port and its
+    own image tag (an override file points both services at it), so runs of this test from
+    other checkouts on the same engine never swap images under each other."""
 
     compose_cmd: list[str]
     project: str
     mqtt_port: int
+    override: Path
     build_s: float = 0.0
     figures: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def image(self) -> str:
+        return f"gcs-guidance:{self.project}"
 
     @property
     def env(self) -> dict[str, str]:
@@ -133,7 +141,8 @@ class Stack:
     def compose(
         self, *args: str, timeout: float = 300.0, check: bool = True
     ) -> subprocess.CompletedProcess[str]:
-        argv = [*self.compose_cmd, "-p", self.project, "-f", str(REPO / "compose.yaml"), *args]
+        files = ["-f", str(REPO / "compose.yaml"), "-f", str(self.override)]
+        argv = [*self.compose_cmd, "-p", self.project, *files, *args]
         return _run(argv, timeout=timeout, env=self.env, check=check)
 
     def container(self, service: str) -> str:
@@ -153,12 +162,17 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
-def stack() -> Iterator[Stack]:
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     compose_cmd = _engine_or_skip()
-    st = Stack(compose_cmd, f"gcsguidancetest{uuid.uuid4().hex[:8]}", _free_tcp_port())
+    project = f"gcsguidancetest{uuid.uuid4().hex[:8]}"
+    override = tmp_path_factory.mktemp("compose") / "override.yaml"
+    st = Stack(compose_cmd, project, _free_tcp_port(), override)
+    services = {name: {"image": st.image} for name in ("guidance", "sitl")}
+    override.write_text(json.dumps({"services": services}), encoding="utf-8")  # JSON is YAML
+    assert {compose()["services"][n]["image"] for n in services} == {IMAGE}
     t0 = time.monotonic()
     _run(
-        ["docker", "build", "-t", IMAGE, "."],
+        ["docker", "build", "-t", st.image, "."],
         timeout=BUILD_TIMEOUT_S,
         env={**os.environ, "DOCKER_BUILDKIT": "0"},
         check=True,
@@ -169,6 +183,7 @@ def stack() -> Iterator[Stack]:
         yield st
     finally:
         st.compose("down", "--volumes", "--remove-orphans", "--timeout", "30", check=False)
+        _run(["docker", "image", "rm", st.image], timeout=120)  # the untag; layers stay cached
         print(f"\ndocker engine test figures: build {st.build_s:.0f} s, {st.figures}")
 
 
@@ -178,7 +193,7 @@ def _size_mb(image: str) -> float:
 
 
 def test_image_is_slim(stack: Stack) -> None:
-    total = _size_mb(IMAGE)
+    total = _size_mb(stack.image)
     added = total - _size_mb(BASES[0])
     stack.figures.update(image_mb=round(total), added_mb=round(added))
     assert added <= MAX_ADDED_MB, f"the image adds {added:.0f} MB to its base"
@@ -188,9 +203,9 @@ def test_image_is_slim(stack: Stack) -> None:
         "assert not os.path.exists('/opt/venv/bin/pip'), 'pip left in the venv'; "
         "assert os.getuid() != 0, 'runs as root'; print('ok')"
     )
-    proc = _run(["docker", "run", "--rm", IMAGE, "python", "-c", probe], timeout=300)
+    proc = _run(["docker", "run", "--rm", stack.image, "python", "-c", probe], timeout=300)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
-    proc = _run(["docker", "run", "--rm", IMAGE, "gcs-sitl", "--version"], timeout=300)
+    proc = _run(["docker", "run", "--rm", stack.image, "gcs-sitl", "--version"], timeout=300)
     assert proc.stdout.strip() == f"gcs-sitl {__version__}", proc.stderr
 
 
