@@ -17,38 +17,47 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /src
-# Only what the wheel needs (pyproject.toml reads README.md as the long description and
-# ships LICENSE); .dockerignore keeps everything else out of the build context.
-COPY pyproject.toml README.md LICENSE ./
-COPY gcs_guidance/ gcs_guidance/
-COPY sitl/ sitl/
-COPY virtual_obstacles/ virtual_obstacles/
 
-# A non-editable install without extras: the venv holds the package (so /src is not needed
-# at run time) and no matplotlib (the [plot] extra; nothing in the image plots). Every
-# dependency ships manylinux wheels, so no compiler is needed. No pip cache (--no-cache-dir)
-# and no bytecode yet (--no-compile): see below.
+# The dependencies first, from pyproject.toml alone, so a change to the code or the README
+# reuses this layer (the slow one: about 40 s of downloads) instead of reinstalling them.
+# A non-editable install without extras: no matplotlib (the [plot] extra; nothing in the
+# image plots). Every dependency ships manylinux wheels, so no compiler is needed. No pip
+# cache (--no-cache-dir) and no bytecode yet (--no-compile): see below.
+COPY pyproject.toml ./
 RUN python -m venv /opt/venv \
-    && /opt/venv/bin/pip install --no-cache-dir --no-compile .
+    && python -c "import subprocess, tomllib; \
+deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; \
+subprocess.run(['/opt/venv/bin/pip', 'install', '--no-cache-dir', '--no-compile', *deps], \
+               check=True)"
 
 # What the three commands never load, removed from the venv (only /opt/venv reaches the
 # runtime stage, so these layers cost nothing there):
 # - numpy's and scipy's own test suites;
 # - pymavlink's generated dialects other than ardupilotmega (the one both sides speak) and
 #   the ones it is built on, and lxml, which only pymavlink's code generator and its
-#   DataFlash-log parameter docs import;
-# - pip and setuptools: nothing is installed at run time.
+#   DataFlash-log parameter docs import.
 RUN find /opt/venv/lib/python3*/site-packages/numpy /opt/venv/lib/python3*/site-packages/scipy \
          -depth -type d -name tests -exec rm -rf {} + \
     && find /opt/venv/lib/python3*/site-packages/pymavlink/dialects -mindepth 2 -maxdepth 2 \
          -type f -name '*.*' ! -name '__init__.py' ! -name 'ardupilotmega.*' \
          ! -name 'common.*' ! -name 'minimal.*' ! -name 'standard.*' -delete \
-    && /opt/venv/bin/pip uninstall --yes lxml pip setuptools
+    && /opt/venv/bin/pip uninstall --yes lxml
+
+# The package itself (pyproject.toml reads README.md as the long description and ships
+# LICENSE); .dockerignore keeps everything else out of the build context. Then pip and
+# setuptools leave the venv: nothing is installed at run time.
+COPY README.md LICENSE ./
+COPY gcs_guidance/ gcs_guidance/
+COPY sitl/ sitl/
+COPY virtual_obstacles/ virtual_obstacles/
+RUN /opt/venv/bin/pip install --no-cache-dir --no-compile --no-deps . \
+    && /opt/venv/bin/pip uninstall --yes pip setuptools
 
 # Bytecode only for what the commands import (the venv is read-only for the runtime user, and
 # the service, the SITL and the health check start Python processes): importing every module
 # of the three packages writes the .pyc of each module they and their dependencies load at
-# import time, not of all of scipy. It also proves the image imports without matplotlib.
+# import time, not of all of scipy. It also proves the image imports without matplotlib,
+# lxml and the dialects left out.
 RUN /opt/venv/bin/python -c "import importlib, pkgutil; \
 [importlib.import_module(m.name) for p in ('gcs_guidance', 'sitl', 'virtual_obstacles') \
  for m in pkgutil.walk_packages(importlib.import_module(p).__path__, p + '.') \
