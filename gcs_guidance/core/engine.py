@@ -89,7 +89,27 @@ class EngineConfig:
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
     commit_slack_m: float = 20.0
+    # How far from the MAV an occupied cell on AUTO's way blocks the leg, and how far that
+    # way must be clear to hand back (farther: hysteresis); None: the whole map. Beyond
+    # ~10 s of flight a far cell is 45 deg wide and refines on approach; taking over for it
+    # costs a detour AUTO would often not need, and GUIDED episodes that hand back and take
+    # over again. Roll commands turn the MAV at once, so roll mode waits (``horizons``);
+    # waypoint mode steers through ArduPlane's own navigation, a second or more behind, and
+    # needs the whole map to start a detour round a wall in time.
+    block_horizon_m: float | None = None
+    rejoin_horizon_m: float | None = None
     avoidance_enabled: bool = True
+
+    def horizons(self) -> tuple[float, float]:
+        """(block, rejoin) horizons in metres; inf means the whole map."""
+        roll = self.command == "roll"
+        block = self.block_horizon_m
+        rejoin = self.rejoin_horizon_m
+        if block is None:
+            block = 150.0 if roll else math.inf
+        if rejoin is None:
+            rejoin = 200.0 if roll else math.inf
+        return block, rejoin
 
     def __post_init__(self) -> None:
         if self.command not in ("roll", "waypoint"):
@@ -407,25 +427,34 @@ class AvoidanceEngine:
             if d <= self.config.acceptance_radius_m:
                 self._completed_at_seq = tel.mission_seq
 
-    def _clip_to_map(self, xy: FloatArray) -> FloatArray:
-        """Points (..., 2) beyond the map's edge pulled in radially onto it (less 1 m)."""
+    def _clip_to_map(self, xy: FloatArray, reach_m: float | None = None) -> FloatArray:
+        """Points (..., 2) beyond the map's edge (or ``reach_m``, if nearer) pulled in
+        radially onto it (less 1 m)."""
         r = np.hypot(xy[..., 0], xy[..., 1])
         limit = self.geometry.radius_m - 1.0
+        if reach_m is not None:
+            limit = min(limit, reach_m)
         scale = np.where(r > limit, limit / np.maximum(r, 1e-12), 1.0)
         return np.asarray(xy * scale[..., None], dtype=np.float64)
 
-    def _auto_path_xy(self, tel: Telemetry, goal_xy: FloatArray) -> FloatArray | None:
+    def _auto_path_xy(
+        self, tel: Telemetry, goal_xy: FloatArray, reach_m: float | None = None
+    ) -> FloatArray | None:
         """AUTO's way to the goal from the current pose (``auto_rejoin_path_xy``, chords of
         0.2 rad: within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m), cut at the map's
-        edge; None when the goal is inside a turn circle (AUTO would circle it)."""
+        edge (or ``reach_m`` from the MAV); None when the goal is inside a turn circle (AUTO
+        would circle it)."""
         path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
         if path.shape[0] < 2:
             return None
+        limit = self.geometry.radius_m - 1.0
+        if reach_m is not None:
+            limit = min(limit, reach_m)
         r = np.hypot(path[:, 0], path[:, 1])
-        inside = r < self.geometry.radius_m - 1.0
+        inside = r < limit
         last = int(np.argmin(inside)) if not np.all(inside) else path.shape[0] - 1
         pts = path[: last + 1].copy()
-        pts[-1] = self._clip_to_map(path[last])
+        pts[-1] = self._clip_to_map(path[last], reach_m)
         return pts
 
     def _cells_on_auto_path(
@@ -434,9 +463,10 @@ class AvoidanceEngine:
         """Occupied cells crossed by AUTO's way to the goal (inside the map)."""
         if not np.any(occupied):
             return 0
-        pts = self._auto_path_xy(tel, goal_xy)
+        reach = self.config.horizons()[0]
+        pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
-            pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy)])
+            pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
         clear = self.geometry.segments_clear(pts[:-1], pts[1:], occupied)
         if np.all(clear):  # the usual case, and the cheap test (bounding circles first)
             return 0
@@ -452,7 +482,7 @@ class AvoidanceEngine:
         if abs(math.atan2(goal_xy[1], goal_xy[0])) > cfg.rejoin_max_bearing_rad:
             return False
         # Inside the map only: beyond it nothing is known, as for the leg test.
-        pts = self._auto_path_xy(tel, goal_xy)
+        pts = self._auto_path_xy(tel, goal_xy, cfg.horizons()[1])
         if pts is None:
             return False
         occ = self.planner.occupancy(self.memory.obstacles, cfg.rejoin_extra_margin_m)
@@ -491,7 +521,12 @@ class AvoidanceEngine:
         chosen = new_ne
         if old is not None and old[0] == wp.seq:
             rest = _remaining_path(old[1], pos)
-            if rest.shape[0] >= 2:
+            # A path ending short of the goal, within a turn's reach, is one the MAV would
+            # circle the end of: never keep it over a fresh plan.
+            ends_short = np.hypot(*(rest[-1] - goal)) > 1.0 and _length_m(rest) < (
+                2.0 * self._turn_radius_m(tel)
+            )
+            if rest.shape[0] >= 2 and not ends_short:
                 xy = ned_to_unrolled_xy(np.vstack([rest, goal]) - pos, tel.yaw_rad)
                 pts = self._clip_to_map(xy)
                 clear = bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], plan.occupied)))

@@ -31,9 +31,11 @@ goal's bearing) links to the goal node with the cost-to-go w * ||goal - centre||
 straight-line length still to fly, weighted like every other length. Leaving the map on the
 far side would let the risk term, which the paper charges per cell, buy a path that flies
 away from the goal through a few large, low-risk cells. If the goal's own cell is occupied, every
-free cell links to the goal node at w * ||goal - centre|| + 1 (the plan gets as close as it
-safely can, paying one full unit of risk). The goal point itself closes the raw path when
-the straight segment to it crosses no occupied cell.
+free cell links to the goal node at ``goal_pull`` * w * ||goal - centre|| + 1 (the plan gets
+as close as it safely can, paying one full unit of risk). With the plain w the risk term,
+which is charged per cell, outweighs the distance still to go and the cheapest way is to
+stay put: a plan ending in the MAV's own cell, which a fixed wing can only circle. The goal
+point itself closes the raw path when the straight segment to it crosses no occupied cell.
 """
 
 from __future__ import annotations
@@ -90,6 +92,8 @@ class PlannerConfig:
     # the plain overlap rule everywhere.
     # Share of the turn radius kept out of the path on each side (``Planner.plan``).
     turn_keepout: float = 0.85
+    # Weight on the distance left to an occupied goal cell, over w (module docstring).
+    goal_pull: float = 10.0
     coarse_bound_m: float = 30.0
     coarse_block_fraction: float = 0.0
     coarse_spacing_m: float = 4.0
@@ -101,6 +105,7 @@ class PlannerConfig:
             "coarse_bound_m",
             "coarse_block_fraction",
             "turn_keepout",
+            "goal_pull",
             "coarse_spacing_m",
             "safety_margin_m",
             "at_goal_m",
@@ -302,7 +307,7 @@ class Planner:
             w_goal[goal_cell] = 0.0
         elif goal_cell >= 0:
             free = ~occupied
-            w_goal[free] = cfg.w * to_goal[free] + 1.0
+            w_goal[free] = cfg.goal_pull * cfg.w * to_goal[free] + 1.0
         else:
             outer = g.outer_cells
             bearing = np.arctan2(g.centres_xy[outer, 1], g.centres_xy[outer, 0])

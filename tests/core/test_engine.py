@@ -106,3 +106,19 @@ def test_blocked_reason_counts_the_cells_on_the_line() -> None:
     (event,) = res.events
     cells = int(event.reason.split("(")[1].split()[0])
     assert cells >= 1 and "on it" in event.reason
+
+
+def test_roll_mode_takes_over_only_within_its_horizon() -> None:
+    """A pole 250 m down the line is beyond roll mode's 150 m horizon: AUTO flies on until
+    it is nearer. Waypoint mode, which steers through the autopilot's navigation, takes
+    over at once."""
+    far = render_poles([(250.0, 0.0, 8.0)])
+    roll = AvoidanceEngine(MISSION)
+    assert roll.on_frame(tel(0.0, 0.0, "AUTO"), far).commands == ()
+    assert roll.state == "monitor"
+    near = render_poles([(130.0, 0.0, 8.0)])
+    roll.on_frame(tel(9.2, 120.0, "AUTO"), near)
+    assert roll.state == "avoiding"
+    waypoint = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
+    waypoint.on_frame(tel(0.0, 0.0, "AUTO"), far)
+    assert waypoint.state == "avoiding"

@@ -181,7 +181,8 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
         graph.add_edge(gc, "G", weight=0.0)
     elif gc >= 0:
         for v in np.flatnonzero(~occ):
-            graph.add_edge(int(v), "G", weight=cfg.w * math.hypot(*(g - c[v])) + 1.0)
+            pull = cfg.goal_pull * cfg.w  # the documented weight on the distance left
+            graph.add_edge(int(v), "G", weight=pull * math.hypot(*(g - c[v])) + 1.0)
     else:
         gb = math.atan2(g[1], g[0])
         for v in GEO.outer_cells:
@@ -250,3 +251,20 @@ def test_turn_keepout_cells_are_never_entered() -> None:
     # Without a radius the planner may turn on the spot, through those cells.
     free = planner.plan([], goal)
     assert np.isin(free.cells, np.flatnonzero(keep)).any()
+
+
+def test_goal_in_an_occupied_coarse_cell_still_draws_the_plan_toward_it() -> None:
+    """The goal 150 m ahead is clear, but an obstacle 39 m to its left shares its 45 deg
+    cell. With the plain length weight the plan 'as close as it safely can' ends 4 m ahead
+    of the MAV (the risk charged per cell outweighs 146 m still to go), a point a fixed
+    wing can only circle; ``goal_pull`` makes it end in the free cell nearest the goal."""
+    bearing = math.radians(-15.0)
+    obs = [blob(150.0 * math.cos(bearing), 150.0 * math.sin(bearing))]
+    goal = np.array([150.0, 0.0])
+    plain = Planner(GEO, PlannerConfig(goal_pull=1.0)).plan(obs, goal, turn_radius_m=39.0)
+    pulled = PLANNER.plan(obs, goal, turn_radius_m=39.0)
+    assert plain.occupied[GEO.locate(goal)] and pulled.occupied[GEO.locate(goal)]
+    assert plain.status == pulled.status == "ok"
+    assert np.hypot(*(plain.smoothed_xy[-1] - goal)) > 140.0
+    assert np.hypot(*(pulled.smoothed_xy[-1] - goal)) < 70.0
+    assert min_clearance(pulled.smoothed_xy, obs, GEO.radius_m) >= inflation(obs[0])
