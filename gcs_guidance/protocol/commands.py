@@ -409,6 +409,9 @@ class CommandResult:
     finished_s: float
     tag: str | None = None
     result_param2: int = 0  #: command-specific extra error info from the ACK
+    #: param1..param7 of the command as sent (COMMAND_INT: x, y, z as sent), so a caller
+    #: can tell apart several commands of one MAV_CMD (e.g. SET_MESSAGE_INTERVAL per stream).
+    params: tuple[float, ...] = ()
 
     @property
     def accepted(self) -> bool:
@@ -692,7 +695,16 @@ class CommandTracker:
             finished_s=now_s,
             tag=p.tag,
             result_param2=result_param2,
+            params=_command_params(p.msg),
         )
+
+
+def _command_params(msg: MavMessage) -> tuple[float, ...]:
+    if msg.get_type() == "COMMAND_INT":
+        names = ("param1", "param2", "param3", "param4", "x", "y", "z")
+    else:
+        names = ("param1", "param2", "param3", "param4", "param5", "param6", "param7")
+    return tuple(float(getattr(msg, n)) for n in names)
 
 
 def _with_confirmation(msg: MavMessage, confirmation: int) -> MavMessage:

@@ -48,6 +48,13 @@ from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.link_health import LinkHealth, LinkState
 from gcs_guidance.protocol.mission import MissionDownloader
+from gcs_guidance.protocol.streams import (
+    StreamEvent,
+    StreamGranted,
+    StreamNotGranted,
+    StreamRateNegotiator,
+    StreamStep,
+)
 from gcs_guidance.protocol.vehicle import (
     ModeChanged,
     StatusTextReceived,
@@ -97,6 +104,8 @@ class ServiceStats:
     latency_ms: list[float] = field(default_factory=list)
     roll_commands: int = 0
     commands_refused: int = 0
+    #: Telemetry rates the vehicle granted, by message name (Hz).
+    stream_rates_hz: dict[str, float] = field(default_factory=dict)
     transitions: list[Transition] = field(default_factory=list)
     mode_changes: list[tuple[float, str]] = field(default_factory=list)
     link_events: list[tuple[float, str]] = field(default_factory=list)
@@ -129,6 +138,9 @@ class GuidanceService:
         self.health = LinkHealth(timeout_s=config.link_timeout_s)
         self.commands = cmds.CommandTracker(src_system=config.sysid)
         self.mission_dl: MissionDownloader | None = None
+        # Telemetry rates: one negotiation per vehicle boot (SCHED_LOOP_RATE may change
+        # across a reboot, and ArduPilot forgets requested rates).
+        self.streams: StreamRateNegotiator | None = None
         self.mission_ready = False
         self.stats = ServiceStats()
         self.on_frame = on_frame
@@ -311,6 +323,14 @@ class GuidanceService:
             self._send(m)
         for ev in step.events:
             if isinstance(ev, cmds.CommandResult):
+                if ev.command == cmds.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    # A refused rate is part of the negotiation, which logs its outcome.
+                    log.debug("%s", ev.describe())
+                    if self.streams is not None:
+                        self._handle_stream_step(
+                            self.streams.on_command_result(ev, self.clock.now())
+                        )
+                    continue
                 if ev.accepted:
                     log.debug("%s", ev.describe())
                 else:
@@ -318,6 +338,23 @@ class GuidanceService:
                     log.warning("command %s", ev.describe())
                 if ev.tag is not None and ev.tag.startswith("mission current"):
                     self._after_mission_current(ev)
+
+    def _handle_stream_step(self, step: StreamStep) -> None:
+        for m in step.send:
+            self._send(m)
+        for m in step.submit:
+            self._submit(m, "stream rate")
+        for ev in step.events:
+            self._log_stream_event(ev)
+
+    def _log_stream_event(self, ev: StreamEvent) -> None:
+        if isinstance(ev, StreamGranted):
+            log.info("telemetry: %s", ev.describe())
+            self.stats.stream_rates_hz[ev.name] = ev.rate_hz
+        elif isinstance(ev, StreamNotGranted):
+            log.warning("telemetry: %s", ev.describe())
+        else:
+            log.info("telemetry: %s", ev.describe())
 
     def _after_mission_current(self, result: cmds.CommandResult) -> None:
         """Hand-back step two: AUTO only once the current item is set, so the vehicle never
@@ -405,6 +442,8 @@ class GuidanceService:
             for change in self.health.on_heartbeat(now):
                 self._on_link_change(change)
         self._handle_command_step(self.commands.on_message(msg, now))
+        if self.streams is not None and msg.get_type() == "PARAM_VALUE":
+            self._handle_stream_step(self.streams.on_message(msg, now))
         if self.mission_dl is not None and not self.mission_dl.done:
             for m in self.mission_dl.on_message(msg, now):
                 self._send(m)
@@ -434,8 +473,8 @@ class GuidanceService:
     def _on_vehicle_found(self) -> None:
         ts, tc = self.tracker.sysid, self.tracker.compid
         assert ts is not None and tc is not None
-        for m in cmds.telemetry_requests(ts, tc):
-            self._submit(m, "stream rate")
+        self.streams = StreamRateNegotiator(ts, tc)
+        self._handle_stream_step(self.streams.start(self.clock.now()))
         self._start_mission_download()
 
     def _start_mission_download(self) -> None:
