@@ -54,6 +54,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
         "RTL_RADIUS", 0.0, 0.0, 1000.0, units="m", description="RTL loiter (0: WP_LOITER_RAD)"
     ),
     ParamSpec("ALT_HOLD_RTL", -1, -1, 500000, PARAM_TYPE_INT32, "cm", "RTL altitude (-1: current)"),
+    ParamSpec(
+        "SCHED_LOOP_RATE", 50, 50, 2000, PARAM_TYPE_INT16, "Hz",
+        "main loop rate: streams at most 0.8x (read at boot, as ArduPilot)",
+    ),
     ParamSpec("GUIDED_TIMEOUT", 3.0, 0.1, 60.0, units="s", description="attitude target hold"),
     ParamSpec("FS_GCS_ENABL", 1, 0, 1, PARAM_TYPE_INT8, "", "GCS heartbeat failsafe on"),
     ParamSpec("FS_LONG_TIMEOUT", 5.0, 1.0, 300.0, units="s", description="GCS loss timeout"),

@@ -48,6 +48,12 @@ MAX_MISSION_ITEMS = 724
 FORCE_DISARM_MAGIC = 21196
 _EPS = 1e-6
 _STATUSTEXT_LEN = 50
+_STATUSTEXT_MAX_CHUNKS = 30
+#: ArduPilot's default SCHED_LOOP_RATE for Plane (AP_Scheduler: 400 for Copter and Sub,
+#: 50 for everything else; ArduPlane raises it to 300 only with Q_ENABLE) and the range the
+#: scheduler clamps it to at boot.
+LOOP_RATE_MIN_HZ = 50
+LOOP_RATE_MAX_HZ = 2000
 
 
 @dataclass(slots=True)
@@ -88,7 +94,14 @@ class VehicleProtocol:
         self.counters = ProtocolCounters()
         self._links: dict[int, _LinkState] = {}
         self._upload: _Upload | None = None
+        self._statustext_id = 0
         autopilot.params.set("SYSID_THISMAV", sysid, force=True)
+        # ArduPilot reads SCHED_LOOP_RATE once, when the scheduler starts: a PARAM_SET takes
+        # effect at the next reboot. The stub never reboots, so it is read here, at "boot".
+        loop_rate_hz = min(
+            max(int(autopilot.params["SCHED_LOOP_RATE"]), LOOP_RATE_MIN_HZ), LOOP_RATE_MAX_HZ
+        )
+        self.loop_period_us = 1_000_000 // loop_rate_hz
         self._dispatch = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mav.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -177,7 +190,7 @@ class VehicleProtocol:
     def _events(self, out: list[Outbound]) -> None:
         for ev in self.ap.drain_events():
             if isinstance(ev, StatusText):
-                out.append((None, statustext(ev.severity, ev.text)))
+                out += self._statustext(None, ev.severity, ev.text)
             elif isinstance(ev, WaypointReached):
                 out.append((None, mav.MAVLink_mission_item_reached_message(ev.seq)))
             elif isinstance(ev, MissionCurrentChanged):
@@ -185,7 +198,7 @@ class VehicleProtocol:
             elif isinstance(ev, Collision):
                 n, e, d = ev.pos_ned
                 text = f"Collision with obstacle {ev.obstacle_id} at N{n:.0f} E{e:.0f} U{-d:.0f}"
-                out.append((None, statustext(SEVERITY_CRITICAL, text)))
+                out += self._statustext(None, SEVERITY_CRITICAL, text)
             elif isinstance(ev, ModeChanged):
                 out.append((None, STREAMS[mav.MAVLINK_MSG_ID_HEARTBEAT].build(self.ap, 0.0)))
 
@@ -341,16 +354,45 @@ class VehicleProtocol:
         ap.reposition((n, e, d), radius, ccw=ccw)
         return mav.MAV_RESULT_ACCEPTED
 
-    def _set_message_interval(self, link: int, mid: int, interval_us: float, now: float) -> int:
+    def _set_message_interval(self, link: int, mid: int, param2: float, now: float) -> int:
+        """ArduPilot's ``GCS_MAVLINK::set_message_interval`` (GCS_Common.cpp), rule by rule."""
         if mid not in STREAMS or link not in self._links:
+            return mav.MAV_RESULT_DENIED  # ArduPilot: no ap_message for that MAVLink id
+        interval_us = int(param2) if math.isfinite(param2) else -2  # C's (int32_t) cast
+        interval_ms: int | None
+        if interval_us == 0:
+            default_s = STREAMS[mid].default_interval_s
+            interval_ms = None if default_s is None else round(default_s * 1000.0)
+        elif interval_us == -1:
+            interval_ms = None
+        elif interval_us < 0:
             return mav.MAV_RESULT_DENIED
-        if interval_us < 0:
-            self.set_interval(link, mid, None, now)
-        elif interval_us == 0:
-            self.set_interval(link, mid, STREAMS[mid].default_interval_s, now)
+        elif interval_us < 1000:
+            interval_ms = 1  # "don't squash sub-ms times to zero"
+        elif interval_us > 60_000_000:
+            interval_ms = 60_000
         else:
-            self.set_interval(link, mid, interval_us * 1e-6, now)
+            interval_ms = interval_us // 1000
+        # cap_message_interval: at most 0.8 x SCHED_LOOP_RATE, else refused outright. The
+        # text goes through the autopilot's queue, so, as from ArduPilot, it follows the ACK.
+        if interval_ms and interval_ms < self.loop_period_us // 800:
+            self.ap.events.append(
+                StatusText(
+                    SEVERITY_INFO,
+                    f"Requested rate for message ID {mid} too fast. Increase SCHED_LOOP_RATE",
+                )
+            )
+            return mav.MAV_RESULT_DENIED
+        self.set_interval(link, mid, None if not interval_ms else interval_ms / 1000.0, now)
         return mav.MAV_RESULT_ACCEPTED
+
+    def _statustext(self, link: int | None, severity: int, text: str) -> list[Outbound]:
+        """``text`` as ArduPilot sends it: chunked, each long text with its own id."""
+        text_id = 0
+        if len(text.encode("utf-8")) > _STATUSTEXT_LEN:
+            self._statustext_id = self._statustext_id % 0xFFFF + 1
+            text_id = self._statustext_id
+        return [(link, m) for m in statustext_chunks(severity, text, text_id)]
 
     def _request_message(self, link: int, mid: int, now: float, out: list[Outbound]) -> int:
         build = ONE_SHOT.get(mid) or (STREAMS[mid].build if mid in STREAMS else None)
@@ -569,7 +611,7 @@ class VehicleProtocol:
         self._upload = None
         self.ap.set_mission(up.items)
         out.append(self._mission_ack(link, msg, mav.MAV_MISSION_ACCEPTED, up.mission_type))
-        out.append((None, statustext(SEVERITY_INFO, f"Flight plan received: {up.count} items")))
+        out += self._statustext(None, SEVERITY_INFO, f"Flight plan received: {up.count} items")
 
     def _on_mission_ack(self, link: int, msg: Message, now: float, out: list[Outbound]) -> None:
         up = self._upload
@@ -630,12 +672,31 @@ class VehicleProtocol:
         try:
             params.set(name, msg.param_value)
         except ParameterError as err:
-            out.append((link, statustext(mav.MAV_SEVERITY_WARNING, str(err))))
+            out += self._statustext(link, mav.MAV_SEVERITY_WARNING, str(err))
             out.append((link, self._param_value(name)))
             return
         out.append((None, self._param_value(name)))
 
 
-def statustext(severity: int, text: str) -> Message:
-    """A STATUSTEXT (text cut to the 50 characters of one chunk)."""
-    return mav.MAVLink_statustext_message(severity, text.encode("utf-8")[:_STATUSTEXT_LEN])
+def statustext_chunks(severity: int, text: str, text_id: int = 0) -> list[Message]:
+    """STATUSTEXT message(s) for ``text``, split as ArduPilot's ``GCS::send_textv`` does.
+
+    A text of at most 50 bytes is one message with ``id`` 0. A longer one is sent in
+    50-byte chunks sharing a non-zero ``id`` (``text_id``), ``chunk_seq`` 0, 1, ...; the
+    chunk shorter than 50 bytes (possibly empty) tells the receiver the text has ended.
+    ArduPilot keeps at most ``_status_capacity`` (30) chunks; longer texts are cut there.
+    """
+    data = text.encode("utf-8")
+    if len(data) <= _STATUSTEXT_LEN:
+        return [mav.MAVLink_statustext_message(severity, data, 0, 0)]
+    if not 0 < text_id <= 0xFFFF:
+        raise ValueError(f"a chunked STATUSTEXT needs an id in 1..65535, got {text_id}")
+    chunks = []
+    for seq in range(_STATUSTEXT_MAX_CHUNKS):
+        piece = data[seq * _STATUSTEXT_LEN : (seq + 1) * _STATUSTEXT_LEN]
+        if seq == _STATUSTEXT_MAX_CHUNKS - 1 and len(piece) == _STATUSTEXT_LEN:
+            piece = piece[:-1]  # the last chunk ArduPilot can queue must end the text
+        chunks.append(mav.MAVLink_statustext_message(severity, piece, text_id, seq))
+        if len(piece) < _STATUSTEXT_LEN:
+            break
+    return chunks

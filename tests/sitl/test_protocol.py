@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.core.autopilot import Autopilot, Mode
+from sitl.core.params import Parameters
 from sitl.core.setup import load_setup
 from sitl.protocol.codec import LinkCodec
 from sitl.protocol.vehicle import UPLOAD_MAX_TRIES, UPLOAD_RETRY_S, VehicleProtocol
@@ -19,8 +20,11 @@ LINK = 7
 class Harness:
     """A vehicle protocol and a ground station codec that talk through real wire bytes."""
 
-    def __init__(self, scenario: str | None = "flight-test") -> None:
-        self.ap = Autopilot(load_setup(scenario))
+    def __init__(
+        self, scenario: str | None = "flight-test", loop_rate_hz: float | None = None
+    ) -> None:
+        params = None if loop_rate_hz is None else Parameters({"SCHED_LOOP_RATE": loop_rate_hz})
+        self.ap = Autopilot(load_setup(scenario), params)
         self.proto = VehicleProtocol(self.ap)
         self.proto.add_link(LINK, 0.0)
         self.gcs = mav.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -71,7 +75,7 @@ def test_default_streams_and_heartbeat_identity() -> None:
 
 
 def test_set_message_interval_is_per_link_and_capped_by_physics() -> None:
-    h = Harness()
+    h = Harness(loop_rate_hz=400)  # 50 Hz needs more than ArduPlane's default loop rate
     h.proto.add_link(LINK + 1, 0.0)
     (ack,) = h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 20000))
     assert (ack.command, ack.result) == (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0)
@@ -93,6 +97,76 @@ def test_set_message_interval_is_per_link_and_capped_by_physics() -> None:
     assert not [m for lk, m in out if lk == LINK and m.get_type() == "ATTITUDE"]
     (ack,) = h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000))
     assert ack.result == mav.MAV_RESULT_DENIED
+
+
+def _rate_reply(h: Harness, msg_id: int, interval_us: float) -> tuple[int, list[str]]:
+    """The ACK result of SET_MESSAGE_INTERVAL and the STATUSTEXT that follows it (joined)."""
+    (ack,) = h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us))
+    assert ack.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+    chunks = [m for m in h.step(0.02) if m.get_type() == "STATUSTEXT"]
+    return int(ack.result), ["".join(c.text for c in chunks)] if chunks else []
+
+
+@pytest.mark.parametrize(
+    ("loop_rate_hz", "interval_us", "denied"),
+    [
+        # ArduPlane's default 50 Hz loop: period 20000 us, shortest interval 25 ms (40 Hz).
+        (None, 20_000, True),  # 50 Hz, the rate the service used to ask for
+        (None, 24_999, True),  # truncated to 24 ms
+        (None, 25_000, False),  # 40 Hz
+        (None, 25_999.9, False),  # param2 is cast to int, then to whole ms: 25
+        (None, 100_000, False),
+        (400, 2_999, True),  # 400 Hz: period 2500 us, shortest interval 3 ms
+        (400, 3_000, False),
+        (300, 3_999, True),  # 300 Hz: period 3333 us, floor(3333 / 800) = 4 ms
+        (300, 4_000, False),
+        (2000, 500, False),  # < 1 ms is 1 ms; 2000 Hz allows 1 ms (period 500 us)
+    ],
+)
+def test_set_message_interval_refused_above_point_eight_loop_rate(
+    loop_rate_hz: float | None, interval_us: float, denied: bool
+) -> None:
+    """The rule of ArduPilot's GCS_MAVLINK::set_message_interval / cap_message_interval."""
+    h = Harness(loop_rate_hz=loop_rate_hz)
+    result, texts = _rate_reply(h, 33, interval_us)
+    if denied:
+        assert result == mav.MAV_RESULT_DENIED
+        assert texts == ["Requested rate for message ID 33 too fast. Increase SCHED_LOOP_RATE"]
+    else:
+        assert result == mav.MAV_RESULT_ACCEPTED
+        assert texts == []
+
+
+def test_denied_rate_leaves_the_stream_and_statustext_is_chunked_as_ardupilot() -> None:
+    h = Harness()
+    (ack,) = h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 20_000))
+    assert ack.result == mav.MAV_RESULT_DENIED
+    got = h.step(1.0)
+    # ArduPilot's two chunks of a 67-byte text: one id, chunk_seq 0 and 1, 50 bytes + rest.
+    chunks = [m for m in got if m.get_type() == "STATUSTEXT"]
+    assert [(c.id, c.chunk_seq, len(c.text)) for c in chunks] == [(1, 0, 50), (1, 1, 17)]
+    assert chunks[0].severity == mav.MAV_SEVERITY_INFO
+    # The refused request changed nothing: the default 10 Hz, both ends included.
+    assert sum(1 for m in got if m.get_type() == "GLOBAL_POSITION_INT") == 11
+    # The next long text gets the next id; a short one has id 0 and is not chunked.
+    h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 1_000))
+    assert {c.id for c in h.step(0.02) if c.get_type() == "STATUSTEXT"} == {2}
+    (ack,) = h.send(command_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 25_000))
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    h.step(0.1)  # the first one goes at once; then a 5-step pattern
+    rate = sum(1 for m in h.step(1.0) if m.get_type() == "GLOBAL_POSITION_INT")
+    assert rate == 40  # 25 ms on 20 ms physics steps: 4 steps in 5, 40 a second
+
+
+def test_loop_rate_is_read_at_boot_like_ardupilot() -> None:
+    """SCHED_LOOP_RATE changes the limit only at the next boot (here: a new protocol)."""
+    h = Harness()
+    (pv,) = h.send(mav.MAVLink_param_request_read_message(1, 1, b"SCHED_LOOP_RATE", -1))
+    assert (pv.param_value, pv.param_type) == (50.0, mav.MAV_PARAM_TYPE_INT16)
+    h.send(mav.MAVLink_param_set_message(1, 1, b"SCHED_LOOP_RATE", 400.0, 4))
+    assert _rate_reply(h, 33, 20_000)[0] == mav.MAV_RESULT_DENIED
+    rebooted = VehicleProtocol(h.ap)
+    assert rebooted.loop_period_us == 2500
 
 
 def test_request_data_stream_groups() -> None:
