@@ -1,0 +1,469 @@
+"""ArduPilot's own ArduPlane SITL, driven as an operator would before the service attaches.
+
+:class:`ArduPlane` starts the binary in an empty directory on a free instance ``-I N`` (TCP
+5760 + 10 N is SERIAL0, which the harness takes; 5762 + 10 N is SERIAL1, for the service;
+5763 + 10 N is SERIAL2), with ``--home`` at a scenario's origin. :meth:`ArduPlane.fly_mission`
+waits for the pre-arm checks, uploads the mission :func:`scenario_mission` builds, arms and
+switches to AUTO. From then on a reader thread records everything ArduPlane sends on SERIAL0
+to ``harness.tlog`` (judged with ``gcs_guidance.evaluation.judge``) and keeps the latest
+state for the tests to wait on.
+
+Every wait is on a condition of the vehicle's own telemetry (its mode, mission item, boot
+time), bounded by a generous wall-clock timeout that only turns a hang into a failure: a
+slow or loaded machine makes the test slower, never wrong.
+
+ArduPlane behaviour this relies on (seen on the binary in ../shared/ardupilot, upstream
+commit 90700977c5):
+
+- a mission uploaded before the pre-arm checks pass is refused (MISSION_ACK
+  MAV_MISSION_NO_SPACE) and AUTO then falls back to RTL: upload only once SYS_STATUS
+  reports MAV_SYS_STATUS_PREARM_CHECK healthy (about 20-25 s of simulated time);
+- at the end of the mission it switches to RTL by itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import socket
+import struct
+import subprocess
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from gcs_guidance.evaluation.judge import (
+    FlightVerdict,
+    VehicleTrack,
+    judge_flight,
+    read_tlog_track,
+)
+from virtual_obstacles.scenario import Scenario
+
+#: ArduPlane custom modes (ArduPlane/mode.h).
+MODE_AUTO, MODE_RTL, MODE_GUIDED, MODE_FBWA = 10, 11, 15, 5
+
+#: Instances tried for ``-I N`` (ports 5760 + 10 N ...): away from 0, which a developer's
+#: own ``sim_vehicle.py`` uses, and from the SITL stub's test ports.
+INSTANCES = range(20, 120)
+
+HARNESS_SYSID = 250  # not 255: the service is the vehicle's GCS (SYSID_MYGCS)
+_TIMESTAMP = struct.Struct(">Q")
+
+#: Messages the waits look at (the rest only go to the tlog).
+_INBOX_TYPES = frozenset(
+    {"COMMAND_ACK", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "PARAM_VALUE"}
+)
+
+
+@contextlib.contextmanager
+def _mavlink2() -> Iterator[None]:
+    """mavutil picks MAVLink 1 or 2 from $MAVLINK20 when a connection is made; the harness
+    speaks 2 (chunked STATUSTEXT, mission_type), without changing the choice for others."""
+    old = os.environ.get("MAVLINK20")
+    os.environ["MAVLINK20"] = "1"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["MAVLINK20"]
+        else:
+            os.environ["MAVLINK20"] = old
+        mavutil.set_dialect("ardupilotmega")
+
+
+def _port_free(port: int) -> bool:
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    # ArduPilot's SITL binds all interfaces: the port must be free there too.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance() -> int:
+    """An instance number whose three MAVLink ports are free now (first from a pid offset,
+    so two test runs on one machine rarely try the same one)."""
+    span = len(INSTANCES)
+    first = os.getpid() % span
+    for k in range(span):
+        n = INSTANCES[(first + k) % span]
+        if all(_port_free(5760 + 10 * n + d) for d in (0, 2, 3)):
+            return n
+    raise RuntimeError("no free ArduPilot SITL instance (ports 5760 + 10 N)")
+
+
+def bearing_deg(north_m: float, east_m: float) -> float:
+    return math.degrees(math.atan2(east_m, north_m)) % 360.0
+
+
+#: Length (m) of the lead-in: the first leg extended backwards from the scenario's start.
+LEAD_IN_M = 250.0
+
+
+def scenario_mission(
+    scenario: Scenario, takeoff_pitch_deg: float = 15.0, lead_in_m: float = LEAD_IN_M
+) -> list[Any]:
+    """The mission of a scenario for ArduPlane: item 0 home (the origin), NAV_TAKEOFF to the
+    scenario's altitude, then NAV_WAYPOINTs along the scenario's legs (altitudes above home,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT): a lead-in point ``lead_in_m`` before the start on the
+    first leg's line, the start, then the scenario's waypoints.
+
+    The lead-in is there because the stub starts the vehicle at the start point, airborne,
+    on the first leg's heading: ArduPlane, coming from its take-off, must turn round
+    somewhere, and it turns at the lead-in, settling on the leg before the start.
+    """
+    origin = scenario.origin
+
+    def item(seq: int, command: int, frame: int, ned: tuple[float, float, float] | None,
+             alt_m: float, p1: float = 0.0) -> Any:  # fmt: skip
+        lat = lon = 0
+        if ned is not None:
+            la, lo, _ = origin.ned_to_geodetic(*ned)
+            lat, lon = round(la * 1e7), round(lo * 1e7)
+        return mav.MAVLink_mission_item_int_message(
+            1, 1, seq, frame, command, 0, 1, p1, 0.0, 0.0, 0.0, lat, lon, alt_m,
+            mav.MAV_MISSION_TYPE_MISSION,
+        )  # fmt: skip
+
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    start = tuple(float(v) for v in scenario.vehicle.start_ned)
+    items = [
+        item(0, mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_FRAME_GLOBAL, (0.0, 0.0, 0.0), origin.alt_m),
+        item(1, mav.MAV_CMD_NAV_TAKEOFF, rel, None, -start[2], takeoff_pitch_deg),
+    ]
+    first = tuple(float(v) for v in scenario.waypoints_ned[0])
+    leg_n, leg_e = first[0] - start[0], first[1] - start[1]
+    leg_m = math.hypot(leg_n, leg_e)
+    lead_in = (
+        start[0] - lead_in_m * leg_n / leg_m,
+        start[1] - lead_in_m * leg_e / leg_m,
+        start[2],
+    )
+    for ned in [lead_in, start, *scenario.waypoints_ned]:
+        n, e, d = (float(v) for v in ned)
+        items.append(item(len(items), mav.MAV_CMD_NAV_WAYPOINT, rel, (n, e, d), -d))
+    return items
+
+
+@dataclass
+class VehicleView:
+    """What ArduPlane last said on SERIAL0 (vehicle time in seconds)."""
+
+    time_boot_s: float = 0.0
+    mode: int | None = None
+    armed: bool = False
+    mission_seq: int | None = None
+    prearm_ok: bool = False
+    reached: set[int] = field(default_factory=set)
+    modes: list[tuple[float, int]] = field(default_factory=list)
+    texts: deque[str] = field(default_factory=lambda: deque(maxlen=40))
+    positions: int = 0
+
+
+class ArduPlane:
+    """One ArduPlane SITL process and the harness's link to it (SERIAL0)."""
+
+    def __init__(
+        self,
+        binary: Path,
+        workdir: Path,
+        scenario: Scenario,
+        *,
+        speedup: float = 5.0,
+        params: dict[str, float] | None = None,
+    ) -> None:
+        self.binary = binary
+        self.workdir = workdir
+        self.scenario = scenario
+        self.speedup = speedup
+        self.params = dict(params or {})
+        self.instance = -1
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.link: Any = None
+        self.view = VehicleView()
+        self.tlog_path = workdir / "harness.tlog"
+        self._lock = threading.Condition()
+        self._inbox: deque[Any] = deque(maxlen=500)
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._tlog: Any = None
+
+    # -- ports -------------------------------------------------------------------------------
+    @property
+    def service_port(self) -> int:
+        """SERIAL1: where ``gcs-guidance run --connect tcp:127.0.0.1:PORT`` attaches."""
+        return 5762 + 10 * self.instance
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self, timeout_s: float = 60.0) -> None:
+        origin = self.scenario.origin
+        lead_in = scenario_mission(self.scenario)[2]
+        lead_n, lead_e, _ = origin.geodetic_to_ned(lead_in.x * 1e-7, lead_in.y * 1e-7, 0.0)
+        heading = bearing_deg(lead_n, lead_e)  # take off toward the lead-in
+        extra = self.workdir / "test.parm"
+        extra.write_text("".join(f"{k} {v:g}\n" for k, v in sorted(self.params.items())))
+        defaults = self.binary.parent / "plane.parm"
+        self.instance = free_instance()
+        self.proc = subprocess.Popen(
+            [
+                str(self.binary),
+                "--model", "plane",
+                "--speedup", f"{self.speedup:g}",
+                "--defaults", f"{defaults},{extra}",
+                "--sim-address=127.0.0.1",
+                f"-I{self.instance}",
+                "-w",
+                "--home", f"{origin.lat_deg},{origin.lon_deg},{origin.alt_m},{heading:.1f}",
+            ],
+            cwd=self.workdir,
+            stdout=(self.workdir / "arduplane.out").open("wb"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # its own process group: a test's ^C does not reach it
+        )  # fmt: skip
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"arduplane exited ({self.proc.returncode}): {self._out()}")
+            try:
+                with _mavlink2():
+                    self.link = mavutil.mavlink_connection(
+                        f"tcp:127.0.0.1:{5760 + 10 * self.instance}",
+                        source_system=HARNESS_SYSID,
+                        source_component=mav.MAV_COMP_ID_MISSIONPLANNER,
+                        dialect="ardupilotmega",
+                        autoreconnect=False,
+                    )
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self._tlog = self.tlog_path.open("wb")
+        self._reader = threading.Thread(target=self._read_loop, name="arduplane-reader")
+        self._reader.start()
+        self.wait_for(lambda v: v.mode is not None, timeout_s, "a first HEARTBEAT")
+        # This link's streams only (ArduPilot keeps rates per channel): position for the
+        # judge, SYS_STATUS for the pre-arm flag, the mission item.
+        for msg_id, hz in (
+            (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0),
+            (mav.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+            (mav.MAVLINK_MSG_ID_MISSION_CURRENT, 2.0),
+        ):
+            self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout=10.0)
+        if self.link is not None:
+            with contextlib.suppress(Exception):
+                self.link.close()
+        if self._tlog is not None:
+            self._tlog.close()
+        proc = self.proc
+        if proc is not None and proc.poll() is None:
+            # The SITL ignores SIGTERM while it runs: ask, then make sure.
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10.0)
+
+    def __enter__(self) -> ArduPlane:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _out(self) -> str:
+        with contextlib.suppress(OSError):
+            return (self.workdir / "arduplane.out").read_text(errors="replace")[-2000:]
+        return ""
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.link.recv_match(blocking=True, timeout=0.2)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                time.sleep(0.05)
+                continue
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            self._tlog.write(_TIMESTAMP.pack(int(time.time() * 1e6)) + bytes(msg.get_msgbuf()))
+            if msg.get_srcSystem() != 1:
+                continue
+            with self._lock:
+                self._update(msg)
+                self._lock.notify_all()
+
+    def _update(self, msg: Any) -> None:
+        v = self.view
+        kind = msg.get_type()
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            v.time_boot_s = max(v.time_boot_s, boot_ms / 1000.0)
+        if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            mode = int(msg.custom_mode)
+            if mode != v.mode:
+                v.modes.append((v.time_boot_s, mode))
+            v.mode = mode
+            v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "SYS_STATUS":
+            bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+            v.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
+        elif kind == "MISSION_CURRENT":
+            v.mission_seq = int(msg.seq)
+        elif kind == "MISSION_ITEM_REACHED":
+            v.reached.add(int(msg.seq))
+        elif kind == "STATUSTEXT":
+            v.texts.append(msg.text)
+        elif kind == "GLOBAL_POSITION_INT":
+            v.positions += 1
+        if kind in _INBOX_TYPES:
+            self._inbox.append(msg)
+
+    def wait_for(
+        self, predicate: Callable[[VehicleView], bool], timeout_s: float, what: str
+    ) -> VehicleView:
+        """Block until ``predicate(view)`` holds; AssertionError after ``timeout_s`` (wall)."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while not predicate(self.view):
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.proc is not None and self.proc.poll() is not None):
+                    raise AssertionError(
+                        f"ArduPlane: no {what} within {timeout_s:.0f} s (vehicle time"
+                        f" {self.view.time_boot_s:.1f} s, mode {self.view.mode}, item"
+                        f" {self.view.mission_seq}); last texts: {list(self.view.texts)[-8:]}"
+                    )
+                self._lock.wait(timeout=min(left, 0.5))
+            return self.view
+
+    def wait_vehicle_s(self, seconds: float, timeout_s: float) -> None:
+        """Block for ``seconds`` of ArduPlane's own time."""
+        until = self.view.time_boot_s + seconds
+        self.wait_for(lambda v: v.time_boot_s >= until, timeout_s, f"{seconds} s of flight")
+
+    def expect(self, predicate: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
+        """The next queued message matching ``predicate`` (removed from the queue)."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                for msg in list(self._inbox):
+                    if predicate(msg):
+                        self._inbox.remove(msg)
+                        return msg
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(
+                        f"ArduPlane: no {what} within {timeout_s:.0f} s; last texts:"
+                        f" {list(self.view.texts)[-8:]}"
+                    )
+                self._lock.wait(timeout=min(left, 0.5))
+
+    @contextlib.contextmanager
+    def _fresh_inbox(self) -> Iterator[None]:
+        with self._lock:
+            self._inbox.clear()
+        yield
+
+    # -- commanding (the operator's part, before the service attaches) ------------------------
+    def command(self, command: int, *params: float, timeout_s: float = 30.0) -> int:
+        """COMMAND_LONG to the autopilot; its COMMAND_ACK result."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        with self._fresh_inbox():
+            self.link.mav.command_long_send(1, 1, command, 0, *p)
+            ack = self.expect(
+                lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                timeout_s,
+                f"COMMAND_ACK for {command}",
+            )
+        return int(ack.result)
+
+    def upload_mission(self, items: list[Any], timeout_s: float = 60.0) -> None:
+        with self._fresh_inbox():
+            self.link.mav.mission_count_send(1, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+            while True:
+                msg = self.expect(
+                    lambda m: m.get_type() in ("MISSION_REQUEST", "MISSION_REQUEST_INT",
+                                               "MISSION_ACK"),
+                    timeout_s,
+                    "mission upload answer",
+                )  # fmt: skip
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type != mav.MAV_MISSION_ACCEPTED:
+                        raise AssertionError(f"mission refused: MISSION_ACK type {msg.type}")
+                    return
+                self.link.mav.send(items[msg.seq])
+
+    def fly_mission(self, timeout_s: float = 180.0) -> None:
+        """Pre-arm checks, the scenario's mission, armed, AUTO: ArduPlane takes off."""
+        self.wait_for(lambda v: v.prearm_ok, timeout_s, "pre-arm checks passed")
+        self.upload_mission(scenario_mission(self.scenario))
+        deadline = time.monotonic() + timeout_s
+        while self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) != mav.MAV_RESULT_ACCEPTED:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"ArduPlane refuses to arm: {list(self.view.texts)[-8:]}")
+            self.wait_vehicle_s(1.0, timeout_s)
+        result = self.command(
+            mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_AUTO
+        )
+        assert result == mav.MAV_RESULT_ACCEPTED, result
+        self.wait_for(lambda v: v.mode == MODE_AUTO and v.armed, timeout_s, "AUTO, armed")
+
+    @property
+    def start_seq(self) -> int:
+        """The mission item of the scenario's start point."""
+        return 3
+
+    @property
+    def last_seq(self) -> int:
+        """The mission's last item (the scenario's goal)."""
+        return self.start_seq + len(self.scenario.waypoints_ned)
+
+    def track(self) -> VehicleTrack:
+        """ArduPlane's own GLOBAL_POSITION_INT so far, from the switch to AUTO on (before
+        its GPS fix the position is a placeholder far away; the ground roll is not judged)."""
+        self._tlog.flush()
+        full = read_tlog_track(self.tlog_path, self.scenario.origin, vehicle_sysid=1)
+        t0 = next(t for t, m in full.modes if m == "AUTO")
+        keep = full.time_s >= t0
+        return VehicleTrack(
+            full.time_s[keep],
+            full.pos_ned[keep],
+            full.vel_ne_mps[keep],
+            modes=tuple((t, m) for t, m in full.modes if t >= t0),
+            vehicle_sysid=full.vehicle_sysid,
+        )
+
+    def verdict(self) -> FlightVerdict:
+        """The judge's verdict on the flight so far, against the scenario's true solids."""
+        sc = self.scenario
+        return judge_flight(
+            self.track(),
+            sc.world,
+            [(n, e) for n, e, _ in sc.waypoints_ned],
+            sc.vehicle.start_ned[:2],
+        )
