@@ -24,6 +24,7 @@ commit 90700977c5):
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import signal
@@ -175,6 +176,22 @@ class VehicleView:
     modes: list[tuple[float, int]] = field(default_factory=list)
     texts: deque[str] = field(default_factory=lambda: deque(maxlen=40))
     positions: int = 0
+    #: (wall s, vehicle s) of recent GLOBAL_POSITION_INTs: what time ArduPlane was at when.
+    clock: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=600))
+
+    def vehicle_time_at(self, wall_s: float) -> float | None:
+        """ArduPlane's time at wall time ``wall_s`` (interpolated; None outside the record)."""
+        pts = self.clock
+        if not pts or wall_s < pts[0][0]:
+            return None
+        prev = pts[0]
+        for w, t in pts:
+            if w >= wall_s:
+                if w == prev[0]:
+                    return t
+                return prev[1] + (t - prev[1]) * (wall_s - prev[0]) / (w - prev[0])
+            prev = (w, t)
+        return None if wall_s - prev[0] > 1.0 else prev[1]
 
 
 class ArduPlane:
@@ -341,6 +358,7 @@ class ArduPlane:
             v.texts.append(msg.text)
         elif kind == "GLOBAL_POSITION_INT":
             v.positions += 1
+            v.clock.append((time.time(), msg.time_boot_ms / 1000.0))
         if kind in _INBOX_TYPES:
             self._inbox.append(msg)
 
@@ -388,6 +406,16 @@ class ArduPlane:
         with self._lock:
             self._inbox.clear()
         yield
+
+    def vehicle_time_at(self, wall_s: float) -> float | None:
+        with self._lock:
+            return self.view.vehicle_time_at(wall_s)
+
+    def set_speedup(self, speedup: float) -> None:
+        """SIM_SPEEDUP, which ArduPilot's SITL applies at once (no ACK is waited for)."""
+        self.link.mav.param_set_send(
+            1, 1, b"SIM_SPEEDUP", float(speedup), mav.MAV_PARAM_TYPE_REAL32
+        )
 
     # -- commanding (the operator's part, before the service attaches) ------------------------
     def command(self, command: int, *params: float, timeout_s: float = 30.0) -> int:
@@ -467,3 +495,84 @@ class ArduPlane:
             [(n, e) for n, e, _ in sc.waypoints_ned],
             sc.vehicle.start_ned[:2],
         )
+
+
+class Pacer:
+    """Keeps ArduPlane no faster than the service can follow, the way lockstep does for the
+    stub: ArduPlane's SITL runs on its own clock (``SIM_SPEEDUP``), and a service starved
+    of CPU would otherwise fly on telemetry seconds old and the test would judge the
+    machine, not the guidance.
+
+    The service's status file (``run --status-file``, rewritten every wall second) says
+    the latest vehicle time it has handled (``time_boot_s``) and when (``wall_s``); the
+    harness knows when ArduPlane was at that time, so the service's lag is measured in
+    vehicle seconds. Above ``max_lag_s`` the speedup is halved; below a third of it, it
+    grows by 20 %, up to ``max_speedup`` (which the test lowers near the obstacles, where
+    planning costs most). Nothing here is a timing window: a slow machine makes the
+    flight take longer, the flight itself stays the same.
+    """
+
+    def __init__(
+        self,
+        ap: ArduPlane,
+        status_file: Path,
+        max_speedup: float,
+        *,
+        min_speedup: float = 0.25,
+        max_lag_s: float = 0.5,
+    ) -> None:
+        self.ap = ap
+        self.status_file = status_file
+        self.max_speedup = max_speedup
+        self.min_speedup = min_speedup
+        self.max_lag_s = max_lag_s
+        self.speedup = ap.speedup
+        #: (vehicle s, lag s, speedup) at each status update.
+        self.history: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="arduplane-pacer", daemon=True)
+        self._seen_wall_s = 0.0
+
+    def __enter__(self) -> Pacer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+
+    @property
+    def max_lag_seen_s(self) -> float:
+        return max((lag for _, lag, _ in self.history), default=0.0)
+
+    def cap(self, max_speedup: float) -> None:
+        """Lower (or raise) the ceiling; a lower one applies at once."""
+        self.max_speedup = max_speedup
+        if self.speedup > max_speedup:
+            self._set(max_speedup)
+
+    def _set(self, speedup: float) -> None:
+        speedup = min(max(speedup, self.min_speedup), self.max_speedup)
+        if speedup != self.speedup:
+            self.speedup = speedup
+            self.ap.set_speedup(speedup)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            try:
+                status = json.loads(self.status_file.read_text())
+            except (OSError, ValueError):
+                continue
+            wall_s, handled_s = status.get("wall_s"), status.get("time_boot_s")
+            if handled_s is None or wall_s is None or wall_s <= self._seen_wall_s:
+                continue
+            self._seen_wall_s = wall_s
+            vehicle_s = self.ap.vehicle_time_at(float(wall_s))
+            if vehicle_s is None:
+                continue
+            lag_s = max(0.0, vehicle_s - float(handled_s))
+            self.history.append((vehicle_s, lag_s, self.speedup))
+            if lag_s > self.max_lag_s:
+                self._set(self.speedup * 0.5)
+            elif lag_s < self.max_lag_s / 3.0:
+                self._set(self.speedup * 1.2)

@@ -10,24 +10,29 @@ hang into a failure, so a loaded machine makes these tests slower, not flaky.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
 import subprocess
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from tests.arduplane.harness import MODE_AUTO, MODE_GUIDED, MODE_RTL, ArduPlane
+from tests.arduplane.harness import MODE_AUTO, MODE_GUIDED, MODE_RTL, ArduPlane, Pacer
 from tests.arduplane.service_log import ServiceLog, read_service_log
 from virtual_obstacles.scenario import load_scenario
 
 BIN = Path(sys.executable).parent
-#: ArduPlane's --speedup: about 25 s of wall time for a flight-test flight.
-SPEEDUP = 5.0
+#: ArduPlane's --speedup while nothing is to be avoided (boot, take-off, lead-in) ...
+SPEEDUP = 6.0
+#: ... and the most it gets from the lead-in on, where the service plans in earnest; the
+#: Pacer lowers it further whenever the service lags (harness.Pacer).
+AVOID_SPEEDUP = 2.0
 #: Wall-clock bound of one flight (a hang detector, not a timing window).
 FLIGHT_TIMEOUT_S = 400.0
 #: ArduPlane flies the scenario at the scenario's airspeed; WP_RADIUS as the stub's, so the
@@ -51,6 +56,7 @@ def start_service(ap: ArduPlane, workdir: Path, command: str) -> subprocess.Pope
             "--scenario", ap.scenario.name,
             "--command", command,
             "--tlog", str(tlog_dir),
+            "--status-file", str(workdir / "status.json"),
         ],
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
         stdout=(workdir / "service.log").open("wb"),
@@ -87,6 +93,33 @@ def arduplane(arduplane_binary: Path, flight_dir: Path, request: pytest.FixtureR
         yield ap
     finally:
         ap.close()
+
+
+@dataclass
+class Flight:
+    service: subprocess.Popen[bytes]
+    pacer: Pacer
+
+
+@contextlib.contextmanager
+def guided_flight(ap: ArduPlane, workdir: Path, command: str) -> Iterator[Flight]:
+    """ArduPlane in AUTO with the service attached and paced; the service is stopped
+    (SIGTERM) on leaving unless the body did. Slows ArduPlane once it flies the lead-in."""
+    ap.fly_mission()
+    svc = start_service(ap, workdir, command)
+    try:
+        with Pacer(ap, workdir / "status.json", SPEEDUP) as pacer:
+            ap.wait_for(
+                lambda v: (v.mission_seq or 0) >= ap.start_seq,
+                FLIGHT_TIMEOUT_S,
+                "the lead-in point passed",
+            )
+            pacer.cap(AVOID_SPEEDUP)
+            yield Flight(svc, pacer)
+    finally:
+        rc = stop_service(svc)
+        log_text = (workdir / "service.log").read_text(errors="replace")
+        assert rc == 0, log_text[-3000:]
 
 
 def _mission_over(ap: ArduPlane) -> None:
@@ -130,15 +163,9 @@ def test_flight_reaches_the_goal_with_every_command_accepted(
     arduplane: ArduPlane, flight_dir: Path, command: str
 ) -> None:
     ap = arduplane
-    ap.fly_mission()
-    svc = start_service(ap, flight_dir, command)
-    try:
+    with guided_flight(ap, flight_dir, command) as flight:
         _mission_over(ap)
-    finally:
-        rc = stop_service(svc)
-    log_text = (flight_dir / "service.log").read_text(errors="replace")
-    assert rc == 0, log_text[-3000:]
-
+    pacer = flight.pacer
     verdict = ap.verdict()
     assert verdict.reached_goal, verdict
     assert not verdict.collided, verdict
@@ -183,8 +210,9 @@ def test_flight_reaches_the_goal_with_every_command_accepted(
         # GUIDED holds the roll commanded (ArduPlane's type_mask 198 reading), median error.
         assert _roll_tracking_error_deg(log, guided) <= 10.0
     print(
-        f"\n{ap.scenario.name} [{command}] on ArduPlane x{SPEEDUP:g}: {verdict.to_json()};"
-        f" sent {sent}; granted {granted}"
+        f"\n{ap.scenario.name} [{command}] on ArduPlane: {verdict.to_json()}; sent {sent};"
+        f" granted {granted}; service lag max {pacer.max_lag_seen_s:.2f} s, speedup"
+        f" {min(s for _, _, s in pacer.history):g}..{max(s for _, _, s in pacer.history):g}"
     )
 
 
@@ -193,15 +221,11 @@ def test_sigterm_mid_avoidance_leaves_arduplane_in_auto(
     arduplane: ArduPlane, flight_dir: Path
 ) -> None:
     ap = arduplane
-    ap.fly_mission()
-    svc = start_service(ap, flight_dir, "roll")
-    try:
+    with guided_flight(ap, flight_dir, "roll") as flight:
         ap.wait_for(lambda v: v.mode == MODE_GUIDED, FLIGHT_TIMEOUT_S, "GUIDED (avoiding)")
         ap.wait_vehicle_s(2.0, FLIGHT_TIMEOUT_S)  # mid-avoidance, not at its first instant
         assert ap.view.mode == MODE_GUIDED
-    finally:
-        rc = stop_service(svc)
-    assert rc == 0, (flight_dir / "service.log").read_text(errors="replace")[-3000:]
+        assert stop_service(flight.service) == 0
     stopped_at = ap.view.time_boot_s
     ap.wait_for(
         lambda v: v.mode == MODE_AUTO and v.mission_seq == ap.last_seq,
