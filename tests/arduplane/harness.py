@@ -12,7 +12,7 @@ Every wait is on a condition of the vehicle's own telemetry (its mode, mission i
 time), bounded by a generous wall-clock timeout that only turns a hang into a failure: a
 slow or loaded machine makes the test slower, never wrong.
 
-ArduPlane behaviour this relies on (seen on the binary in ../shared/ardupilot, upstream
+ArduPlane behaviour this relies on (seen on the SITL binary built from ArduPilot upstream
 commit 90700977c5):
 
 - a mission uploaded before the pre-arm checks pass is refused (MISSION_ACK
