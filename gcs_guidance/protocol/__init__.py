@@ -7,6 +7,8 @@ Modules:
 - :mod:`.link_health`: heartbeat-timeout :class:`LinkHealth` (``ok`` / ``link_lost``).
 - :mod:`.mission`: :class:`MissionDownloader` (MISSION_REQUEST_LIST ... MISSION_ACK).
 - :mod:`.commands`: command encoders and the COMMAND_ACK :class:`CommandTracker`.
+- :mod:`.streams`: :class:`StreamRateNegotiator`, telemetry rates stepped down to what the
+  vehicle grants (ArduPilot: at most 0.8 x SCHED_LOOP_RATE).
 
 Nothing here imports asyncio or sockets or reads a clock; every timer takes ``now_s``.
 """
