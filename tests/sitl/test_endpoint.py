@@ -50,7 +50,8 @@ async def test_guided_roll_turns_at_coordinated_rate_then_levels_after_3_s() -> 
 
         def fly() -> float:
             gcs.wait("HEARTBEAT")
-            assert gcs.set_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 50) == 0
+            # 40 Hz: the most ArduPlane (and the stub) grants at SCHED_LOOP_RATE 50.
+            assert gcs.set_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 40) == 0
             assert gcs.set_mode(15) == 0
             # Roll commands at 10 Hz of simulated time for 14 simulated seconds.
             t_end = sitl.sim_time_s + 14.0
@@ -301,7 +302,7 @@ async def test_several_ground_stations_with_their_own_rates() -> None:
         def run() -> tuple[int, int, int]:
             for g in (a, b, c):
                 g.wait("HEARTBEAT")
-            assert a.set_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 50) == 0
+            assert a.set_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 40) == 0  # the stub's limit
             assert c.set_mode(12) == 0  # acknowledged to c only
             counts = []
             for g in (a, b):
@@ -319,7 +320,7 @@ async def test_several_ground_stations_with_their_own_rates() -> None:
                 g.close()
         assert sitl.vehicle_state.mode == Mode.LOITER
         assert sitl.stats.links == 3
-    assert rate_a == pytest.approx(50, abs=3)
+    assert rate_a == pytest.approx(40, abs=3)
     assert rate_b == pytest.approx(10, abs=2)
     assert stray == 0
 
