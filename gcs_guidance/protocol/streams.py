@@ -18,13 +18,14 @@ Sub; 300 Hz with Q_ENABLE), so the shortest interval is 25 ms, 40 Hz, and a 50 H
 is DENIED. Until this module the service never asked again and the vehicle kept its 1 Hz
 default.
 
-:class:`StreamRateNegotiator` asks each stream at its wanted rate and, on DENIED, asks
-again one step lower (:data:`RATE_LADDER_HZ`: 50 -> 40 -> 25 -> 20 -> 10 -> 5 -> 2 -> 1
-Hz). It also reads SCHED_LOOP_RATE (PARAM_REQUEST_READ): once the vehicle answers, every
-later request is capped at exactly what ArduPilot permits (:func:`ardupilot_max_rate_hz`),
-so with the parameter known one refusal at most is needed per stream, and none for a
-stream requested after it arrived. A vehicle that does not have the parameter (PX4, an
-old stub) simply never answers; the ladder alone still finds a rate.
+:class:`StreamRateNegotiator` first reads SCHED_LOOP_RATE (PARAM_REQUEST_READ). Streams at
+or below :data:`ALWAYS_GRANTED_HZ` (40 Hz: what ArduPilot grants at its slowest loop rate)
+are asked at once; faster ones wait for the answer and are then capped at exactly what
+ArduPilot permits (:func:`ardupilot_max_rate_hz`), so an ArduPilot vehicle refuses
+nothing. A vehicle without the parameter (PX4, an old stub) never answers: after
+``loop_rate_wait_s`` the fast streams are asked at their wanted rate, and each DENIED
+asks again one step lower (:data:`RATE_LADDER_HZ`: 50 -> 40 -> 25 -> 20 -> 10 -> 5 -> 2
+-> 1 Hz), as does a refusal whatever its cause.
 
 It is fed :class:`~gcs_guidance.protocol.commands.CommandResult`s of its own
 SET_MESSAGE_INTERVALs (the shell submits them through the CommandTracker, which matches
@@ -51,6 +52,12 @@ from gcs_guidance.protocol.commands import (
 RATE_LADDER_HZ: tuple[float, ...] = (
     400.0, 200.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0, 2.0, 1.0,
 )
+
+#: No ArduPilot refuses this rate (Hz): SCHED_LOOP_RATE is at least 50 Hz, 0.8 x 50 = 40.
+ALWAYS_GRANTED_HZ = 40.0
+
+#: How long (s) fast streams wait for SCHED_LOOP_RATE before being asked regardless.
+LOOP_RATE_WAIT_S = 1.0
 
 #: The ArduPilot parameter that bounds stream rates.
 LOOP_RATE_PARAM = "SCHED_LOOP_RATE"
@@ -193,7 +200,9 @@ class StreamRateNegotiator:
 
     ``wanted_hz``: msg id -> rate; ``ladder_hz``: rates tried after a refusal;
     ``min_rate_hz``: nothing slower is asked (the vehicle's default is left instead);
-    ``read_loop_rate``: ask for SCHED_LOOP_RATE at start.
+    ``read_loop_rate``: ask for SCHED_LOOP_RATE at start, holding streams faster than
+    :data:`ALWAYS_GRANTED_HZ` until it is known or ``loop_rate_wait_s`` has passed
+    (:meth:`poll`).
     """
 
     target_system: int
@@ -203,8 +212,12 @@ class StreamRateNegotiator:
     min_rate_hz: float = 1.0
     read_loop_rate: bool = True
     loop_rate_hz: float | None = None
+    loop_rate_wait_s: float = LOOP_RATE_WAIT_S
     _streams: dict[int, _Stream] = field(default_factory=dict, init=False)
     _started: bool = field(default=False, init=False)
+    #: Streams waiting for SCHED_LOOP_RATE, in request order, and until when (s).
+    _held: list[int] = field(default_factory=list, init=False)
+    _hold_until_s: float = field(default=math.inf, init=False)
 
     def __post_init__(self) -> None:
         for msg_id, rate in self.wanted_hz.items():
@@ -242,13 +255,39 @@ class StreamRateNegotiator:
                     self.target_system, self.target_component, LOOP_RATE_PARAM.encode(), -1
                 ),
             )
+        hold = self.read_loop_rate and self.loop_rate_hz is None
         submit = []
         for msg_id, wanted in self.wanted_hz.items():
             rate_hz, interval_us = self._capped(wanted)
             stream = _Stream(wanted, rate_hz, interval_us)
             self._streams[msg_id] = stream
-            submit.append(self._request(msg_id, stream))
+            if hold and rate_hz > ALWAYS_GRANTED_HZ:
+                self._held.append(msg_id)
+            else:
+                submit.append(self._request(msg_id, stream))
+        if self._held:
+            self._hold_until_s = now_s + self.loop_rate_wait_s
         return StreamStep(submit=tuple(submit), send=send)
+
+    def poll(self, now_s: float) -> StreamStep:
+        """Ask for the held streams once SCHED_LOOP_RATE has not come in time."""
+        if not self._held or now_s < self._hold_until_s:
+            return StreamStep()
+        return StreamStep(submit=self._release())
+
+    @property
+    def next_deadline_s(self) -> float | None:
+        """When :meth:`poll` next has something to do (None: nothing held)."""
+        return self._hold_until_s if self._held else None
+
+    def _release(self) -> tuple[MavMessage, ...]:
+        held, self._held, self._hold_until_s = self._held, [], math.inf
+        out = []
+        for msg_id in held:
+            stream = self._streams[msg_id]
+            stream.asked_hz, stream.asked_interval_us = self._capped(stream.wanted_hz)
+            out.append(self._request(msg_id, stream))
+        return tuple(out)
 
     def on_message(self, msg: MavMessage, now_s: float) -> StreamStep:
         """Feed any received message; only the target's PARAM_VALUE SCHED_LOOP_RATE counts."""
@@ -265,7 +304,10 @@ class StreamRateNegotiator:
         if not (math.isfinite(value) and value > 0.0):
             return StreamStep()
         self.loop_rate_hz = value
-        return StreamStep(events=(LoopRateLearned(value, ardupilot_max_rate_hz(value), now_s),))
+        return StreamStep(
+            submit=self._release(),
+            events=(LoopRateLearned(value, ardupilot_max_rate_hz(value), now_s),),
+        )
 
     def on_command_result(self, result: CommandResult, now_s: float) -> StreamStep:
         """Feed every CommandResult; only this negotiator's SET_MESSAGE_INTERVALs count."""

@@ -681,6 +681,8 @@ class GuidanceService:
         for change in self.health.poll(now):
             self._on_link_change(change)
         self._handle_command_step(self.commands.poll(now))
+        if self.streams is not None:
+            self._handle_stream_step(self.streams.poll(now))
         if self.mission_dl is not None and not self.mission_dl.done:
             for m in self.mission_dl.poll(now):
                 self._send(m)

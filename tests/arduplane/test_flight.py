@@ -173,10 +173,9 @@ def test_flight_reaches_the_goal_with_every_command_accepted(
     assert verdict.guided_episodes >= 1, "the service never took the vehicle"
 
     log = service_log(flight_dir)
-    # Every guidance command ACCEPTED. SET_MESSAGE_INTERVAL is the exception on purpose:
-    # the 50 Hz requests are refused (SCHED_LOOP_RATE 50) and the service asks less.
-    rate_cmd = mav.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert log.rejected(exempt=frozenset({rate_cmd})) == [], log.rejected()
+    # Every command ACCEPTED, the stream rates included: the service reads SCHED_LOOP_RATE
+    # before asking for fast streams, so it never asks ArduPlane for more than 40 Hz.
+    assert log.rejected() == [], log.rejected()
     assert log.unanswered() == [], log.unanswered()
     sent = log.sent_counts()
     assert sent.get("MAV_CMD_DO_SET_MODE", 0) >= 2, sent

@@ -40,7 +40,9 @@ def _rate_traffic(tlog: Path) -> tuple[list[tuple[int, float, int]], list[str], 
     return answers, [texts[k] for k in order], gpi_ms
 
 
-async def test_stub_refuses_50_hz_and_the_service_settles_at_40(tmp_path: Path) -> None:
+async def test_service_asks_what_the_stub_permits_and_gets_40_hz(tmp_path: Path) -> None:
+    """The stub refuses 50 Hz as ArduPlane does (SCHED_LOOP_RATE 50); the service reads the
+    parameter first and asks 40 Hz, so nothing is refused."""
     res = await run_sim(SimOptions(scenario="flight-test", tlog_dir=tmp_path))
     assert res.report["reached_goal"] and res.report["collisions"] == 0
     assert res.service.stats.stream_rates_hz == {
@@ -50,15 +52,13 @@ async def test_stub_refuses_50_hz_and_the_service_settles_at_40(tmp_path: Path) 
         "MISSION_CURRENT": 2.0,
         "SYS_STATUS": 1.0,
     }
-    assert res.service.stats.commands_refused == 0  # a stepped-down rate is no refusal
+    assert res.service.stats.commands_refused == 0
     (tlog,) = tmp_path.glob("*.tlog")
     answers, texts, gpi_ms = _rate_traffic(tlog)
     gpi, att = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_ATTITUDE
-    denied = mav.MAV_RESULT_DENIED
-    assert (gpi, 20_000.0, denied) in answers and (att, 20_000.0, denied) in answers
     assert (gpi, 25_000.0, 0) in answers and (att, 25_000.0, 0) in answers
-    assert len(answers) == 7  # one refusal each for the two fast streams, nothing more
-    assert "Requested rate for message ID 33 too fast. Increase SCHED_LOOP_RATE" in texts
+    assert len(answers) == 5 and all(result == 0 for _, _, result in answers)
+    assert not [t for t in texts if "too fast" in t]
     # And it arrives at 40 Hz of vehicle time once granted (from 5 s on).
     late = [t for t in gpi_ms if t >= 5000]
     rate_hz = (len(late) - 1) / ((late[-1] - late[0]) / 1000.0)

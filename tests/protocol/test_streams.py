@@ -104,23 +104,47 @@ def test_ardupilot_limit(loop_rate_hz: int, interval_ms: int, rate_hz: float) ->
         assert ardupilot_answer(interval_ms * 1000 - 1, loop_rate_hz) == mavlink2.MAV_RESULT_DENIED
 
 
-def test_start_reads_the_loop_rate_and_asks_the_wanted_rates() -> None:
-    neg = StreamRateNegotiator(1, 1, {GPI: 50.0, ATT: 50.0})
-    step = neg.start(0.0)
+def test_start_reads_the_loop_rate_and_holds_only_the_fast_streams() -> None:
+    neg = StreamRateNegotiator(1, 1, {GPI: 50.0, ATT: 50.0, 74: 10.0, 42: 40.0})
+    step = neg.start(3.0)
     (read,) = (wire_roundtrip(m) for m in step.send)
     assert (read.get_type(), read.param_id, read.param_index) == (
         "PARAM_REQUEST_READ",
         "SCHED_LOOP_RATE",
         -1,
     )
+    # 40 Hz and slower: granted by any ArduPilot, asked at once.
     reqs = [wire_roundtrip(m) for m in step.submit]
     assert [(m.command, m.param1, m.param2) for m in reqs] == [
-        (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(GPI), 20_000.0),
-        (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(ATT), 20_000.0),
+        (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 74.0, 100_000.0),
+        (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 42.0, 25_000.0),
     ]
-    assert not neg.done and neg.granted_hz == {GPI: None, ATT: None}
+    assert neg.next_deadline_s == 4.0 and neg.poll(3.99) == StreamStep()
+    assert not neg.done and neg.granted_hz == {GPI: None, ATT: None, 74: None, 42: None}
     with pytest.raises(RuntimeError):
         neg.start(0.0)
+
+
+def test_the_loop_rate_releases_the_fast_streams_capped() -> None:
+    neg = StreamRateNegotiator(1, 1, {GPI: 50.0, ATT: 50.0})
+    assert neg.start(0.0).submit == ()
+    step = neg.on_message(param_value(b"SCHED_LOOP_RATE", 50.0), 0.2)
+    assert isinstance(step.events[0], LoopRateLearned)
+    reqs = [wire_roundtrip(m) for m in step.submit]
+    assert [(m.param1, m.param2) for m in reqs] == [(float(GPI), 25_000.0), (float(ATT), 25_000.0)]
+    assert neg.next_deadline_s is None and neg.poll(5.0) == StreamStep()
+    (ev,) = neg.on_command_result(accepted(reqs[0]), 0.3).events
+    assert isinstance(ev, StreamGranted) and (ev.rate_hz, ev.requests) == (40.0, 1)
+
+
+def test_no_loop_rate_in_time_asks_the_wanted_rate() -> None:
+    """A vehicle without SCHED_LOOP_RATE (PX4): after the wait, the ladder does the work."""
+    neg = StreamRateNegotiator(1, 1, {GPI: 50.0}, loop_rate_wait_s=0.5)
+    neg.start(0.0)
+    req = only(neg.poll(0.5))
+    assert req.param2 == 20_000.0
+    assert neg.poll(10.0) == StreamStep()
+    assert only(neg.on_command_result(denied(req), 0.6)).param2 == 25_000.0
 
 
 def test_denied_steps_down_the_ladder_until_granted() -> None:
@@ -155,10 +179,13 @@ def test_known_loop_rate_caps_the_first_request_exactly() -> None:
 def test_loop_rate_learned_after_a_refusal_gives_the_exact_limit() -> None:
     """SCHED_LOOP_RATE 70: the limit is 17 ms (58.8 Hz), which the ladder alone would miss."""
     neg = StreamRateNegotiator(1, 1, {GPI: 100.0})
-    req = only(neg.start(0.0))
+    neg.start(0.0)
+    req = only(neg.poll(1.0))  # SCHED_LOOP_RATE late: asked before it came
     assert neg.on_message(param_value(b"SCHED_LOOP_RATE", 70.0, sysid=2), 0.1) == StreamStep()
     assert neg.on_message(param_value(b"SCHED_LOOP_OTHER", 70.0), 0.1) == StreamStep()
-    (learned,) = neg.on_message(param_value(b"SCHED_LOOP_RATE", 70.0), 0.1).events
+    late = neg.on_message(param_value(b"SCHED_LOOP_RATE", 70.0), 1.1)
+    assert late.submit == ()
+    (learned,) = late.events
     assert isinstance(learned, LoopRateLearned)
     assert learned.max_rate_hz == pytest.approx(1000 / 17)
     assert learned.describe() == "SCHED_LOOP_RATE 70 Hz: streams at most 58.8235 Hz"
@@ -201,7 +228,7 @@ def test_refused_to_the_bottom_gives_up() -> None:
 def test_other_answers_end_the_negotiation(
     outcome: CommandOutcome, mav_result: int | None, reason: str
 ) -> None:
-    neg = StreamRateNegotiator(1, 1, {GPI: 50.0})
+    neg = StreamRateNegotiator(1, 1, {GPI: 50.0}, read_loop_rate=False)
     req = only(neg.start(0.0))
     step = neg.on_command_result(result(req, outcome, mav_result), 1.0)
     assert step.submit == ()
@@ -211,7 +238,7 @@ def test_other_answers_end_the_negotiation(
 
 
 def test_foreign_and_stale_results_are_ignored() -> None:
-    neg = StreamRateNegotiator(1, 1, {GPI: 50.0})
+    neg = StreamRateNegotiator(1, 1, {GPI: 50.0}, read_loop_rate=False)
     req = only(neg.start(0.0))
     assert neg.on_command_result(denied(req), 0.0).submit  # now asking 40 Hz
     # The 50 Hz answer again (a duplicate ACK matched late), another vehicle, another command.
@@ -224,8 +251,12 @@ def test_foreign_and_stale_results_are_ignored() -> None:
     assert neg.granted_hz == {GPI: None}
 
 
-def test_with_the_command_tracker_against_an_ardupilot_oracle() -> None:
-    """Every request through the real tracker, answered over the wire by the C rule."""
+@pytest.mark.parametrize(("answers_param", "expected_requests"), [(True, 5), (False, 7)])
+def test_with_the_command_tracker_against_an_ardupilot_oracle(
+    answers_param: bool, expected_requests: int
+) -> None:
+    """Every request through the real tracker, answered over the wire by the C rule; with
+    SCHED_LOOP_RATE answered nothing is refused, without it one refusal per fast stream."""
     neg = StreamRateNegotiator(1, 1)  # the service's default streams
     tracker = CommandTracker()
     granted: dict[int, float] = {}
@@ -241,7 +272,11 @@ def test_with_the_command_tracker_against_an_ardupilot_oracle() -> None:
         return sent
 
     wire = feed(neg.start(0.0), 0.0)
-    now = 0.0
+    if answers_param:
+        wire += feed(neg.on_message(param_value(b"SCHED_LOOP_RATE", 50.0), 0.05), 0.05)
+    else:
+        wire += feed(neg.poll(1.0), 1.0)
+    now = 1.0
     while wire:
         now += 0.1
         req = wire_roundtrip(wire.pop(0))
@@ -256,7 +291,7 @@ def test_with_the_command_tracker_against_an_ardupilot_oracle() -> None:
             assert isinstance(ev, CommandResult)
             wire += feed(neg.on_command_result(ev, now), now)
     assert granted == {GPI: 40.0, ATT: 40.0, 74: 10.0, 42: 2.0, 1: 1.0}
-    assert requests == 7  # one refusal each for the two 50 Hz streams
+    assert requests == expected_requests
     assert neg.done and tracker.pending_count == 0
 
 
