@@ -113,9 +113,10 @@ class StreamGranted:
     def describe(self) -> str:
         if self.rate_hz == self.wanted_hz:
             return f"{self.name} at {self.rate_hz:g} Hz"
+        n = "request" if self.requests == 1 else "requests"
         return (
             f"{self.name} at {self.rate_hz:g} Hz (wanted {self.wanted_hz:g} Hz,"
-            f" {self.requests} requests)"
+            f" {self.requests} {n})"
         )
 
 
