@@ -8,7 +8,7 @@ with our digest. Topics (see ``gcs_guidance.shell.mqtt``): ``obstacles/add`` (op
 move), ``obstacles/remove``, ``obstacles/set``, under ``gcs/<vehicle>/`` by default.
 
 This module keeps its own small broker-URL parser: ``virtual_obstacles`` does not import the
-service's shell (DESIGN.md).
+service's shell (docs/design.md, "Layers").
 """
 
 from __future__ import annotations

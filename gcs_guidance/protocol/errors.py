@@ -9,7 +9,7 @@ class ProtocolError(GuidanceError):
     """Base class of errors raised by :mod:`gcs_guidance.protocol` for bad *caller* input.
 
     Bad *wire* input (garbage bytes, bad CRC, unexpected messages) is never raised: it is
-    counted and dropped, as DESIGN.md asks.
+    counted and dropped (docs/design.md).
     """
 
 
