@@ -248,6 +248,11 @@ class AvoidanceEngine:
         self._completed_at_seq = None
 
     @property
+    def handback_seq(self) -> int | None:
+        """The mission item the last hand-back set current (None: AUTO as it was)."""
+        return self._handback_seq
+
+    @property
     def mission_complete(self) -> bool:
         """The vehicle has reached the mission's last waypoint: nothing is guarded any more."""
         return self._completed_at_seq is not None

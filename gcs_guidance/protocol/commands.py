@@ -115,6 +115,22 @@ def gcs_heartbeat() -> MavMessage:
     )
 
 
+#: Every STATUSTEXT the service sends starts with this, so a ground station's message pane
+#: (MAVProxy, QGroundControl, Mission Planner) says who decided.
+STATUSTEXT_PREFIX = "gcs-guidance: "
+#: STATUSTEXT's text field (bytes); longer texts are cut, never chunked: one message per
+#: decision, which every ground station shows whole.
+STATUSTEXT_MAX_BYTES = 50
+
+
+def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE) -> MavMessage:
+    """STATUSTEXT ``gcs-guidance: <text>`` (ASCII, cut to 50 bytes with "...")."""
+    data = (STATUSTEXT_PREFIX + text).encode("ascii", "replace")
+    if len(data) > STATUSTEXT_MAX_BYTES:
+        data = data[: STATUSTEXT_MAX_BYTES - 3] + b"..."
+    return mavlink.MAVLink_statustext_message(severity, data, 0, 0)
+
+
 def set_message_interval(
     target_system: int, target_component: int, message_id: int, interval_us: int
 ) -> MavMessage:

@@ -612,6 +612,7 @@ class GuidanceService:
             self.stats.transitions.append(ev)
             log.info("avoidance %s -> %s at t=%.1f s: %s", ev.old, ev.new, ev.time_s, ev.reason)
             self._event("avoidance_state", old=ev.old, new=ev.new, reason=ev.reason)
+            self._announce(ev)
         self.last_frame = result
         self._publish_plan(result)
         self._execute(result.commands, tel)
@@ -620,6 +621,19 @@ class GuidanceService:
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
         if self.on_frame is not None:
             self.on_frame(result)
+
+    def _announce(self, ev: Transition) -> None:
+        """STATUSTEXT for the operator's own ground station when the service takes or hands
+        back control, or stops commanding (ArduPilot forwards it to its other links)."""
+        text = transition_text(ev, self.engine.target(), self.engine.handback_seq, self._mode())
+        if text is not None and self.link_ok and not self._stopping:
+            mav = cmds.mavlink
+            severity = mav.MAV_SEVERITY_WARNING if ev.new == "avoiding" else mav.MAV_SEVERITY_NOTICE
+            self._send(cmds.statustext(text, severity))
+
+    def _mode(self) -> str:
+        st = self.tracker.state
+        return st.mode_name if st is not None else "?"
 
     def _publish_plan(self, result: FrameResult) -> None:
         if not self.listeners or result.plan is None:
@@ -751,6 +765,7 @@ class GuidanceService:
             else (self.engine.mission[-1].seq if self.engine.mission else 1)
         )
         log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
+        self._send(cmds.statustext(f"stopping -> AUTO at item {seq}"))
         # Same order as in flight: the current item first, AUTO once it is acknowledged.
         self._pending_auto = (seq, "service shutting down")
         self._submit(
@@ -771,6 +786,25 @@ class GuidanceService:
             await self.clock.sleep(0.05)
         else:
             log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
+
+
+def transition_text(
+    ev: Transition, target: Waypoint | None, handback_seq: int | None, mode: str
+) -> str | None:
+    """The operator's one line (after ``gcs-guidance: ``) for an avoidance transition, e.g.
+    ``avoiding: item 4 blocked -> GUIDED``; None for transitions the vehicle does not feel."""
+    item = f"item {target.seq}" if target is not None else "the leg"
+    if ev.new == "avoiding":
+        again = " again" if ev.old == "rejoining" else ""
+        return f"avoiding: {item} blocked{again} -> GUIDED"
+    if ev.new == "rejoining":
+        at = f" at item {handback_seq}" if handback_seq is not None else ""
+        return f"handing back -> AUTO{at}"
+    if ev.new == "monitor" and ev.old == "avoiding":
+        return f"{mode} active: not commanding"  # the pilot or a failsafe chose a mode
+    if ev.new == "monitor":
+        return "AUTO confirmed: monitoring"
+    return None
 
 
 # The injection ops each bus topic accepts (``apply_injection_payload``'s ``op_hint``).

@@ -191,3 +191,19 @@ async def test_command_delay_is_vehicle_time() -> None:
     # the position report's own age, both the same in the two runs.
     assert 0.0 <= fast <= 0.1, fast
     assert abs((slow - fast) - 0.5) <= 0.021, (fast, slow)
+
+
+async def test_each_decision_reaches_the_operator_as_statustext(tmp_path: Path) -> None:
+    """Taking the vehicle and handing it back go out as STATUSTEXT from the service's own
+    system id (what MAVProxy, QGroundControl and Mission Planner print), decoded here by
+    pymavlink from the tlog's real bytes: one per transition, in order, within 50 bytes."""
+    res = await run_sim(SimOptions(scenario="flight-test", tlog_dir=tmp_path))
+    log = mavutil.mavlink_connection(res.report["tlog"])
+    texts = []
+    while (msg := log.recv_match(type="STATUSTEXT")) is not None:
+        if msg.get_srcSystem() == 255:
+            texts.append(msg.text)
+    assert len(texts) == len(res.report["transitions"]) >= 2
+    assert all(t.startswith("gcs-guidance: ") and len(t.encode()) <= 50 for t in texts)
+    assert texts[0].endswith("blocked -> GUIDED")
+    assert any(t.startswith("gcs-guidance: handing back -> AUTO at item") for t in texts[1:])

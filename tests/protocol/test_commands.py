@@ -298,3 +298,16 @@ def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:
 def test_tracker_rejects_non_commands() -> None:
     with pytest.raises(InvalidCommandError, match="SET_ATTITUDE_TARGET"):
         CommandTracker().submit(cmd.roll_target(1, 1, 0.1), 0.0)
+
+
+def test_statustext_is_prefixed_and_cut_to_one_message() -> None:
+    from gcs_guidance.protocol.commands import statustext
+
+    short = statustext("avoiding: item 4 blocked -> GUIDED")
+    assert short.text == "gcs-guidance: avoiding: item 4 blocked -> GUIDED"
+    assert short.severity == mavlink2.MAV_SEVERITY_NOTICE and short.chunk_seq == 0
+    long = statustext("x" * 80, mavlink2.MAV_SEVERITY_WARNING)
+    assert len(long.text) == 50 and long.text.endswith("x...")
+    wire = MavCodec().encode(long)
+    (back,) = MavCodec().feed(wire)
+    assert back.get_type() == "STATUSTEXT" and back.text.endswith("x...")
