@@ -48,6 +48,7 @@ from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.link_health import LinkHealth, LinkState
 from gcs_guidance.protocol.mission import MissionDownloader
+from gcs_guidance.protocol.oa_db import OaDbItem, OaDbPublisher
 from gcs_guidance.protocol.streams import (
     StreamEvent,
     StreamGranted,
@@ -69,7 +70,7 @@ from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.errors import InjectionError
 from virtual_obstacles.injection import MAX_PAYLOAD_BYTES, apply_injection, parse_injection
 from virtual_obstacles.scenario import Scenario
-from virtual_obstacles.solids import obstacle_to_fields
+from virtual_obstacles.solids import Box, obstacle_to_fields
 from virtual_obstacles.world import World
 
 log = logging.getLogger("gcs_guidance.service")
@@ -157,6 +158,9 @@ class GuidanceService:
         self._took_vehicle = False
         # Set when shutdown begins: from then on only the hand-back commands the vehicle.
         self._stopping = False
+        # The virtual obstacles on the ground station's map (ADSB_VEHICLE "OA_DB").
+        self.oa_db = OaDbPublisher()
+        self._oa_db_items: tuple[World, dict[str, OaDbItem]] | None = None
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
@@ -616,6 +620,7 @@ class GuidanceService:
         self.last_frame = result
         self._publish_plan(result)
         self._execute(result.commands, tel)
+        self._publish_oa_db()
         self.stats.frames += 1
         self.stats.engine_ms.append(result.planning_ms)
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
@@ -630,6 +635,21 @@ class GuidanceService:
             mav = cmds.mavlink
             severity = mav.MAV_SEVERITY_WARNING if ev.new == "avoiding" else mav.MAV_SEVERITY_NOTICE
             self._send(cmds.statustext(text, severity))
+
+    def _publish_oa_db(self) -> None:
+        """The virtual obstacles as ArduPilot's object database items (``protocol.oa_db``):
+        each as its bounding circle at its top, re-sent on change and every few seconds."""
+        if not self.link_ok:
+            return
+        if self._oa_db_items is None or self._oa_db_items[0] is not self.world:
+            items = {}
+            for ob in self.world.obstacles:
+                radius = 0.5 * math.hypot(*ob.size_m) if isinstance(ob, Box) else ob.radius_m
+                lat, lon, alt = self.origin.ned_to_geodetic(*ob.center_ne, -ob.height_m)
+                items[ob.id] = OaDbItem(lat, lon, alt, radius)
+            self._oa_db_items = (self.world, items)
+        for msg in self.oa_db.update(self._oa_db_items[1], self.clock.now()):
+            self._send(msg)
 
     def _mode(self) -> str:
         st = self.tracker.state

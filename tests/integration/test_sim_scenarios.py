@@ -193,16 +193,24 @@ async def test_command_delay_is_vehicle_time() -> None:
     assert abs((slow - fast) - 0.5) <= 0.021, (fast, slow)
 
 
-async def test_each_decision_reaches_the_operator_as_statustext(tmp_path: Path) -> None:
+async def test_decisions_and_obstacles_reach_the_operators_ground_station(tmp_path: Path) -> None:
     """Taking the vehicle and handing it back go out as STATUSTEXT from the service's own
-    system id (what MAVProxy, QGroundControl and Mission Planner print), decoded here by
-    pymavlink from the tlog's real bytes: one per transition, in order, within 50 bytes."""
+    system id (what MAVProxy, QGroundControl and Mission Planner print), one per transition,
+    in order, within 50 bytes; the obstacles as ADSB_VEHICLE "OA_DB" items. Decoded here by
+    pymavlink from the tlog's real bytes."""
     res = await run_sim(SimOptions(scenario="flight-test", tlog_dir=tmp_path))
     log = mavutil.mavlink_connection(res.report["tlog"])
-    texts = []
-    while (msg := log.recv_match(type="STATUSTEXT")) is not None:
-        if msg.get_srcSystem() == 255:
+    texts, oa_db = [], {}
+    while (msg := log.recv_match(type=["STATUSTEXT", "ADSB_VEHICLE"])) is not None:
+        if msg.get_srcSystem() != 255:
+            continue
+        if msg.get_type() == "STATUSTEXT":
             texts.append(msg.text)
+        elif msg.callsign == "OA_DB":
+            oa_db[msg.ICAO_address] = msg
+    # Every virtual obstacle is on the map as ArduPilot's object database draws its own.
+    assert len(oa_db) == len(res.scenario.world.obstacles)
+    assert all(m.squawk > 0 and m.lat != 0 for m in oa_db.values())
     assert len(texts) == len(res.report["transitions"]) >= 2
     assert all(t.startswith("gcs-guidance: ") and len(t.encode()) <= 50 for t in texts)
     assert texts[0].endswith("blocked -> GUIDED")
