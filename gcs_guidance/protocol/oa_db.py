@@ -1,5 +1,7 @@
-"""The virtual obstacles on a ground station's map, as ArduPilot's object database shows its
-own (sans-I/O: obstacles and ``now`` in, ADSB_VEHICLE messages out).
+"""What the service knows of the obstacles, for the operator's ground station (sans-I/O:
+obstacles and ``now`` in, messages out): the virtual obstacles on the map, as ArduPilot's
+object database shows its own (ADSB_VEHICLE), and the tracked obstacles around the vehicle
+(OBSTACLE_DISTANCE, which QGroundControl draws and MAVProxy's proximity module reads).
 
 ArduPilot's ``AP_OADatabase::send_adsb_vehicle`` (libraries/AC_Avoidance) sends each item of
 its obstacle database as an ADSB_VEHICLE with callsign ``OA_DB``; Mission Planner draws those
@@ -24,6 +26,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
 
 from gcs_guidance.protocol.codec import MavMessage, mavlink
 
@@ -98,3 +103,38 @@ class OaDbPublisher:
             self._sent[oid] = items[oid]
             out.append(adsb_oa_db(self._index[oid], items[oid]))
         return out
+
+
+#: OBSTACLE_DISTANCE: 72 sectors of 5 degrees, clockwise from straight ahead (MAV_FRAME_BODY_FRD).
+SECTORS = 72
+
+
+def obstacle_distance(
+    points_xy: NDArray[np.float64],
+    time_usec: int,
+    min_distance_m: float = 1.0,
+    max_distance_m: float = 320.0,
+) -> MavMessage:
+    """OBSTACLE_DISTANCE from obstacle points in the unrolled body frame (x ahead, y right,
+    metres): each 5 degree sector the distance (cm) of its nearest point, ``max_distance``
+    + 1 cm where the sector holds none (MAVLink: "no obstacle"), centred on its angle."""
+    max_cm = round(max_distance_m * 100.0)
+    dist = np.full(SECTORS, max_cm + 1, dtype=np.int64)
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    if pts.size:
+        rng = np.hypot(pts[:, 0], pts[:, 1])
+        bearing_deg = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+        sector = np.round(bearing_deg / (360.0 / SECTORS)).astype(np.int64) % SECTORS
+        cm = np.clip(np.round(rng * 100.0), round(min_distance_m * 100.0), max_cm + 1)
+        np.minimum.at(dist, sector, cm.astype(np.int64))
+    return mavlink.MAVLink_obstacle_distance_message(
+        time_usec,
+        mavlink.MAV_DISTANCE_SENSOR_UNKNOWN,
+        [int(d) for d in dist],
+        360 // SECTORS,
+        round(min_distance_m * 100.0),
+        max_cm,
+        float(360 // SECTORS),
+        0.0,
+        mavlink.MAV_FRAME_BODY_FRD,
+    )

@@ -48,7 +48,7 @@ from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.link_health import LinkHealth, LinkState
 from gcs_guidance.protocol.mission import MissionDownloader
-from gcs_guidance.protocol.oa_db import OaDbItem, OaDbPublisher
+from gcs_guidance.protocol.oa_db import OaDbItem, OaDbPublisher, obstacle_distance
 from gcs_guidance.protocol.streams import (
     StreamEvent,
     StreamGranted,
@@ -161,6 +161,7 @@ class GuidanceService:
         # The virtual obstacles on the ground station's map (ADSB_VEHICLE "OA_DB").
         self.oa_db = OaDbPublisher()
         self._oa_db_items: tuple[World, dict[str, OaDbItem]] | None = None
+        self._next_obstacle_distance_s = -math.inf
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
         self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
@@ -621,6 +622,7 @@ class GuidanceService:
         self._publish_plan(result)
         self._execute(result.commands, tel)
         self._publish_oa_db()
+        self._publish_obstacle_distance(tel)
         self.stats.frames += 1
         self.stats.engine_ms.append(result.planning_ms)
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
@@ -650,6 +652,20 @@ class GuidanceService:
             self._oa_db_items = (self.world, items)
         for msg in self.oa_db.update(self._oa_db_items[1], self.clock.now()):
             self._send(msg)
+
+    #: OBSTACLE_DISTANCE period (s of vehicle time): 2 Hz of 158 bytes suits a radio link.
+    OBSTACLE_DISTANCE_PERIOD_S = 0.5
+
+    def _publish_obstacle_distance(self, tel: Telemetry) -> None:
+        """The tracked obstacles (what the polar map is built from) around the vehicle, the
+        nearest per 5 degrees, as OBSTACLE_DISTANCE."""
+        if not self.link_ok or tel.time_s < self._next_obstacle_distance_s:
+            return
+        self._next_obstacle_distance_s = tel.time_s + self.OBSTACLE_DISTANCE_PERIOD_S
+        obs = self.engine.memory.obstacles
+        pts = np.concatenate([ob.points_xy for ob in obs]) if obs else np.zeros((0, 2))
+        radius_m = self.engine.geometry.radius_m
+        self._send(obstacle_distance(pts, int(tel.time_s * 1e6), max_distance_m=radius_m))
 
     def _mode(self) -> str:
         st = self.tracker.state

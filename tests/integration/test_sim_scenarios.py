@@ -200,14 +200,20 @@ async def test_decisions_and_obstacles_reach_the_operators_ground_station(tmp_pa
     pymavlink from the tlog's real bytes."""
     res = await run_sim(SimOptions(scenario="flight-test", tlog_dir=tmp_path))
     log = mavutil.mavlink_connection(res.report["tlog"])
-    texts, oa_db = [], {}
-    while (msg := log.recv_match(type=["STATUSTEXT", "ADSB_VEHICLE"])) is not None:
+    texts, oa_db, nearest_cm = [], {}, []
+    kinds = ["STATUSTEXT", "ADSB_VEHICLE", "OBSTACLE_DISTANCE"]
+    while (msg := log.recv_match(type=kinds)) is not None:
         if msg.get_srcSystem() != 255:
             continue
         if msg.get_type() == "STATUSTEXT":
             texts.append(msg.text)
+        elif msg.get_type() == "OBSTACLE_DISTANCE":
+            nearest_cm.append(min(msg.distances))
         elif msg.callsign == "OA_DB":
             oa_db[msg.ICAO_address] = msg
+    # The tracked obstacles around the vehicle, twice a second of vehicle time.
+    assert len(nearest_cm) >= 2 * res.report["sim_time_s"] * 0.9
+    assert min(nearest_cm) < 10000
     # Every virtual obstacle is on the map as ArduPilot's object database draws its own.
     assert len(oa_db) == len(res.scenario.world.obstacles)
     assert all(m.squawk > 0 and m.lat != 0 for m in oa_db.values())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 
 from gcs_guidance.protocol.codec import MavCodec
@@ -50,3 +51,18 @@ def test_a_large_field_is_spread_over_calls() -> None:
     assert counts == [4, 4, 2, 0]
     with pytest.raises(ValueError):
         OaDbPublisher(period_s=0.0)
+
+
+def test_obstacle_distance_bins_the_nearest_point_per_5_degrees() -> None:
+    from gcs_guidance.protocol.oa_db import obstacle_distance
+
+    pts = np.array([[100.0, 0.0], [60.0, 1.0], [0.0, 50.0], [-10.0, -0.1], [0.0, -400.0]])
+    m = wire(obstacle_distance(pts, 1_000_000, max_distance_m=320.0))
+    assert m.get_type() == "OBSTACLE_DISTANCE" and m.frame == 12  # MAV_FRAME_BODY_FRD
+    assert (m.increment, m.min_distance, m.max_distance) == (5, 100, 32000)
+    d = list(m.distances)
+    assert d[0] == 6001  # the nearer of the two ahead: hypot(60, 1) = 60.008 m
+    assert d[18] == 5000  # 90 deg to the right
+    assert d[36] == 1000  # behind
+    assert d[54] == 32001  # 400 m to the left is beyond the map: "no obstacle"
+    assert sum(v != 32001 for v in d) == 3
