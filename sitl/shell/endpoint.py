@@ -261,6 +261,11 @@ class SitlEndpoint:
         return self._bytes_sent
 
     @property
+    def tcp_connections(self) -> int:
+        """TCP connections open now (closed ones are forgotten)."""
+        return self._transports.tcp_connections
+
+    @property
     def local_addresses(self) -> dict[str, tuple[str, int]]:
         """Bound local (host, port) of each connection string (udpout: its source port)."""
         return dict(self._transports.local_addresses)

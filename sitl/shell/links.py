@@ -229,9 +229,21 @@ class Transports:
         def make() -> _TcpLink:
             proto = _TcpLink(spec, self._open_link, self._receive, self._close)
             self._tcp.append(proto)
+            # Forget it once closed: a server that clients reconnect to for days must not
+            # keep every connection it ever had.
+            proto.lost.add_done_callback(lambda _: self._forget(proto))
             return proto
 
         return make
+
+    def _forget(self, proto: _TcpLink) -> None:
+        with contextlib.suppress(ValueError):
+            self._tcp.remove(proto)
+
+    @property
+    def tcp_connections(self) -> int:
+        """TCP connections open now (servers' clients and our own client links)."""
+        return len(self._tcp)
 
     async def _tcp_client(self, spec: ConnectionSpec) -> None:
         loop = asyncio.get_running_loop()
@@ -255,7 +267,7 @@ class Transports:
                 await task
         for server in self._servers:
             server.close()
-        for proto in self._tcp:
+        for proto in list(self._tcp):
             if proto.transport is not None:
                 proto.transport.close()
         for server in self._servers:

@@ -350,3 +350,21 @@ def test_bad_configuration_is_reported() -> None:
         SitlConfig(params={"ROLL_LIMIT_DEG": 1000.0})
     with pytest.raises(SitlConfigError, match="tcpin"):
         SitlConfig(master="tcpin:0.0.0.0:notaport")
+
+
+async def test_closed_tcp_clients_are_forgotten() -> None:
+    """A tcpin SITL that clients connect to and leave, again and again, keeps no trace of
+    the closed connections."""
+    config = SitlConfig(master="tcpin:127.0.0.1:0", speedup=5.0)
+    async with SitlEndpoint(config) as sitl:
+        _, port = sitl.local_addresses["tcpin:127.0.0.1:0"]
+        for _ in range(3):
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            await reader.read(1)  # the vehicle talks: the connection is up on its side
+            assert sitl.tcp_connections == 1
+            writer.close()
+            await writer.wait_closed()
+            async with asyncio.timeout(30.0):  # a bound on a hang, not a timing window
+                while sitl.tcp_connections:
+                    await asyncio.sleep(0.01)
+        assert sitl.tcp_connections == 0
