@@ -24,7 +24,6 @@ Outputs are command values (``SetMode``, ``RollCommand``, ``Reposition``,
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -192,7 +191,8 @@ class Transition:
 @dataclass(frozen=True, slots=True)
 class FrameResult:
     """One camera frame's outcome. ``plan`` is in the unrolled body frame of ``pose``;
-    ``path_ned`` its smoothed path in NED (m); ``planning_ms`` perception to smoothing."""
+    ``path_ned`` its smoothed path in NED (m). The core reads no clock: the shell times
+    ``on_frame`` itself."""
 
     commands: tuple[Command, ...]
     events: tuple[Transition, ...]
@@ -200,7 +200,6 @@ class FrameResult:
     pose: Pose2D
     path_ned: FloatArray
     leg_clear: bool
-    planning_ms: float
     obstacles: int
 
 
@@ -306,7 +305,6 @@ class AvoidanceEngine:
     # -- the two entry points ----------------------------------------------------------------
     def on_frame(self, tel: Telemetry, depth: DepthMap) -> FrameResult:
         """Perception, memory, map, plan and the avoidance decision for one camera frame."""
-        t0 = time.perf_counter()
         cfg = self.config
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         detections = detect_obstacles(depth, config=cfg.perception)
@@ -403,7 +401,6 @@ class AvoidanceEngine:
                 commands.append(SetMode("GUIDED", why))
             elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
                 commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
-        elapsed_ms = (time.perf_counter() - t0) * 1e3
         return FrameResult(
             tuple(commands),
             tuple(events),
@@ -411,7 +408,6 @@ class AvoidanceEngine:
             pose,
             path_ned,
             leg_clear,
-            elapsed_ms,
             len(self.memory.obstacles),
         )
 

@@ -612,19 +612,21 @@ class GuidanceService:
             tel.airspeed_mps,
             tel.time_s,
         )
+        t_engine = time.perf_counter()
         result = self.engine.on_frame(tel, depth)
+        engine_ms = (time.perf_counter() - t_engine) * 1e3  # perception through smoothing
         for ev in result.events:
             self.stats.transitions.append(ev)
             log.info("avoidance %s -> %s at t=%.1f s: %s", ev.old, ev.new, ev.time_s, ev.reason)
             self._event("avoidance_state", old=ev.old, new=ev.new, reason=ev.reason)
             self._announce(ev)
         self.last_frame = result
-        self._publish_plan(result)
+        self._publish_plan(result, engine_ms)
         self._execute(result.commands, tel)
         self._publish_oa_db()
         self._publish_obstacle_distance(tel)
         self.stats.frames += 1
-        self.stats.engine_ms.append(result.planning_ms)
+        self.stats.engine_ms.append(engine_ms)
         self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
         if self.on_frame is not None:
             self.on_frame(result)
@@ -671,7 +673,7 @@ class GuidanceService:
         st = self.tracker.state
         return st.mode_name if st is not None else "?"
 
-    def _publish_plan(self, result: FrameResult) -> None:
+    def _publish_plan(self, result: FrameResult, engine_ms: float) -> None:
         if not self.listeners or result.plan is None:
             return
         path = result.path_ned
@@ -691,7 +693,7 @@ class GuidanceService:
                 "path_geo": [[round(la, 7), round(lo, 7), round(al, 2)] for la, lo, al in geo],
                 "occupied_cells": result.plan.occupied_count,
                 "obstacles_tracked": result.obstacles,
-                "planning_ms": round(result.planning_ms, 3),
+                "planning_ms": round(engine_ms, 3),
                 "avoidance": self.engine.state,
             },
         )

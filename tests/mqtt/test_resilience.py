@@ -135,11 +135,18 @@ async def test_guidance_never_waits_on_the_broker(
         else:
             port = free_tcp_port()
         settings = MqttSettings.from_url(f"mqtt://u:p@127.0.0.1:{port}", env={})
-        # At 5x the flight lasts longer than the 5 s CONNACK timeout of the silent broker.
-        speedup = 5.0 if broker_kind == "silent listener" else 10.0
-        res = await run_sim(
-            SimOptions(scenario="flight-test", speedup=speedup, mqtt=settings, pacing="realtime")
-        )
+        # Lockstep where it can: the flight is then the same however loaded the machine, and
+        # a guidance loop that waited on the broker would stall the barrier. The silent
+        # broker's CONNACK timeout is 5 s of wall time, longer than a lockstep flight: that
+        # case flies in real time, at 2x so a loaded machine keeps up with ease (the service
+        # takes under 10 % of a core at 1x).
+        if broker_kind == "silent listener":
+            options = SimOptions(
+                scenario="flight-test", speedup=2.0, mqtt=settings, pacing="realtime"
+            )
+        else:
+            options = SimOptions(scenario="flight-test", mqtt=settings, pacing="lockstep")
+        res = await run_sim(options)
     report = res.report
     assert report["reached_goal"] and report["collisions"] == 0, report
     assert "reconnecting" in caplog.text
