@@ -250,9 +250,9 @@ async def test_wrong_password_refused_and_guidance_goes_on(
 
     caplog.set_level(logging.DEBUG, logger="gcs_guidance")
     bad = MqttSettings.from_url(broker.url(password="wrong-pw"), env={})
-    res = await run_sim(
-        SimOptions(scenario="flight-test", speedup=10.0, mqtt=bad, pacing="realtime")
-    )
+    # Lockstep: the refusal comes at the first connect, and the flight is then the same on a
+    # loaded machine as on a quiet one.
+    res = await run_sim(SimOptions(scenario="flight-test", mqtt=bad, pacing="lockstep"))
     assert res.report["reached_goal"] and res.report["collisions"] == 0
     text = caplog.text
     assert "refused" in text and "check the MQTT username and password" in text, text[-2000:]
