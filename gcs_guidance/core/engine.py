@@ -88,27 +88,22 @@ class EngineConfig:
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
     commit_slack_m: float = 20.0
-    # How far from the MAV an occupied cell on AUTO's way blocks the leg, and how far that
-    # way must be clear to hand back (farther: hysteresis); None: the whole map. Beyond
-    # ~10 s of flight a far cell is 45 deg wide and refines on approach; taking over for it
-    # costs a detour AUTO would often not need, and GUIDED episodes that hand back and take
-    # over again. Roll commands turn the MAV at once, so roll mode waits (``horizons``);
+    # Roll mode: how far from the MAV an occupied cell on AUTO's way blocks the leg, and how
+    # far that way must be clear to hand back (farther: hysteresis); inf: the whole map.
+    # Beyond ~10 s of flight a far cell is 45 deg wide and refines on approach; taking over
+    # for it costs a detour AUTO would often not need, and GUIDED episodes that hand back
+    # and take over again. Roll commands turn the MAV at once, so roll mode can wait;
     # waypoint mode steers through ArduPlane's own navigation, a second or more behind, and
-    # needs the whole map to start a detour round a wall in time.
-    block_horizon_m: float | None = None
-    rejoin_horizon_m: float | None = None
+    # always uses the whole map, to start a detour round a wall in time (``horizons``).
+    roll_block_horizon_m: float = 150.0
+    roll_rejoin_horizon_m: float = 200.0
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
-        """(block, rejoin) horizons in metres; inf means the whole map."""
-        roll = self.command == "roll"
-        block = self.block_horizon_m
-        rejoin = self.rejoin_horizon_m
-        if block is None:
-            block = 150.0 if roll else math.inf
-        if rejoin is None:
-            rejoin = 200.0 if roll else math.inf
-        return block, rejoin
+        """(block, rejoin) horizons in metres for this command mode; inf: the whole map."""
+        if self.command == "roll":
+            return self.roll_block_horizon_m, self.roll_rejoin_horizon_m
+        return math.inf, math.inf
 
     def __post_init__(self) -> None:
         if self.command not in ("roll", "waypoint"):

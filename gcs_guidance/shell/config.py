@@ -42,11 +42,14 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "k_sigma": (float, 0.0, 10.0, True),
         "safety_margin_m": (float, 0.0, 1000.0, True),
         "risk_cap_m": (float, 0.0, math.inf, False),
+        "goal_pull": (float, 0.0, 1e6, True),
     },
     "guidance": {
         "acceptance_radius_m": (float, 0.0, 10000.0, False),
         "roll_limit_deg": (float, 0.0, 89.0, False),
         "clear_frames_to_rejoin": (int, 1, 10000, True),
+        "roll_block_horizon_m": (float, 0.0, math.inf, False),
+        "roll_rejoin_horizon_m": (float, 0.0, math.inf, False),
     },
 }
 
