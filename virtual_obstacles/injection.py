@@ -107,6 +107,8 @@ def _decode(payload: bytes | bytearray | str) -> Mapping[str, object]:
     try:
         text = payload.decode("utf-8") if isinstance(payload, bytes | bytearray) else payload
         doc = json.loads(text, parse_constant=_reject_constant)
+    except RecursionError:  # nesting deeper than the parser's stack: hostile input
+        raise InjectionError(None, "invalid JSON: nested too deeply") from None
     except (UnicodeDecodeError, ValueError) as exc:
         raise InjectionError(None, f"invalid JSON: {exc}") from None
     if not isinstance(doc, dict):

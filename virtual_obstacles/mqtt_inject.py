@@ -140,6 +140,8 @@ def add_message(text: str) -> tuple[str, str]:
     Validated here, so a malformed message never reaches the service."""
     try:
         doc = json.loads(text)
+    except RecursionError:
+        raise InjectionError(None, "--add: invalid JSON: nested too deeply") from None
     except ValueError as err:
         raise InjectionError(None, f"--add: invalid JSON: {err}") from None
     if not isinstance(doc, dict):
@@ -217,7 +219,7 @@ async def inject(
                         continue
                     try:
                         event = json.loads(body)
-                    except ValueError:
+                    except (ValueError, RecursionError):
                         continue
                     if not isinstance(event, dict) or event.get("digest") != want:
                         continue

@@ -240,6 +240,8 @@ class GuidanceService:
         try:
             text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
             doc = json.loads(text)
+        except RecursionError:  # nesting deeper than the parser's stack: hostile input
+            return self._reject_control("invalid JSON: nested too deeply")
         except (UnicodeDecodeError, ValueError) as exc:
             return self._reject_control(f"invalid JSON: {exc}")
         if not isinstance(doc, dict):
@@ -863,7 +865,7 @@ def _with_default_op(payload: bytes | str, op: str) -> bytes | str:
     try:
         text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
         doc = json.loads(text)
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return payload
     if not isinstance(doc, dict) or "op" in doc:
         return payload

@@ -164,3 +164,11 @@ class TestApply:
         assert apply_injection((), AddObstacle(A), vehicle_pos_ned=beside) == (A,)
         with pytest.raises(InjectionError, match=r"5\.0 m from the vehicle"):
             apply_injection((), AddObstacle(A), vehicle_pos_ned=beside, min_clearance_m=10.0)
+
+
+def test_deeply_nested_json_is_rejected_not_raised() -> None:
+    """Nesting deeper than the JSON parser's stack (a fuzzer's favourite) is an invalid
+    message with a reason, like any other, not a RecursionError that ends the session."""
+    deep = b'{"op": "add", "id": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    with pytest.raises(InjectionError, match="nested too deeply"):
+        parse_injection(deep)
