@@ -423,13 +423,16 @@ class AvoidanceEngine:
             if d <= self.config.acceptance_radius_m:
                 self._completed_at_seq = tel.mission_seq
 
+    def _reach_limit_m(self, reach_m: float | None) -> float:
+        """How far from the MAV a path is followed: the map's edge (less 1 m), or nearer."""
+        limit = self.geometry.radius_m - 1.0
+        return limit if reach_m is None else min(limit, reach_m)
+
     def _clip_to_map(self, xy: FloatArray, reach_m: float | None = None) -> FloatArray:
         """Points (..., 2) beyond the map's edge (or ``reach_m``, if nearer) pulled in
         radially onto it (less 1 m)."""
         r = np.hypot(xy[..., 0], xy[..., 1])
-        limit = self.geometry.radius_m - 1.0
-        if reach_m is not None:
-            limit = min(limit, reach_m)
+        limit = self._reach_limit_m(reach_m)
         scale = np.where(r > limit, limit / np.maximum(r, 1e-12), 1.0)
         return np.asarray(xy * scale[..., None], dtype=np.float64)
 
@@ -443,9 +446,7 @@ class AvoidanceEngine:
         path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
         if path.shape[0] < 2:
             return None
-        limit = self.geometry.radius_m - 1.0
-        if reach_m is not None:
-            limit = min(limit, reach_m)
+        limit = self._reach_limit_m(reach_m)
         r = np.hypot(path[:, 0], path[:, 1])
         inside = r < limit
         last = int(np.argmin(inside)) if not np.all(inside) else path.shape[0] - 1

@@ -77,11 +77,18 @@ class OaDbPublisher:
         self._clear: list[int] = []
         self._next_index = 0
         self._last_full_s = -math.inf
+        self._last_items: Mapping[str, OaDbItem] | None = None
 
     def update(self, items: Mapping[str, OaDbItem], now_s: float) -> list[MavMessage]:
         """Messages for removed, new and changed obstacles (all of them again once the period
-        has passed). ``items``: every obstacle by id, as it is now."""
-        if now_s - self._last_full_s >= self.period_s:
+        has passed). ``items``: every obstacle by id, as it is now; pass a new mapping when
+        anything changed (the same object again means "unchanged": it is called every
+        camera frame, and a field of thousands of obstacles is then not compared again)."""
+        full = now_s - self._last_full_s >= self.period_s
+        if items is self._last_items and not (full or self._due or self._clear):
+            return []
+        self._last_items = items
+        if full:
             self._last_full_s = now_s
             self._due.update(dict.fromkeys(items))
         for oid in [o for o in self._index if o not in items]:
