@@ -50,18 +50,21 @@ COPY README.md LICENSE ./
 COPY gcs_guidance/ gcs_guidance/
 COPY sitl/ sitl/
 COPY virtual_obstacles/ virtual_obstacles/
+COPY mavsign/ mavsign/
+COPY mavcommon/ mavcommon/
 RUN /opt/venv/bin/pip install --no-cache-dir --no-compile --no-deps . \
     && /opt/venv/bin/pip uninstall --yes pip setuptools
 
 # Bytecode only for what the commands import (the venv is read-only for the runtime user, and
 # the service, the SITL and the health check start Python processes): importing every module
-# of the three packages writes the .pyc of each module they and their dependencies load at
+# of the five packages writes the .pyc of each module they and their dependencies load at
 # import time, not of all of scipy. It also proves the image imports without matplotlib,
-# lxml and the dialects left out.
+# lxml and the dialects left out. gcs_guidance.testing is the pytest plugin: it needs the
+# [test] extra, which the image does not install.
 RUN /opt/venv/bin/python -c "import importlib, pkgutil; \
-[importlib.import_module(m.name) for p in ('gcs_guidance', 'sitl', 'virtual_obstacles') \
+[importlib.import_module(m.name) for p in ('gcs_guidance', 'sitl', 'virtual_obstacles', 'mavsign', 'mavcommon') \
  for m in pkgutil.walk_packages(importlib.import_module(p).__path__, p + '.') \
- if not m.name.endswith('__main__')]" \
+ if not m.name.endswith('__main__') and not m.name.startswith('gcs_guidance.testing')]" \
     && /opt/venv/bin/gcs-guidance --version \
     && /opt/venv/bin/gcs-sitl --version \
     && /opt/venv/bin/gcs-obstacles --version

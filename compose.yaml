@@ -2,7 +2,7 @@
 # and the guidance service avoiding its virtual obstacles and publishing on MQTT.
 #
 #   docker compose up --build        (Compose v2; with Compose v1.29: docker-compose up --build)
-#   mosquitto_sub -h localhost -u gcs -P gcs-demo -t 'gcs/#' -v
+#   mosquitto_sub -h localhost -u viewer -P viewer-demo -t 'gcs/#' -v
 #
 # See docs/docker.md. The commands below are checked against the real command-line parsers
 # by tests/docker, and tests/docker/test_engine.py runs the stack under a real engine.
@@ -11,8 +11,10 @@
 
 # The MQTT login, given to the services as environment variables so the password stays out
 # of command lines (`docker ps`, `ps`). DEMO CREDENTIAL: user "gcs", password "gcs-demo", the
-# one user of docker/mosquitto/passwd. To use another, regenerate that file with
-# mosquitto_passwd and set MQTT_USERNAME / MQTT_PASSWORD in the shell or in a .env file.
+# guidance service's user in docker/mosquitto/passwd (docker/mosquitto/acl gives it its
+# topics; "operator" may inject obstacles and switch avoidance, "viewer" only reads). To use
+# another, regenerate that file with mosquitto_passwd and set MQTT_USERNAME / MQTT_PASSWORD
+# in the shell or in a .env file.
 x-mqtt-credentials: &mqtt-credentials
   MQTT_USERNAME: ${MQTT_USERNAME:-gcs}
   MQTT_PASSWORD: ${MQTT_PASSWORD:-gcs-demo}
@@ -29,6 +31,7 @@ services:
     volumes:
       - ./docker/mosquitto/mosquitto.conf:/mosquitto/config/mosquitto.conf:ro
       - ./docker/mosquitto/passwd:/mosquitto/config/passwd:ro
+      - ./docker/mosquitto/acl:/mosquitto/config/acl:ro
     ports:
       # Loopback only: the broker is for this machine's mosquitto_sub / gcs-obstacles. The
       # host port is MQTT_HOST_PORT (default 1883), for machines that run a broker already.

@@ -110,7 +110,7 @@ def sim_figures(scenario: str) -> dict[str, object]:
     r = res.report
     return {
         "scenario": scenario,
-        "planning_ms": r["planning_ms"],
+        "frame_ms": r["frame_ms"],
         "engine_ms": r["engine_ms"],
         "command_latency_ms": r["command_latency_ms"],
         "wall_time_s": r["wall_time_s"],
@@ -142,7 +142,7 @@ def main() -> int:
             assert isinstance(s, dict)
             print(
                 f"{s['scenario']}: planning cycle (render+perception+map+plan) "
-                f"{s['planning_ms']}, without render {s['engine_ms']}, telemetry->command "
+                f"{s['frame_ms']}, without render {s['engine_ms']}, telemetry->command "
                 f"{s['command_latency_ms']} (ms)"
             )
     return 0

@@ -15,6 +15,10 @@ fi
 if ! command -v mosquitto_sub >/dev/null 2>&1; then
     missing+=(mosquitto-clients)
 fi
+# The live page's browser test drives Debian's chromium with Playwright (no browser download).
+if [ ! -x /usr/bin/chromium ]; then
+    missing+=(chromium)
+fi
 if ! python3 -c 'import ensurepip, venv' >/dev/null 2>&1; then
     missing+=(python3-venv)
 fi
@@ -28,5 +32,6 @@ python3 -m venv .venv
 .venv/bin/python -m pip install --quiet -e '.[test]'
 
 .venv/bin/ruff check .
+.venv/bin/ruff format --check .
 .venv/bin/mypy
 .venv/bin/pytest "$@"

@@ -12,7 +12,7 @@ Layers: ``sitl.core`` (model, autopilot, parameters, mission; pure), ``sitl.prot
 
 from sitl.core.autopilot import Collision, Mode
 from sitl.errors import ParameterError, SitlConfigError, SitlError
-from sitl.shell.endpoint import SitlConfig, SitlEndpoint, SitlStats, VehicleState, run_sitl
+from sitl.shell.endpoint import SitlConfig, SitlEndpoint, SitlStats, TrueState, run_sitl
 
 __all__ = [
     "Collision",
@@ -23,6 +23,6 @@ __all__ = [
     "SitlEndpoint",
     "SitlError",
     "SitlStats",
-    "VehicleState",
+    "TrueState",
     "run_sitl",
 ]

@@ -17,7 +17,9 @@ import math
 import signal
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
+from mavsign import SigningKeyError, default_timestamp_file, load_key_file, readable_by_others
 from sitl.errors import SitlError
 from sitl.shell.endpoint import SitlConfig, SitlStats, run_sitl
 from sitl.shell.links import parse_connection
@@ -132,6 +134,21 @@ def run_parser() -> argparse.ArgumentParser:
         help="stop after this many simulated seconds (default: run until interrupted)",
     )
     p.add_argument(
+        "--signing-key-file",
+        type=Path,
+        metavar="F",
+        help="MAVLink 2 signing: sign everything and obey only packets signed with this key"
+        " (RADIO_STATUS excepted, as ArduPilot); F holds the passphrase of MAVProxy's"
+        " 'signing setup PASSPHRASE', or hex: and 64 hex digits (default: no signing)",
+    )
+    p.add_argument(
+        "--signing-timestamp-file",
+        type=Path,
+        metavar="T",
+        help="where the signing timestamp is persisted (default: F.vehicle-timestamp beside"
+        " the key file)",
+    )
+    p.add_argument(
         "-v", "--verbose", action="store_true", help="log links and warnings (default: quiet)"
     )
     p.add_argument(
@@ -151,6 +168,8 @@ def _banner(config: SitlConfig) -> list[str]:
         f"gcs-sitl {_version()}: scenario {config.scenario or '(built-in default)'}, sysid"
         f" {config.sysid}, speedup {speed}, {'; '.join(ends) or 'no endpoints'}{stop}"
     ]
+    if config.signing_key is not None:
+        lines[0] += ", MAVLink 2 signing on"
     if not config.outs and not config.master:
         lines.append(
             "gcs-sitl: warning: nowhere to send telemetry (no --out and no --master); add"
@@ -165,6 +184,7 @@ def _summary(stats: SitlStats) -> str:
         f"gcs-sitl: packets in {stats.packets_in} out {stats.packets_out}, dropped "
         f"{stats.dropped} (bad {stats.bad_data}, unknown {stats.unknown_messages}, other target "
         f"{stats.other_target}), collisions: {hits}"
+        + (f", refused by signing: {stats.signing_rejected}" if stats.signing_rejected else "")
     )
 
 
@@ -196,6 +216,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     try:
+        key = ts_file = None
+        if args.signing_key_file is not None:
+            key = load_key_file(args.signing_key_file)
+            if readable_by_others(args.signing_key_file):
+                print(
+                    f"gcs-sitl: warning: {args.signing_key_file}: others may read the signing"
+                    " key; chmod 600 it",
+                    file=sys.stderr,
+                )
+            ts_file = args.signing_timestamp_file or default_timestamp_file(
+                args.signing_key_file, "vehicle"
+            )
+        elif args.signing_timestamp_file is not None:
+            raise SitlError("--signing-timestamp-file needs --signing-key-file")
         config = SitlConfig(
             scenario=args.scenario,
             outs=tuple(args.out),
@@ -206,12 +240,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             seed=args.seed,
             params=dict(args.param),
             duration_s=args.duration,
+            signing_key=key,
+            signing_timestamp_file=ts_file,
         )
         for line in _banner(config):
             if not args.quiet or "warning" in line:
                 print(line, file=sys.stderr, flush=True)
         stats = asyncio.run(_run(config))
-    except SitlError as err:
+    except (SitlError, SigningKeyError) as err:
         print(f"gcs-sitl: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

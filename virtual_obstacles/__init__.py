@@ -8,10 +8,13 @@ core consumes (``camera``), and the JSON messages that change obstacles at run t
 (``injection``). Command line: ``gcs-obstacles`` (``cli``).
 
 This package imports only core value types of ``gcs_guidance`` (``DepthMap``,
-``SweetSpotModel``, rotation helpers), never its protocol or shell.
+``SweetSpotModel``, rotation helpers), never its protocol or shell, and those only in
+``camera``: ``VirtualCamera`` is imported on first use, so the SITL, which loads scenarios
+and the true world, never imports ``gcs_guidance``.
 """
 
-from virtual_obstacles.camera import VirtualCamera
+from typing import TYPE_CHECKING, Any
+
 from virtual_obstacles.errors import CameraError, InjectionError, ObstaclesError, ScenarioError
 from virtual_obstacles.geodesy import Origin
 from virtual_obstacles.injection import (
@@ -34,6 +37,18 @@ from virtual_obstacles.scenario import (
 )
 from virtual_obstacles.solids import Box, Cylinder, Obstacle
 from virtual_obstacles.world import World
+
+if TYPE_CHECKING:
+    from virtual_obstacles.camera import VirtualCamera
+
+
+def __getattr__(name: str) -> Any:
+    if name == "VirtualCamera":
+        from virtual_obstacles.camera import VirtualCamera
+
+        return VirtualCamera
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "AddObstacle",

@@ -397,6 +397,12 @@ def _inject(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     status = result.service_status or "unknown"
     print(f"gcs-obstacles inject: no answer on {prefix}events within {args.timeout:g} s"
           f" (service status: {status})", file=err)  # fmt: skip
+    if status == "online":
+        # A broker drops a publish its ACL refuses without telling the sender (MQTT 3.1.1).
+        print(f"gcs-obstacles inject: the service is online, so the broker may have dropped"
+              f" the message: may {address.username or 'an anonymous client'} publish on"
+              f" {prefix}{suffix}? (the demo stack's ACL lets only 'operator' inject)",
+              file=err)  # fmt: skip
     return EXIT_REJECTED
 
 

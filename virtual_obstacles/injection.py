@@ -13,10 +13,13 @@ radians inside), plus an ``op``::
     {"op": "set", "obstacles": [{"id": "A", "kind": "box", ...}, ...]}  # replace all
 
 Validation is as strict as for scenario files: bad JSON, unknown fields, wrong types,
-non-finite numbers, non-positive sizes, duplicate ids in a ``set`` -> ``InjectionError`` naming
-the id and the reason. ``apply_injection`` is a pure function over a tuple of obstacles; it
-rejects an obstacle that would enclose the vehicle, an unknown id on move/remove and a duplicate
-id on add. A rejected message changes nothing (the caller counts and drops it).
+non-finite numbers, non-positive sizes, values outside the physical bounds of
+``virtual_obstacles.solids`` (centre within 100 km, sizes 0.1 m to 10 km), more than
+``MAX_OBSTACLES`` (200) in a ``set`` or after an ``add``, duplicate ids in a ``set`` ->
+``InjectionError`` naming the id and the reason. ``apply_injection`` is a pure function over
+a tuple of obstacles; it rejects an obstacle that would enclose the vehicle, an unknown id on
+move/remove and a duplicate id on add. A rejected message changes nothing (the caller counts
+and drops it).
 """
 
 from __future__ import annotations
@@ -41,10 +44,19 @@ from virtual_obstacles._fields import (
     type_name,
 )
 from virtual_obstacles.errors import InjectionError
-from virtual_obstacles.solids import Box, Obstacle, obstacle_from_fields, obstacle_to_fields
+from virtual_obstacles.solids import (
+    MAX_CENTER_M,
+    MAX_OBSTACLES,
+    MAX_YAW_DEG,
+    Box,
+    Obstacle,
+    _within,
+    obstacle_from_fields,
+    obstacle_to_fields,
+)
 from virtual_obstacles.world import World
 
-#: Larger payloads are rejected unparsed (a set of ~500 obstacles fits comfortably).
+#: Larger payloads are rejected unparsed (a full set of 200 obstacles takes about 30 KB).
 MAX_PAYLOAD_BYTES = 256 * 1024
 
 OPS = ("add", "move", "remove", "set")
@@ -133,7 +145,13 @@ def parse_injection(payload: bytes | bytearray | str) -> Injection:
         if op == "move":
             check_keys(doc, ("op", "id", "center_ne", "yaw_deg"), "")
             cn = as_floats(require(doc, "center_ne", ""), "center_ne", 2)
-            yaw = math.radians(as_float(doc["yaw_deg"], "yaw_deg")) if "yaw_deg" in doc else None
+            # The bounds an added obstacle gets (``obstacle_from_fields``), for a moved one too.
+            for i, v in enumerate(cn):
+                _within(v, -MAX_CENTER_M, MAX_CENTER_M, f"center_ne[{i}]")
+            yaw = None
+            if "yaw_deg" in doc:
+                yaw_deg = as_float(doc["yaw_deg"], "yaw_deg")
+                yaw = math.radians(_within(yaw_deg, -MAX_YAW_DEG, MAX_YAW_DEG, "yaw_deg", " deg"))
             return MoveObstacle(obstacle_id, (cn[0], cn[1]), yaw)
         check_keys(doc, ("op", "id"), "")
         return RemoveObstacle(obstacle_id)
@@ -146,6 +164,8 @@ def _parse_set(doc: Mapping[str, object]) -> SetObstacles:
     raw = require(doc, "obstacles", "")
     if not isinstance(raw, list):
         raise FieldError("obstacles", f"must be an array of objects, got {type_name(raw)}")
+    if len(raw) > MAX_OBSTACLES:
+        raise FieldError("obstacles", f"{len(raw)} obstacles, at most {MAX_OBSTACLES} allowed")
     obstacles: list[Obstacle] = []
     seen: set[str] = set()
     for i, item in enumerate(raw):
@@ -212,6 +232,11 @@ def apply_injection(
         new = injection.obstacle
         if new.id in ids:
             raise InjectionError(new.id, "add: an obstacle with this id already exists")
+        if len(current) >= MAX_OBSTACLES:
+            raise InjectionError(
+                new.id,
+                f"add: the world already has {len(current)} obstacles (at most {MAX_OBSTACLES})",
+            )
         _check_clear_of_vehicle([new], vehicle_pos_ned, min_clearance_m)
         return (*current, new)
     if isinstance(injection, SetObstacles):

@@ -7,8 +7,8 @@ of the message bytes; we subscribe to the events before publishing and wait for 
 with our digest. Topics (see ``gcs_guidance.shell.mqtt``): ``obstacles/add`` (op add or
 move), ``obstacles/remove``, ``obstacles/set``, under ``gcs/<vehicle>/`` by default.
 
-This module keeps its own small broker-URL parser: ``virtual_obstacles`` does not import the
-service's shell (docs/design.md, "Layers").
+The broker URL is parsed as the service parses it, by the neutral ``mavcommon.mqtt_url``
+(``virtual_obstacles`` does not import the service's shell: docs/design.md, "Layers").
 """
 
 from __future__ import annotations
@@ -16,110 +16,34 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import json
-import os
-import ssl
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Literal
-from urllib.parse import parse_qsl, unquote, urlsplit
 
+from mavcommon.mqtt_url import BrokerUrl, MqttUrlError, tls_context
+from mavcommon.mqtt_url import parse_broker_url as _parse_url
 from virtual_obstacles.errors import InjectionError, ObstaclesError
 from virtual_obstacles.injection import SetObstacles, injection_to_json, parse_injection
 from virtual_obstacles.scenario import load_scenario
-
-_PORTS = {"mqtt": 1883, "mqtts": 8883}
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off", "")
 
 
 class InjectArgumentError(ObstaclesError, ValueError):
     """A bad ``inject`` argument (broker URL, message); the message names the field."""
 
 
-@dataclass(frozen=True)
-class BrokerAddress:
-    """Where the broker is; ``password`` is hidden from ``repr``."""
-
-    host: str
-    port: int
-    username: str | None = None
-    password: str | None = field(default=None, repr=False)
-    tls: bool = False
-    ca_file: str | None = None
-    insecure: bool = False
-
-    @property
-    def display(self) -> str:
-        auth = f"{self.username}{':***' if self.password else ''}@" if self.username else ""
-        return f"{'mqtts' if self.tls else 'mqtt'}://{auth}{self.host}:{self.port}"
-
-
-def _redact(url: str) -> str:
-    """``url`` with the password (everything from the user's ':' to the last '@') hidden."""
-    scheme, sep, rest = url.partition("://")
-    userinfo, at, tail = rest.rpartition("@")
-    if sep and at and ":" in userinfo:
-        return f"{scheme}://{userinfo.split(':', 1)[0]}:***@{tail}"
-    return url
-
-
-def _flag(text: str, name: str, shown: str) -> bool:
-    value = text.strip().lower()
-    if value in _TRUE or value in _FALSE:
-        return value in _TRUE
-    raise InjectArgumentError(f"--mqtt {shown}: {name}: expected true/false, got {text!r}")
+#: Where the broker is (``display`` hides the password, ``repr`` omits it).
+BrokerAddress = BrokerUrl
 
 
 def parse_broker_url(url: str, env: Mapping[str, str] | None = None) -> BrokerAddress:
     """``mqtt://[user[:pass]@]host[:port][/?ca_file=..&insecure=1]``; ``mqtts://`` is TLS.
     ``MQTT_USERNAME``/``MQTT_PASSWORD`` (when the URL has no user), ``MQTT_CA_FILE`` and
-    ``MQTT_TLS_INSECURE`` come from ``env`` (default ``os.environ``), as for the service."""
-    env = os.environ if env is None else env
-    shown = _redact(url)
+    ``MQTT_TLS_INSECURE`` come from ``env`` (default ``os.environ``), as for the service
+    (``keepalive`` and ``client_id`` are accepted and mean nothing here)."""
     try:
-        parts = urlsplit(url.strip())
-        port = parts.port
-    except ValueError as err:
-        raise InjectArgumentError(f"--mqtt {shown}: port: {err}") from None
-    scheme = parts.scheme.lower()
-    if scheme not in _PORTS:
-        raise InjectArgumentError(
-            f"--mqtt {shown}: scheme: must be mqtt:// or mqtts://, got {parts.scheme!r}"
-        )
-    if not parts.hostname:
-        raise InjectArgumentError(f"--mqtt {shown}: host: missing")
-    if parts.path not in ("", "/"):
-        raise InjectArgumentError(f"--mqtt {shown}: path: must be empty, got {parts.path!r}")
-    query = dict(parse_qsl(parts.query, keep_blank_values=True))
-    # The service's other options (keepalive, client_id) are accepted and mean nothing here.
-    unknown = sorted(set(query) - {"ca_file", "insecure", "keepalive", "client_id"})
-    if unknown:
-        raise InjectArgumentError(f"--mqtt {shown}: query: unknown option {unknown[0]!r}")
-    tls = scheme == "mqtts"
-    if parts.username is not None:
-        user: str | None = unquote(parts.username)
-        password = unquote(parts.password) if parts.password is not None else None
-    else:
-        user = env.get("MQTT_USERNAME") or None
-        password = env.get("MQTT_PASSWORD") or None
-    ca = query.get("ca_file") or (env.get("MQTT_CA_FILE") if tls else None) or None
-    if ca is not None and not tls:
-        raise InjectArgumentError(f"--mqtt {shown}: ca_file: needs mqtts:// (TLS)")
-    if ca is not None and not Path(ca).is_file():
-        raise InjectArgumentError(f"--mqtt {shown}: ca_file: no such file {ca!r}")
-    if "insecure" in query:
-        insecure = _flag(query["insecure"], "insecure", shown)
-    elif tls and "MQTT_TLS_INSECURE" in env:
-        insecure = _flag(env["MQTT_TLS_INSECURE"], "MQTT_TLS_INSECURE", shown)
-    else:
-        insecure = False
-    if insecure and not tls:
-        raise InjectArgumentError(f"--mqtt {shown}: insecure: needs mqtts:// (TLS)")
-    return BrokerAddress(
-        parts.hostname, port if port is not None else _PORTS[scheme], user, password, tls, ca,
-        insecure,
-    )  # fmt: skip
+        return _parse_url(url, env)
+    except MqttUrlError as err:
+        raise InjectArgumentError(f"--mqtt {err.shown}: {err.detail}") from None
 
 
 def topic_prefix(vehicle: str, prefix: str | None) -> str:
@@ -179,16 +103,6 @@ class InjectResult:
     service_status: str | None  # the retained status seen, if any ("online"/"offline")
 
 
-def _tls_context(address: BrokerAddress) -> ssl.SSLContext | None:
-    if not address.tls:
-        return None
-    ctx = ssl.create_default_context(cafile=address.ca_file)
-    if address.insecure:
-        ctx.check_hostname = False
-        ctx.verify_mode = ssl.CERT_NONE
-    return ctx
-
-
 async def inject(
     address: BrokerAddress, prefix: str, suffix: str, payload: str, timeout_s: float
 ) -> InjectResult:
@@ -205,7 +119,7 @@ async def inject(
         address.port,
         username=address.username,
         password=address.password,
-        tls_context=_tls_context(address),
+        tls_context=tls_context(address.tls, address.ca_file, address.tls_insecure),
         timeout=max(1.0, timeout_s),
     ) as client:
         await client.subscribe([(prefix + "events", 1), (prefix + "status", 1)])

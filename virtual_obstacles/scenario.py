@@ -54,7 +54,6 @@ from importlib import resources
 from pathlib import Path
 from typing import TypeVar
 
-from gcs_guidance.core.depth_map import focal_px_from_fov
 from virtual_obstacles._fields import (
     FieldError,
     as_bool,
@@ -71,7 +70,12 @@ from virtual_obstacles._fields import (
 )
 from virtual_obstacles.errors import ScenarioError, format_problem
 from virtual_obstacles.geodesy import Origin
-from virtual_obstacles.solids import Obstacle, obstacle_from_fields, obstacle_to_fields
+from virtual_obstacles.solids import (
+    MAX_SCENARIO_OBSTACLES,
+    Obstacle,
+    obstacle_from_fields,
+    obstacle_to_fields,
+)
 from virtual_obstacles.world import World
 
 #: The vertical field of view given in a file must match the one implied by square pixels
@@ -91,6 +95,18 @@ class VehicleStart:
     airspeed_mps: float
     start_ned: tuple[float, float, float]
     heading_rad: float
+
+
+def pinhole_focal_px(pixels: int, fov_rad: float) -> float:
+    """Focal length in pixels so that ``pixels`` pixels span ``fov_rad`` edge to edge.
+
+    The pinhole model of ``gcs_guidance.core.depth_map.focal_px_from_fov`` (a test holds
+    the two equal), here so that a scenario, which the SITL loads, needs nothing of
+    ``gcs_guidance``.
+    """
+    if pixels <= 0 or not (0.0 < fov_rad < math.pi):
+        raise ValueError(f"need pixels > 0 and 0 < fov < 180 deg, got {pixels}, {fov_rad}")
+    return (pixels / 2.0) / math.tan(fov_rad / 2.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +157,7 @@ class CameraConfig:
     @property
     def focal_px(self) -> float:
         """Focal length in pixels, from the horizontal FOV."""
-        return focal_px_from_fov(self.pixels[0], self.fov_rad[0])
+        return pinhole_focal_px(self.pixels[0], self.fov_rad[0])
 
     @property
     def implied_vfov_rad(self) -> float:
@@ -160,7 +176,7 @@ class CameraConfig:
         supersample: int = 3,
     ) -> CameraConfig:
         """A config whose vertical FOV is the one implied by ``hfov_rad`` and square pixels."""
-        vfov = 2.0 * math.atan((pixels[1] / 2.0) / focal_px_from_fov(pixels[0], hfov_rad))
+        vfov = 2.0 * math.atan((pixels[1] / 2.0) / pinhole_focal_px(pixels[0], hfov_rad))
         return cls(pixels, (hfov_rad, vfov), max_range_m, rate_hz, noise, seed, supersample)
 
 
@@ -349,6 +365,12 @@ def parse_scenario(text: str, source: str) -> Scenario:
 
     obstacles: list[Obstacle] = []
     raw_obs = attempt(lambda: _array_of_tables(doc.get("obstacles", []), "obstacles"))
+    if raw_obs is not None and len(raw_obs) > MAX_SCENARIO_OBSTACLES:
+        n = len(raw_obs)
+        problems.add(
+            FieldError("obstacles", f"{n} obstacles, at most {MAX_SCENARIO_OBSTACLES} allowed")
+        )
+        raw_obs = None
     seen: dict[str, int] = {}
     for i, item in enumerate(raw_obs or []):
         prefix = f"obstacles[{i}]"
@@ -398,8 +420,9 @@ def _toml_value(value: object) -> str:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, str):
-        # JSON string escapes are a subset of TOML basic-string escapes.
-        return json.dumps(value, ensure_ascii=False)
+        # JSON string escapes are a subset of TOML basic-string escapes; TOML also forbids
+        # a raw DEL (U+007F), which JSON leaves unescaped.
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")

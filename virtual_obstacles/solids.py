@@ -2,6 +2,18 @@
 
 Horizontal coordinates are NED north/east metres. Every solid stands on the ground (down = 0)
 and rises to ``height_m``, i.e. it occupies down in [-height_m, 0].
+
+Physical bounds, checked where obstacles enter (scenario TOML, injection JSON) by
+``obstacle_from_fields``: a centre within ``MAX_CENTER_M`` (100 km) of the origin on each
+axis (the flat-earth local frame and the 320 m polar map mean nothing further out); box
+sides, cylinder radii and heights within [``MIN_SIZE_M``, ``MAX_SIZE_M``] (0.1 m to
+10 km: the smallest pole to the largest ridge a MAV meets); ``yaw_deg`` within +-360.
+``MAX_OBSTACLES`` (200) bounds what the bus may inject (a set, or adds to a world): the
+virtual camera's render time grows with the obstacles in view (about 1 ms each), and 200
+is four times the largest generated field at its default parameters. Scenario files, which
+an operator writes, may hold up to ``MAX_SCENARIO_OBSTACLES`` (1,000; ``gcs-obstacles
+generate`` reaches about 600 at its densest parameters). Larger values are rejected with the
+field and the bound in the reason.
 """
 
 from __future__ import annotations
@@ -21,6 +33,24 @@ from virtual_obstacles._fields import (
     join,
     require,
 )
+
+#: Largest |north| or |east| of an obstacle centre (m).
+MAX_CENTER_M = 100_000.0
+#: Smallest and largest box side, cylinder radius and height (m).
+MIN_SIZE_M = 0.1
+MAX_SIZE_M = 10_000.0
+#: Largest |yaw_deg| of a box.
+MAX_YAW_DEG = 360.0
+#: Most obstacles the bus may inject (a set, or a world after an add).
+MAX_OBSTACLES = 200
+#: Most obstacles in a scenario file.
+MAX_SCENARIO_OBSTACLES = 1000
+
+
+def _within(value: float, lo: float, hi: float, key: str, unit: str = " m") -> float:
+    if not lo <= value <= hi:
+        raise FieldError(key, f"must be within [{lo:g}, {hi:g}]{unit}, got {value:g}")
+    return value
 
 
 def _finite_pair(value: tuple[float, float], name: str) -> tuple[float, float]:
@@ -126,13 +156,28 @@ def obstacle_from_fields(
         raise FieldError(join(prefix, "kind"), f"must be 'box' or 'cylinder', got {kind!r}")
     allowed = (BOX_KEYS if kind == "box" else CYLINDER_KEYS) + extra_keys
     check_keys(table, allowed, prefix)
-    cn = as_floats(require(table, "center_ne", prefix), join(prefix, "center_ne"), 2)
-    height_m = as_positive(require(table, "height_m", prefix), join(prefix, "height_m"))
+    key = join(prefix, "center_ne")
+    cn = as_floats(require(table, "center_ne", prefix), key, 2)
+    for i, v in enumerate(cn):
+        _within(v, -MAX_CENTER_M, MAX_CENTER_M, f"{key}[{i}]")
+    key = join(prefix, "height_m")
+    height_m = _within(
+        as_positive(require(table, "height_m", prefix), key), MIN_SIZE_M, MAX_SIZE_M, key
+    )
     if kind == "box":
-        size = as_positives(require(table, "size_m", prefix), join(prefix, "size_m"), 2)
-        yaw_deg = as_float(table.get("yaw_deg", 0.0), join(prefix, "yaw_deg"))
+        key = join(prefix, "size_m")
+        size = as_positives(require(table, "size_m", prefix), key, 2)
+        for i, v in enumerate(size):
+            _within(v, MIN_SIZE_M, MAX_SIZE_M, f"{key}[{i}]")
+        key = join(prefix, "yaw_deg")
+        yaw_deg = _within(
+            as_float(table.get("yaw_deg", 0.0), key), -MAX_YAW_DEG, MAX_YAW_DEG, key, " deg"
+        )
         return Box(obstacle_id, (cn[0], cn[1]), (size[0], size[1]), math.radians(yaw_deg), height_m)
-    radius_m = as_positive(require(table, "radius_m", prefix), join(prefix, "radius_m"))
+    key = join(prefix, "radius_m")
+    radius_m = _within(
+        as_positive(require(table, "radius_m", prefix), key), MIN_SIZE_M, MAX_SIZE_M, key
+    )
     return Cylinder(obstacle_id, (cn[0], cn[1]), radius_m, height_m)
 
 

@@ -335,7 +335,8 @@ def _as_points(points_ne: ArrayLike) -> FloatArray:
 
 def _lengths(a_ne: FloatArray, b_ne: FloatArray) -> FloatArray:
     # Dijkstra on sparse input would drop explicit zeros; coincident nodes get a tiny weight.
-    return np.maximum(np.hypot(*(b_ne - a_ne).T), 1e-12)
+    lengths: FloatArray = np.maximum(np.hypot(*(b_ne - a_ne).T), 1e-12)
+    return lengths
 
 
 def shortest_path(

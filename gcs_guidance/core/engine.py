@@ -4,7 +4,8 @@ It is the flight test's logic as a state machine, pure apart from its own state 
 no clock; ``time_s`` is always vehicle time handed in):
 
 - ``monitor``: the vehicle flies its own AUTO mission untouched while the straight line to
-  the current mission waypoint (what ArduPlane's AUTO flies) crosses no occupied cell. Once
+  the current mission waypoint (what ArduPlane's AUTO flies) passes no tracked obstacle point
+  closer than its keep-out radius (margin + k sigma). Once
   the vehicle has reached the mission's last waypoint the engine stays here (and commands
   nothing) until the mission restarts at an earlier item or a new mission is downloaded.
 - ``avoiding``: that line is blocked, so the engine asks for GUIDED and commands the
@@ -77,6 +78,20 @@ class EngineConfig:
     auto_turn_slack: float = 1.3
     # Rejoin only while the waypoint's bearing is within this of the heading.
     rejoin_max_bearing_rad: float = math.radians(100.0)
+    # A bounce: the leg blocks again within ``bounce_window_s`` of a hand-back to the same
+    # waypoint. AUTO's turn onto the line took the camera over ground it had not seen (or had
+    # forgotten: memory drops what falls behind while the MAV turns), so after a bounce the
+    # next hand-back also needs the waypoint within this bearing of the heading, where the
+    # camera has the line in view, not merely a line clear of what memory still holds.
+    # Not within ``bounce_exempt_m`` of the waypoint: AUTO's way there is short and in
+    # memory, and a MAV loitering round a DO_REPOSITION target on the waypoint has it
+    # abeam, never ahead, so it would circle there for good.
+    # The rule holds for ``bounce_hold_s`` after the bounce, then the plain one again: in a
+    # crosswind a MAV on DO_REPOSITION targets may never point that well at the waypoint.
+    bounce_window_s: float = 30.0
+    rejoin_bounce_bearing_rad: float = math.radians(30.0)
+    bounce_exempt_m: float = 120.0
+    bounce_hold_s: float = 60.0
     # Waypoint mode: a new DO_REPOSITION when the target moved this much, and a target
     # closer than ``reposition_min_m`` is replaced by the next one (ArduPlane loiters on
     # arrival, so the target must stay ahead of the vehicle).
@@ -88,7 +103,7 @@ class EngineConfig:
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
     commit_slack_m: float = 20.0
-    # Roll mode: how far from the MAV an occupied cell on AUTO's way blocks the leg, and how
+    # Roll mode: how far from the MAV an obstacle point near AUTO's way blocks the leg, and how
     # far that way must be clear to hand back (farther: hysteresis); inf: the whole map.
     # Beyond ~10 s of flight a far cell is 45 deg wide and refines on approach; taking over
     # for it costs a detour AUTO would often not need, and GUIDED episodes that hand back
@@ -97,13 +112,15 @@ class EngineConfig:
     # always uses the whole map, to start a detour round a wall in time (``horizons``).
     roll_block_horizon_m: float = 150.0
     roll_rejoin_horizon_m: float = 200.0
+    waypoint_block_horizon_m: float = math.inf
+    waypoint_rejoin_horizon_m: float = math.inf
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
         """(block, rejoin) horizons in metres for this command mode; inf: the whole map."""
         if self.command == "roll":
             return self.roll_block_horizon_m, self.roll_rejoin_horizon_m
-        return math.inf, math.inf
+        return self.waypoint_block_horizon_m, self.waypoint_rejoin_horizon_m
 
     def __post_init__(self) -> None:
         if self.command not in ("roll", "waypoint"):
@@ -218,6 +235,11 @@ class AvoidanceEngine:
         self.target_index: int | None = None  # index into self.mission
         self._clear_frames = 0
         self._rejoin_sent_s = -math.inf
+        # Bounces (see ``EngineConfig.bounce_window_s``) since the target waypoint changed,
+        # and the waypoint (seq) of the last hand-back.
+        self._bounces = 0
+        self._bounce_s = -math.inf
+        self._handback_wp_seq: int | None = None
         self._path_ned: FloatArray = np.zeros((0, 3))
         self._last_reposition: tuple[float, float] | None = None
         self._last_reposition_s = -math.inf
@@ -226,14 +248,24 @@ class AvoidanceEngine:
         self._handback_seq: int | None = None
         # Mission sequence number at which the last waypoint was reached (None: not done).
         self._completed_at_seq: int | None = None
+        self.hold_seqs: frozenset[int] = frozenset()  # see ``set_mission``
         self._occupied: NDArray[np.bool_] | None = None
         # The path being flown (NED north/east, (K, 2)) and the waypoint it leads to.
         self._committed: tuple[int, FloatArray] | None = None
 
     # -- helpers -----------------------------------------------------------------------------
-    def set_mission(self, mission: Sequence[Waypoint], items: int | None = None) -> None:
-        """The mission's NAV_WAYPOINTs and its total item count (home included)."""
+    def set_mission(
+        self,
+        mission: Sequence[Waypoint],
+        items: int | None = None,
+        hold_seqs: Sequence[int] = (),
+    ) -> None:
+        """The mission's NAV_WAYPOINTs, its total item count (home included) and the items
+        during which the engine never takes over (``hold_seqs``: NAV_TAKEOFF: ArduPlane in
+        GUIDED on the runway never takes off, so a blocked first leg must wait until the
+        climb-out is done and AUTO flies the leg itself)."""
         self.mission = tuple(mission)
+        self.hold_seqs = frozenset(hold_seqs)
         self._mission_items = (
             items if items is not None else (self.mission[-1].seq + 1 if self.mission else 0)
         )
@@ -254,6 +286,8 @@ class AvoidanceEngine:
     def reset_timers(self) -> None:
         """Vehicle time restarted (a reboot): forget every time-stamped decision."""
         self._rejoin_sent_s = -math.inf
+        self._bounce_s = -math.inf
+        self._bounces = 0
         self._last_reposition_s = -math.inf
         self._last_reposition = None
 
@@ -327,11 +361,12 @@ class AvoidanceEngine:
             plan = self.planner.plan(
                 self.memory.obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
             )
-            # Blocked means occupied cells on what AUTO flies from here (the turn toward the
-            # waypoint, then the line), nothing else: a plan that curves for its own reasons
-            # is no obstacle on the leg. Right after a hand-back, that turn is the one the
-            # rejoin checked with extra margin, so the leg does not block again at once.
-            line_cells = self._cells_on_auto_path(tel, goal_xy, plan.occupied)
+            # Blocked means an obstacle point within its inflation radius of what AUTO flies
+            # from here (the turn toward the waypoint, then the line), nothing else: a plan
+            # that curves for its own reasons is no obstacle on the leg. Right after a
+            # hand-back, that turn is the one the rejoin checked with extra margin, so the
+            # leg does not block again at once.
+            line_cells = self._points_near_auto_path(tel, goal_xy)
             leg_clear = plan.status == "at_goal" or line_cells == 0
             if plan.status == "ok":
                 ne = unrolled_xy_to_ned(plan.smoothed_xy, tel.yaw_rad) + np.array(tel.pos_ned[:2])
@@ -357,10 +392,21 @@ class AvoidanceEngine:
         elif self.state == "avoiding" and not cfg.avoidance_enabled:
             commands += self._hand_back(tel, "avoidance switched off", events)
         elif self.state == "monitor":
-            if cfg.avoidance_enabled and wp is not None and not leg_clear and tel.mode == "AUTO":
-                why = f"line to waypoint {wp.seq} blocked ({line_cells} occupied cells on it)"
+            holding = tel.mission_seq is not None and tel.mission_seq in self.hold_seqs
+            if (
+                cfg.avoidance_enabled
+                and wp is not None
+                and not leg_clear
+                and tel.mode == "AUTO"
+                and not holding
+            ):
+                why = (
+                    f"line to waypoint {wp.seq} blocked ({line_cells} obstacle points within"
+                    " the margin of it)"
+                )
                 if plan is not None and plan.status == "no_path":
                     why += ", no collision-free path"
+                self._count_bounce(tel, wp)
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._last_reposition = None
@@ -391,6 +437,8 @@ class AvoidanceEngine:
                 self._transition(tel.time_s, "monitor", "vehicle back in AUTO", events)
             elif not leg_clear and cfg.avoidance_enabled:
                 why = "line blocked again while rejoining"
+                if wp is not None:
+                    self._count_bounce(tel, wp)
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 commands.append(SetMode("GUIDED", why))
@@ -454,36 +502,76 @@ class AvoidanceEngine:
         pts[-1] = self._clip_to_map(path[last], reach_m)
         return pts
 
-    def _cells_on_auto_path(
-        self, tel: Telemetry, goal_xy: FloatArray, occupied: NDArray[np.bool_]
+    def _points_near_path(
+        self,
+        pts: FloatArray,
+        extra_margin_m: float,
+        inflated: tuple[FloatArray, FloatArray] | None = None,
     ) -> int:
-        """Occupied cells crossed by AUTO's way to the goal (inside the map)."""
-        if not np.any(occupied):
+        """How many obstacle points lie within their keep-out radius (``Planner.inflated_points``)
+        of the polyline ``pts`` (K, 2), body frame. 0: the way is clear.
+
+        Exact geometry, not cells: a body-frame cell turns with the heading, so a coarse
+        far cell that holds an obstacle may cover the leg after a turn and not before. The
+        leg test and the rejoin test (the same with extra margin) then disagree about the
+        same obstacle, and the engine takes over again a second after handing back."""
+        p, rho = inflated or self.planner.inflated_points(self.memory.obstacles, extra_margin_m)
+        if p.shape[0] == 0 or pts.shape[0] < 2:
+            return 0
+        a, b = pts[:-1], pts[1:]
+        d = b - a
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+        t = np.clip(
+            (
+                (p[None, :, 0] - a[:, None, 0]) * d[:, None, 0]
+                + (p[None, :, 1] - a[:, None, 1]) * d[:, None, 1]
+            )
+            / dd[:, None],
+            0.0,
+            1.0,
+        )
+        gx = a[:, None, 0] + t * d[:, None, 0] - p[None, :, 0]
+        gy = a[:, None, 1] + t * d[:, None, 1] - p[None, :, 1]
+        near = np.any(gx * gx + gy * gy < (rho * rho)[None, :], axis=0)
+        return int(np.count_nonzero(near))
+
+    def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> int:
+        """Obstacle points too near AUTO's way to the goal (inside the block horizon)."""
+        if not self.memory.obstacles:
             return 0
         reach = self.config.horizons()[0]
         pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
             pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
-        clear = self.geometry.segments_clear(pts[:-1], pts[1:], occupied)
-        if np.all(clear):  # the usual case, and the cheap test (bounding circles first)
-            return 0
-        crossed = np.asarray(
-            self.geometry.segments_cells(pts[:-1][~clear], pts[1:][~clear]).sum(axis=0)
-        ).ravel()
-        return int(np.count_nonzero((crossed > 0) & occupied))
+        return self._points_near_path(pts, 0.0)
 
     def _rejoin_clear(self, tel: Telemetry, goal_xy: FloatArray) -> bool:
         """AUTO's own way to the waypoint from here (turn, then line) is clear with the
         extra rejoin margin, and the vehicle is not heading away from the waypoint."""
         cfg = self.config
-        if abs(math.atan2(goal_xy[1], goal_xy[0])) > cfg.rejoin_max_bearing_rad:
+        max_bearing = cfg.rejoin_max_bearing_rad
+        if (
+            self._bounces
+            and tel.time_s - self._bounce_s <= cfg.bounce_hold_s
+            and math.hypot(goal_xy[0], goal_xy[1]) > cfg.bounce_exempt_m
+        ):
+            max_bearing = min(max_bearing, cfg.rejoin_bounce_bearing_rad)
+        if abs(math.atan2(goal_xy[1], goal_xy[0])) > max_bearing:
             return False
         # Inside the map only: beyond it nothing is known, as for the leg test.
         pts = self._auto_path_xy(tel, goal_xy, cfg.horizons()[1])
         if pts is None:
             return False
-        occ = self.planner.occupancy(self.memory.obstacles, cfg.rejoin_extra_margin_m)
-        return bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], occ)))
+        return self._points_near_path(pts, cfg.rejoin_extra_margin_m) == 0
+
+    def _count_bounce(self, tel: Telemetry, wp: Waypoint) -> None:
+        """Taking over again: a bounce if soon after a hand-back to this same waypoint."""
+        same = self._handback_wp_seq == wp.seq
+        if same and tel.time_s - self._rejoin_sent_s <= self.config.bounce_window_s:
+            self._bounces += 1
+            self._bounce_s = tel.time_s
+        elif not same:
+            self._bounces = 0
 
     def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Command]:
         """Set the mission's current item, then AUTO (the shell sends AUTO once the first is
@@ -497,6 +585,7 @@ class AvoidanceEngine:
             seq = None  # nothing after the last waypoint: let AUTO finish as it would
         self._rejoin_sent_s = tel.time_s
         self._handback_seq = seq
+        self._handback_wp_seq = wp.seq if wp is not None else None
         self._transition(tel.time_s, "rejoining", reason, events)
         if seq is None:
             return [SetMode("AUTO", reason)]
@@ -526,7 +615,9 @@ class AvoidanceEngine:
             if rest.shape[0] >= 2 and not ends_short:
                 xy = ned_to_unrolled_xy(np.vstack([rest, goal]) - pos, tel.yaw_rad)
                 pts = self._clip_to_map(xy)
-                clear = bool(np.all(self.geometry.segments_clear(pts[:-1], pts[1:], plan.occupied)))
+                clear = bool(
+                    np.all(self.geometry.segments_clear(pts[:-1], pts[1:], plan.impassable))
+                )
                 if clear and _length_m(np.vstack([rest, goal])) <= (
                     cfg.commit_ratio * _length_m(np.vstack([new_ne, goal])) + cfg.commit_slack_m
                 ):
@@ -540,27 +631,20 @@ class AvoidanceEngine:
 
     def _flights_clear(self, tel: Telemetry, targets_ne: FloatArray) -> NDArray[np.bool_]:
         """For each target (K, 2) NED north/east: whether the autopilot's own way to it from
-        the current pose, a turn then the straight line, crosses no occupied cell of the last
-        plan. One segment test for all of them."""
-        occ = self._occupied
+        the current pose, a turn then the straight line, passes no obstacle point closer than
+        its keep-out radius (exact geometry, as the leg test: a coarse far cell, judged by
+        its covered fraction, may be free with an obstacle in it, and ArduPlane flies
+        straight at the target whatever the cells say)."""
         targets = np.atleast_2d(targets_ne)
-        if occ is None or not np.any(occ):
-            return np.ones(targets.shape[0], dtype=bool)
-        goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
         ok = np.ones(targets.shape[0], dtype=bool)
-        a_list, b_list, owner = [], [], []
+        if not self.memory.obstacles:
+            return ok
+        goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
+        # The points and their radii once for every target, not once per target.
+        inflated = self.planner.inflated_points(self.memory.obstacles)
         for k, goal in enumerate(np.atleast_2d(goals)):
             path = self._auto_path_xy(tel, goal)
-            if path is None:
-                ok[k] = False
-                continue
-            a_list.append(path[:-1])
-            b_list.append(path[1:])
-            owner.append(np.full(path.shape[0] - 1, k))
-        if a_list:
-            clear = self.geometry.segments_clear(np.vstack(a_list), np.vstack(b_list), occ)
-            blocked = np.unique(np.concatenate(owner)[~clear])
-            ok[blocked] = False
+            ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
         return ok
 
     def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
@@ -621,6 +705,7 @@ class AvoidanceEngine:
         # A first leg of a few metres (the MAV to an inner cell's centre) points anywhere;
         # follow the next one then, which starts there.
         k = 1 if path.shape[0] > 2 and _length_m(path[:2, :2]) < 15.0 else 0
+        k = _fillet_segment(path[:, :2], k, np.asarray(tel.pos_ned[:2]), self._turn_radius_m(tel))
         roll = follow_line_roll(
             path[k, :2],
             path[k + 1, :2],
@@ -639,6 +724,31 @@ class AvoidanceEngine:
 def _length_m(path_ne: FloatArray) -> float:
     d = np.diff(path_ne, axis=0)
     return float(np.hypot(d[:, 0], d[:, 1]).sum())
+
+
+def _fillet_segment(path_ne: FloatArray, k: int, pos_ne: FloatArray, radius_m: float) -> int:
+    """The segment of ``path_ne`` (K, 2) to follow from ``pos_ne``, starting at segment ``k``:
+    the next one once the vehicle is within the fillet distance R tan(turn / 2) of the corner
+    between them, where a turn of radius R onto the next segment must begin (the fillet path
+    manager of Beard and McLain, *Small Unmanned Aircraft*, ch. 11).
+
+    Following a segment up to its corner turns too late: the plan's corners are cell centres
+    that stay about one inner ring ahead of the vehicle as it replans, so a fixed wing that
+    waits for the corner flies straight on into what the corner was going round."""
+    while k + 2 < path_ne.shape[0]:
+        d1 = path_ne[k + 1] - path_ne[k]
+        d2 = path_ne[k + 2] - path_ne[k + 1]
+        n1, n2 = float(np.hypot(*d1)), float(np.hypot(*d2))
+        if n1 < 1e-9 or n2 < 1e-9:
+            k += 1
+            continue
+        cos_turn = float(np.clip(np.dot(d1, d2) / (n1 * n2), -1.0, 1.0))
+        # Beyond ~170 deg tan blows up: a reversal is begun at once.
+        fillet_m = min(radius_m * math.tan(0.5 * min(math.acos(cos_turn), math.radians(170))), n1)
+        if float(np.hypot(*(path_ne[k + 1] - pos_ne))) > fillet_m:
+            break
+        k += 1
+    return k
 
 
 def _remaining_path(path_ne: FloatArray, pos_ne: FloatArray) -> FloatArray:

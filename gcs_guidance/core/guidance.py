@@ -6,6 +6,7 @@ All positions are NED metres, angles radians, course measured from north towards
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -103,12 +104,29 @@ def auto_rejoin_path_xy(goal_xy: ArrayLike, radius_m: float, step_rad: float = 0
     centre_to_goal = math.hypot(g[0], gy - radius_m)
     if centre_to_goal < radius_m:
         return np.zeros((0, 2))
-    psi = np.arange(0.0, 2.0 * math.pi, step_rad)
-    px, py = radius_m * np.sin(psi), radius_m * (1.0 - np.cos(psi))
+    sin_psi, cos_psi, one_minus_cos = _arc_table(step_rad)
+    px, py = radius_m * sin_psi, radius_m * one_minus_cos
     dx, dy = g[0] - px, gy - py
     # Pointing at the goal: the goal's bearing from the arc point has caught up with the
     # heading psi (cross product of heading and line of sight crosses zero).
-    cross = np.cos(psi) * dy - np.sin(psi) * dx
-    k = int(np.argmax(cross <= 0.0)) if np.any(cross <= 0.0) else len(psi) - 1
-    arc = np.column_stack([px[: k + 1], py[: k + 1] * side])
-    return np.vstack([arc, g[None, :]])
+    pointing = cos_psi * dy - sin_psi * dx <= 0.0
+    k = int(np.argmax(pointing))
+    if not pointing[k]:  # never: the whole circle
+        k = sin_psi.shape[0] - 1
+    out = np.empty((k + 2, 2))
+    out[: k + 1, 0] = px[: k + 1]
+    out[: k + 1, 1] = py[: k + 1] * side
+    out[k + 1] = g
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _arc_table(step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sin psi, cos psi and 1 - cos psi over psi = 0, step, ... < 2 pi: the same floats for
+    every call of ``auto_rejoin_path_xy`` (the engine asks for several per frame), so they
+    are computed once per step (read-only)."""
+    psi = np.arange(0.0, 2.0 * math.pi, step_rad)
+    table = (np.sin(psi), np.cos(psi), 1.0 - np.cos(psi))
+    for a in table:
+        a.flags.writeable = False
+    return table

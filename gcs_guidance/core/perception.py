@@ -74,16 +74,43 @@ def depth_points_unrolled(
     return seen, pts
 
 
+def _unique_inverse(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.intp]]:
+    """``np.unique(keys, return_inverse=True)`` of a 1-D integer array: the same sorted
+    values and indices (integers sort alike whatever the algorithm), without its wrappers,
+    which cost more than the sort on the few hundred keys of a frame."""
+    perm = keys.argsort()
+    aux = keys[perm]
+    new = np.empty(aux.shape, dtype=bool)
+    new[:1] = True
+    np.not_equal(aux[1:], aux[:-1], out=new[1:])
+    inverse = np.empty(keys.shape, dtype=np.intp)
+    inverse[perm] = np.cumsum(new) - 1
+    return aux[new], inverse
+
+
 def thin_points(points_xy: FloatArray, voxel_m: float) -> FloatArray:
     """One point (the mean) per ``voxel_m`` square of the plane."""
     if points_xy.shape[0] <= 1 or voxel_m <= 0.0:
         return points_xy
     keys = np.floor(points_xy / voxel_m).astype(np.int64)
+    if np.abs(keys).max() < _KEY_HALF:
+        # One int64 key per voxel, ordered as the (x, y) rows would sort: a 1-D unique and
+        # two bincounts, which sum in the input order exactly as np.add.at does.
+        flat = ((keys[:, 0] + _KEY_HALF) << 21) | (keys[:, 1] + _KEY_HALF)
+        uniq, inverse = _unique_inverse(flat)
+        counts = np.bincount(inverse, minlength=uniq.size)
+        sx = np.bincount(inverse, weights=points_xy[:, 0], minlength=uniq.size)
+        sy = np.bincount(inverse, weights=points_xy[:, 1], minlength=uniq.size)
+        return np.column_stack([sx / counts, sy / counts])
     _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     sums = np.zeros((counts.size, 2))
     np.add.at(sums, inverse, points_xy)
     return np.asarray(sums / counts[:, None], dtype=np.float64)
+
+
+# Voxel indices within +-2^20 pack into 21 bits each of one int64 key.
+_KEY_HALF = 1 << 20
 
 
 def detect_obstacles(
@@ -98,8 +125,10 @@ def detect_obstacles(
     in the same or adjacent bins. Bins are logarithmic, of width about ``join_abs_m`` +
     ``join_rel`` x range, which makes the rule "neighbouring pixels whose ranges differ by
     less than the join gap" (scipy.ndimage.label does the labelling in C)."""
-    model = model or SweetSpotModel()
-    cfg = config or PerceptionConfig()
+    # The shared defaults: building (and validating) them anew every frame costs more than
+    # grouping a small depth map.
+    model = model or _DEFAULT_MODEL
+    cfg = config or _DEFAULT_CONFIG
     seen, pts = depth_points_unrolled(depth, cfg.max_range_m)
     if not np.any(seen):
         return ()
@@ -121,8 +150,7 @@ def detect_obstacles(
     kx = np.floor(xy[:, 0] / cfg.voxel_m).astype(np.int64) + half
     ky = np.floor(xy[:, 1] / cfg.voxel_m).astype(np.int64) + half
     keys = (labels << 42) | (kx << 21) | ky
-    uniq, inverse = np.unique(keys, return_inverse=True)
-    inverse = inverse.ravel()
+    uniq, inverse = _unique_inverse(keys)
     counts = np.bincount(inverse, minlength=uniq.size).astype(np.float64)
     tx = np.bincount(inverse, weights=xy[:, 0], minlength=uniq.size) / counts
     ty = np.bincount(inverse, weights=xy[:, 1], minlength=uniq.size) / counts
@@ -176,3 +204,5 @@ def detect_obstacles(
 
 
 _STRUCTURE_26 = np.ones((3, 3, 3), dtype=bool)
+_DEFAULT_MODEL = SweetSpotModel()
+_DEFAULT_CONFIG = PerceptionConfig()

@@ -24,6 +24,15 @@ neither is any edge whose straight centre-to-centre segment crosses an occupied 
 paper's finite cost of 1 for occupied cells can route a path through an obstacle when the
 detour is long; we promise collision-free paths, so a blocked goal gives "no path" instead.
 
+Departure from the paper (3), which softens (2) far away: an occupied coarse cell (bounding
+radius above ``coarse_bound_m``: the 45 deg cells beyond 96 m of the default map) may be
+entered, at its risk of 1 plus ``coarse_occupied_cost``. One obstacle point grown by the margin
+fills a coarse cell 80 m wide at 100 m, so in a forest every far cell ahead is occupied, and
+with (2) there the only "free" way is back round the MAV: the plan turned the vehicle in
+circles. Like the paper's finite cost, the price buys a way through the cells ahead when no
+free one is near; the cells refine to exact ones (which (2) keeps impassable) as the MAV
+closes in, several seconds before it gets there. ``inf`` restores (2) everywhere.
+
 Goal rule: the goal (next mission waypoint in the body frame) inside the map links from its
 own cell at no extra cost. Outside the map, the plan ends on the outer ring: every free outer
 cell facing the goal (centre within ``goal_exit_half_angle_rad``, default 90 deg, of the
@@ -41,7 +50,7 @@ point itself closes the raw path when the straight segment to it crosses no occu
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -95,8 +104,11 @@ class PlannerConfig:
     # Weight on the distance left to an occupied goal cell, over w (module docstring).
     goal_pull: float = 10.0
     coarse_bound_m: float = 30.0
-    coarse_block_fraction: float = 0.0
+    coarse_block_fraction: float = 0.3
     coarse_spacing_m: float = 4.0
+    # An occupied coarse cell may be entered at this cost on top of its risk of 1 (inf: never,
+    # departure (2) everywhere). See the module docstring, departure (3).
+    coarse_occupied_cost: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -115,6 +127,11 @@ class PlannerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0) and name != "risk_cap_m":
                 raise InvalidInputError(f"PlannerConfig.{name} must be finite and >= 0, got {v}")
+        if not self.coarse_occupied_cost >= 0.0:
+            raise InvalidInputError(
+                f"PlannerConfig.coarse_occupied_cost must be >= 0 (inf: never entered), got"
+                f" {self.coarse_occupied_cost}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +154,13 @@ class PlanResult:
     goal_in_map: bool
     occupied: BoolArray = field(repr=False)
     risk: FloatArray = field(repr=False)
+    # The occupied coarse cells the path may cross (departure (3)); None: none.
+    soft: BoolArray | None = field(default=None, repr=False)
+
+    @property
+    def impassable(self) -> BoolArray:
+        """Occupied cells no path may cross: ``occupied`` less the passable coarse ones."""
+        return self.occupied if self.soft is None else self.occupied & ~self.soft
 
     @property
     def occupied_count(self) -> int:
@@ -148,21 +172,43 @@ class PlanResult:
         return float(np.hypot(d[:, 0], d[:, 1]).sum())
 
 
+def centre_sq_distances(centres_xy: FloatArray) -> FloatArray:
+    """Squared distances (N, N) between cell centres, exactly as ``risk_measure`` computes
+    them (symmetric: (a - b)^2 and (b - a)^2 are the same float)."""
+    d = centres_xy[:, None, :] - centres_xy[None, :, :]
+    table = np.einsum("ijk,ijk->ij", d, d)
+    table.flags.writeable = False
+    return np.asarray(table, dtype=np.float64)
+
+
+#: Maps with at most this many cells keep ``centre_sq_distances`` (1280 cells: 13 MB).
+_SQ_TABLE_MAX_CELLS = 1500
+
+
 def risk_measure(
-    centres_xy: FloatArray, occupied: BoolArray, d_cap_m: float = math.inf
+    centres_xy: FloatArray,
+    occupied: BoolArray,
+    d_cap_m: float = math.inf,
+    sq_dist: FloatArray | None = None,
 ) -> FloatArray:
     """rm of every cell (paper Sec. III); 0 everywhere when nothing is occupied.
 
     ``d_cap_m`` caps d_max (free cells farther than it from every occupied cell get rm = 0);
-    with the default inf this is exactly the paper's measure."""
+    with the default inf this is exactly the paper's measure. ``sq_dist``: the map's
+    ``centre_sq_distances``, built once, which makes this a row gather and a minimum."""
     n = centres_xy.shape[0]
-    if not np.any(occupied):
+    occ_idx = np.flatnonzero(occupied)
+    if occ_idx.size == 0:
         return np.zeros(n)
-    occ_xy = centres_xy[occupied]
-    if n * occ_xy.shape[0] <= 400_000:
-        d = centres_xy[:, None, :] - occ_xy[None, :, :]
-        dmin = np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d), axis=1))
+    if n * occ_idx.size <= 400_000:
+        if sq_dist is not None:
+            dmin = np.sqrt(sq_dist[occ_idx].min(axis=0))
+        else:
+            occ_xy = centres_xy[occ_idx]
+            d = centres_xy[:, None, :] - occ_xy[None, :, :]
+            dmin = np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d), axis=1))
     else:
+        occ_xy = centres_xy[occ_idx]
         from scipy.spatial import cKDTree
 
         dmin = cKDTree(occ_xy).query(centres_xy)[0]
@@ -196,30 +242,54 @@ class Planner:
         # step from the MAV to a neighbour's centre also crosses the MAV's own cell.
         self._start_cells_crossed = g.segments_cells(np.zeros(2), g.centres_xy[g.start_cells])
         self._inner_cells = g.start_cells
+        self._outer_bearing = np.arctan2(
+            g.centres_xy[g.outer_cells, 1], g.centres_xy[g.outer_cells, 0]
+        )
+        self._sq_dist = centre_sq_distances(g.centres_xy) if n <= _SQ_TABLE_MAX_CELLS else None
         self._forward_rad = float(
             getattr(getattr(g, "config", None), "forward_sector_rad", math.pi / 2)
         )
+        self._coarse = np.asarray(g.cell_bound_m > self.config.coarse_bound_m, dtype=bool)
+        # The length terms of J, the same floats every cycle.
+        self._w_edge_len = self.config.w * g.edge_len_m
+        self._w_start_len = self.config.w * self._start_len
+        # Cells crossed by every edge, then by every first step, as one incidence: a cycle
+        # flags the rows touching hard (bit 0) or soft (bit 1) occupied cells with one gather
+        # and one OR per row, in place of a sparse product per flag (the same booleans: a
+        # row of ones sums above 0 exactly when one of its cells is flagged).
+        crossed = sp.vstack([g.edge_cells, self._start_cells_crossed], format="csr")
+        self._crossed_cells = crossed.indices.astype(np.intp)
+        self._crossed_starts = crossed.indptr[:-1].astype(np.intp)
+        self._crossed_reduce = bool(
+            np.all(np.diff(crossed.indptr) > 0) and np.all(crossed.data > 0)
+        )
+        self._crossed = crossed
+
+    def inflated_points(
+        self, obstacles: Sequence[Footprint], extra_margin_m: float = 0.0
+    ) -> tuple[FloatArray, FloatArray]:
+        """Every obstacle point (M, 2), body frame, and its keep-out radius (M,): the safety
+        margin (+ ``extra_margin_m``) + k-sigma of its obstacle's ellipse."""
+        if not obstacles:
+            return np.zeros((0, 2)), np.zeros(0)
+        grown = self.config.safety_margin_m + extra_margin_m
+        k = self.config.k_sigma
+        rho = [grown + k * sigma_max_m(ob.cov_xy) for ob in obstacles]
+        sizes = [ob.points_xy.shape[0] for ob in obstacles]
+        points = np.concatenate([ob.points_xy for ob in obstacles])
+        return points, np.repeat(np.array(rho), sizes)
 
     def occupancy(self, obstacles: Sequence[Footprint], extra_margin_m: float = 0.0) -> BoolArray:
         """Cells overlapped by an obstacle's points grown by margin (+ ``extra_margin_m``)
         + k-sigma."""
         if not obstacles:
             return np.zeros(self.geometry.n_cells, dtype=bool)
-        pts, rho = [], []
-        for ob in obstacles:
-            sigma = sigma_max_m(ob.cov_xy)
-            pts.append(ob.points_xy)
-            rho.append(
-                np.full(
-                    ob.points_xy.shape[0],
-                    self.config.safety_margin_m + extra_margin_m + self.config.k_sigma * sigma,
-                )
-            )
-        points, radii = np.concatenate(pts), np.concatenate(rho)
-        occupied = self.geometry.occupancy(points, radii)
+        sizes = [ob.points_xy.shape[0] for ob in obstacles]
+        points, radii = self.inflated_points(obstacles, extra_margin_m)
+        occupied = self.geometry.occupancy(points, radii, sizes)
         cfg = self.config
         if cfg.coarse_block_fraction > 0.0:
-            coarse = np.flatnonzero(occupied & (self.geometry.cell_bound_m > cfg.coarse_bound_m))
+            coarse = np.flatnonzero(occupied & self._coarse)
             if coarse.size:
                 frac = self.geometry.covered_fraction(
                     points, radii, cfg.coarse_bound_m, cfg.coarse_spacing_m, coarse
@@ -232,6 +302,7 @@ class Planner:
         obstacles: Sequence[Footprint],
         goal_xy: ArrayLike,
         turn_radius_m: float | None = None,
+        mark: Callable[[str], None] | None = None,
     ) -> PlanResult:
         """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres).
 
@@ -240,6 +311,9 @@ class Planner:
         so the cells whose centre lies within ``turn_keepout`` x R of either centre (0, +-R)
         are not entered by the path (departure from the paper, which plans for a point that
         turns on the spot). They are not obstacles: ``PlanResult.occupied`` leaves them out.
+
+        ``mark``: called with a stage's name as each stage ends ("occupancy", "risk",
+        "dijkstra", "smoothing"), so a caller can time the stages; the core reads no clock.
         """
         goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
@@ -248,18 +322,28 @@ class Planner:
         keepout = None
         if turn_radius_m is not None and turn_radius_m > 0.0:
             keepout = self.turn_keepout(turn_radius_m, goal)
-        return self.plan_on(occupied, goal, obstacles, keepout)
+        if mark is not None:
+            mark("occupancy")
+        return self.plan_on(occupied, goal, obstacles, keepout, mark)
 
     def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
         """Cells inside either turn circle (see ``plan``); a circle holding the goal is left
         out, or the goal could never be reached."""
         c = self.geometry.centres_xy
-        r_in = self.config.turn_keepout * turn_radius_m
+        r = turn_radius_m
+        r_in = self.config.turn_keepout * r
         out = np.zeros(self.geometry.n_cells, dtype=bool)
         for side in (1.0, -1.0):
-            if math.hypot(goal[0], goal[1] - side * turn_radius_m) <= turn_radius_m:
+            if math.hypot(goal[0], goal[1] - side * r) <= r:
                 continue
-            out |= np.hypot(c[:, 0], c[:, 1] - side * turn_radius_m) < r_in
+            out |= np.hypot(c[:, 0], c[:, 1] - side * r) < r_in
+        # The strip behind the MAV between the two circles (x in (-2R, 0), |y| < R): the
+        # circles alone leave a corridor 0.3 R wide along -x, and a path (or a smoothed
+        # jump) reversing down it is a U-turn on the spot. Closed, a plan to a point behind
+        # goes round one circle, so the turn's side is in the plan, not left to the follower.
+        in_strip = (goal[0] < 0.0) & (goal[0] > -2.0 * r) & (abs(goal[1]) < r)
+        if not in_strip:
+            out |= (c[:, 0] < 0.0) & (c[:, 0] > -2.0 * r) & (np.abs(c[:, 1]) < r)
         return out
 
     def plan_on(
@@ -268,15 +352,18 @@ class Planner:
         goal: FloatArray,
         obstacles: Sequence[Footprint] = (),
         keepout: BoolArray | None = None,
+        mark: Callable[[str], None] | None = None,
     ) -> PlanResult:
         """Plan on a given occupancy (N,) bool array; see ``plan``. ``keepout``: more cells
-        the path may not enter, reported as free."""
+        the path may not enter, reported as free. ``mark``: see ``plan``."""
         g, cfg = self.geometry, self.config
         obstacle_occupied = occupied
         if keepout is not None:
             occupied = occupied | keepout
         n = g.n_cells
-        risk = risk_measure(g.centres_xy, occupied, cfg.risk_cap_m)
+        risk = risk_measure(g.centres_xy, occupied, cfg.risk_cap_m, self._sq_dist)
+        if mark is not None:
+            mark("risk")
         empty_path = np.zeros((1, 2))
         goal_range = float(np.hypot(goal[0], goal[1]))
         goal_in_map = goal_range < g.radius_m
@@ -294,12 +381,29 @@ class Planner:
                 risk,
             )
 
-        occ_f = occupied.astype(np.float64)
-        blocked = (g.edge_cells @ occ_f) > 0.0
-        w_cell = np.where(blocked, np.inf, risk[g.edge_v] + cfg.w * g.edge_len_m)
+        # Departure (3): occupied coarse cells are passable at a price (risk 1, plus
+        # ``coarse_occupied_cost`` per edge that crosses one); every other occupied cell is not.
+        soft: BoolArray | None = None
+        hard = occupied
+        if math.isfinite(cfg.coarse_occupied_cost):
+            soft = obstacle_occupied & self._coarse
+            if keepout is not None:
+                soft &= ~keepout
+            if np.any(soft):
+                hard = occupied & ~soft
+            else:
+                soft = None
+        flags = self._row_flags(hard, soft)
+        n_edges = g.n_edges
+        blocked = (flags[:n_edges] & 1) > 0
+        w_cell = risk[g.edge_v] + self._w_edge_len
+        if soft is not None:
+            crosses_soft = (flags[:n_edges] & 2) > 0
+            w_cell = w_cell + cfg.coarse_occupied_cost * crosses_soft
+        w_cell = np.where(blocked, np.inf, w_cell)
         sc = g.start_cells
-        start_blocked = (self._start_cells_crossed @ occ_f) > 0.0
-        w_start = np.where(start_blocked, np.inf, risk[sc] + cfg.w * self._start_len)
+        start_blocked = (flags[n_edges:] & 1) > 0
+        w_start = np.where(start_blocked, np.inf, risk[sc] + self._w_start_len)
         to_goal = np.hypot(g.centres_xy[:, 0] - goal[0], g.centres_xy[:, 1] - goal[1])
         w_goal = np.full(n, np.inf)
         goal_cell = int(g.locate(goal)) if goal_in_map else -1
@@ -310,11 +414,11 @@ class Planner:
             w_goal[free] = cfg.goal_pull * cfg.w * to_goal[free] + 1.0
         else:
             outer = g.outer_cells
-            bearing = np.arctan2(g.centres_xy[outer, 1], g.centres_xy[outer, 0])
+            bearing = self._outer_bearing
             off = np.abs(
                 np.mod(bearing - math.atan2(goal[1], goal[0]) + math.pi, 2 * math.pi) - math.pi
             )
-            outer = outer[~occupied[outer] & (off <= cfg.goal_exit_half_angle_rad + 1e-9)]
+            outer = outer[~hard[outer] & (off <= cfg.goal_exit_half_angle_rad + 1e-9)]
             w_goal[outer] = cfg.w * to_goal[outer]
         weights = np.concatenate([w_cell, w_start, w_goal])
         self._graph.data[:] = weights[self._order]
@@ -323,7 +427,11 @@ class Planner:
         )
         cost = float(dist[self.goal_node])
         if not math.isfinite(cost):
+            if mark is not None:
+                mark("dijkstra")
             heading = self._least_risk_heading(obstacles, obstacle_occupied)
+            if mark is not None:
+                mark("smoothing")
             return PlanResult(
                 "no_path",
                 empty_path,
@@ -335,6 +443,7 @@ class Planner:
                 goal_in_map,
                 obstacle_occupied,
                 risk,
+                soft,
             )
         cells = []
         node = int(pred[self.goal_node])
@@ -342,6 +451,8 @@ class Planner:
             cells.append(node)
             node = int(pred[node])
         cells_arr = np.array(cells[::-1], dtype=np.int64)
+        if mark is not None:
+            mark("dijkstra")
         path = np.concatenate([np.zeros((1, 2)), g.centres_xy[cells_arr], goal[None, :]])
         # Segments from every waypoint to the goal, in one call: the goal closes the raw
         # path only when the last of them is clear (and its own cell is free).
@@ -363,6 +474,8 @@ class Planner:
             g, path, occupied, nodes if g.has_pair_table else None, to_goal, forward
         )
         heading = float(np.arctan2(smoothed[1, 1], smoothed[1, 0]))
+        if mark is not None:
+            mark("smoothing")
         return PlanResult(
             "ok",
             path,
@@ -374,7 +487,26 @@ class Planner:
             goal_in_map,
             obstacle_occupied,
             risk,
+            soft,
         )
+
+    def _row_flags(self, hard: BoolArray, soft: BoolArray | None) -> NDArray[np.uint8]:
+        """Per edge, then per first step: bit 0 when it crosses a ``hard`` cell, bit 1 when
+        it crosses a ``soft`` one."""
+        code = (
+            hard.view(np.uint8)
+            if soft is None
+            else hard.view(np.uint8) | (soft.view(np.uint8) << 1)
+        )
+        if self._crossed_reduce:
+            return np.asarray(
+                np.bitwise_or.reduceat(code[self._crossed_cells], self._crossed_starts),
+                dtype=np.uint8,
+            )
+        out: NDArray[np.uint8] = ((self._crossed @ hard.astype(np.float64)) > 0.0).astype(np.uint8)
+        if soft is not None:
+            out |= ((self._crossed @ soft.astype(np.float64)) > 0.0).astype(np.uint8) << 1
+        return out
 
     def _least_risk_heading(self, obstacles: Sequence[Footprint], occupied: BoolArray) -> float:
         cand = self._inner_cells
@@ -412,12 +544,13 @@ def smooth_path(
     out = [0]
     cur = 0
     free_last = nodes is not None and nodes[-1] < 0
+    packed = np.packbits(occupied) if nodes is not None else None
     while cur < n - 1:
         if nodes is None:
             clear = geometry.segments_clear(path_xy[cur], path_xy[cur + 1 :], occupied)
         else:
             stop = n - 1 if free_last else n
-            clear = geometry.nodes_clear(int(nodes[cur]), nodes[cur + 1 : stop], occupied)
+            clear = geometry.nodes_clear(int(nodes[cur]), nodes[cur + 1 : stop], occupied, packed)
             if free_last:
                 last = (
                     to_last_clear[cur]

@@ -31,6 +31,7 @@ detection lands in a cell and the goal direction is planned beyond what is seen.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -52,6 +53,15 @@ _T_EPS = 1e-9
 # Up to this many (cell, point) pairs occupancy tests pairs directly; larger maps paint
 # bounding rectangles first (cost O(points + cells) instead of O(points x cells)).
 _PAIRWISE_MAX = 60_000
+# Above this many points, ``occupancy`` with ``group_sizes`` looks at each group's nearby
+# cells only; below it the plain pairwise test is as fast.
+_GROUPED_MIN_POINTS = 48
+# Pair tables (``MapGeometry._pair_table``) by cell layout: every engine on the default map
+# (one per vehicle) shares one, built once per process (0.3 s, 2 MB), read-only.
+_PAIR_TABLES: dict[object, NDArray[np.uint8]] = {}
+# Up to this many segments ``segments_clear`` runs its exact test on every one, without the
+# bounding-circle filter first.
+_EXACT_ONLY_MAX_SEGMENTS = 24
 # Perpendicular step used to find the cells on both sides of a segment lying on a border.
 _NUDGE_M = 1e-6
 # Maps with at most this many cells precompute the cells crossed by every centre-to-centre
@@ -123,12 +133,120 @@ class PolarMapConfig:
         return PolarMapConfig(levels=(LevelSpec(sector_rad, ring_m, math.ceil(radius_m / ring_m)),))
 
 
+def _segment_arrays(a_xy: ArrayLike, b_xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Segment ends as two (S, 2) float arrays (one end may be a single point)."""
+    a = np.atleast_2d(np.asarray(a_xy, dtype=np.float64))
+    b = np.atleast_2d(np.asarray(b_xy, dtype=np.float64))
+    if a.shape != b.shape:
+        # np.broadcast_to on the single point: np.broadcast_arrays costs several times more.
+        if b.shape[0] == 1:
+            b = np.broadcast_to(b, a.shape)
+        elif a.shape[0] == 1:
+            a = np.broadcast_to(a, b.shape)
+        else:
+            a, b = np.broadcast_arrays(a, b)
+    return a, b
+
+
 def _segment_params(a: FloatArray, d: FloatArray, roots: FloatArray) -> FloatArray:
     """Sorted crossing parameters in [0, 1] with 0 and 1 added; invalid roots are NaN."""
-    roots = np.where((roots > 0.0) & (roots < 1.0), roots, np.nan)
-    s = a.shape[0]
-    ends = np.broadcast_to(np.array([0.0, 1.0]), (s, 2))
-    return np.sort(np.concatenate([ends, roots], axis=1), axis=1)
+    s, width = roots.shape
+    out = np.empty((s, width + 2))
+    out[:, 0] = 0.0
+    out[:, 1] = 1.0
+    inside = (roots > 0.0) & (roots < 1.0)
+    np.copyto(out[:, 2:], roots, where=inside)
+    out[:, 2:][~inside] = np.nan
+    out.sort(axis=1)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class _CoarseLattice:
+    """The sample lattice of ``MapGeometry.coarse_samples``: ``axis`` (L,) gives both
+    coordinates (lattice point (i, j) sits at (axis[i], axis[j])). ``samples_xy`` and
+    ``samples_cell`` are the samples in lattice order; ``key`` (S,) is each sample's
+    i * (L + 1) + j, grouped by cell (cell c's keys are ``key[ptr[c]:ptr[c + 1]]``), and
+    ``total`` (n_cells,) the samples per cell."""
+
+    axis: FloatArray
+    spacing_m: float
+    samples_xy: FloatArray
+    samples_cell: IntArray
+    key: IntArray
+    ptr: IntArray
+    total: IntArray
+    # ``axis`` with two guard columns on each side (padded[k + 2] is column k), so the end
+    # tests of ``runs`` never index out of the lattice.
+    padded: FloatArray
+
+    @property
+    def width(self) -> int:
+        """Stride of a lattice row in ``key``: one more than the columns, so a run's end
+        + 1 never reaches the next row."""
+        return int(self.axis.shape[0]) + 1
+
+    def runs(self, pts: FloatArray, rho: FloatArray) -> tuple[IntArray, IntArray]:
+        """The lattice points within ``rho`` (P,) of each point (P, 2) by the float test
+        (x - px)^2 + (y - py)^2 <= rho^2, the one a k-d tree's ball query makes, as runs of
+        keys [start, end] (each within one row).
+
+        Per point and lattice row the covered columns are one run: |y - py| falls then rises
+        along a row, and rounding keeps that order. The run's ends come from the circle's
+        chord and are then settled by the float test itself on the columns next to them
+        (the chord is off by far less than one column), so the runs hold exactly the points
+        the ball query returns."""
+        ax, s, pad = self.axis, self.spacing_m, self.padded
+        n = ax.shape[0]
+        x0 = float(ax[0])
+        px, py = pts[:, 0], pts[:, 1]
+        i0 = np.fmax(np.floor((px - rho - x0) / s) - 1.0, 0.0).astype(np.int64)
+        i1 = np.fmin(np.ceil((px + rho - x0) / s) + 1.0, n - 1.0).astype(np.int64)
+        rows = np.maximum(i1 - i0 + 1, 0)
+        total = int(rows.sum())
+        if total == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        owner = np.repeat(np.arange(pts.shape[0]), rows)
+        first = np.cumsum(rows) - rows
+        i = np.repeat(i0 - first, rows) + np.arange(total)
+        qy, rr = py[owner], (rho * rho)[owner]
+        dx = ax[i] - px[owner]
+        dd = dx * dx
+        half = np.sqrt(np.maximum(rr - dd, 0.0)) / s
+        c = (qy - x0) / s
+        # Clipped as floats before the cast: fmin / fmax also send an infinite radius to the
+        # lattice's edges and a NaN one to column -1 (where its float tests all fail).
+        lo = np.fmin(np.fmax(np.ceil(c - half), -1.0), n).astype(np.int64)
+        hi = np.fmin(np.fmax(np.floor(c + half), -1.0), n).astype(np.int64)
+        # The float test on the columns on either side of both estimated ends at once.
+        dy = pad[np.stack([lo + 1, lo + 2, hi + 3, hi + 2])] - qy
+        hit = dd + dy * dy <= rr
+        lo = np.where(hit[0], lo - 1, np.where(hit[1], lo, lo + 1))
+        hi = np.where(hit[2], hi + 1, np.where(hit[3], hi, hi - 1))
+        lo = np.maximum(lo, 0)
+        hi = np.minimum(hi, n - 1)
+        run = lo <= hi
+        base = i[run] * self.width
+        return base + lo[run], base + hi[run]
+
+    def covered_counts(self, pts: FloatArray, rho: FloatArray, cells: IntArray) -> IntArray:
+        """How many samples of each of ``cells`` lie within ``rho`` of some point (see
+        ``runs``): each sample key is looked up among the runs sorted by start, and is
+        covered when the farthest end of the runs starting at or before it reaches it."""
+        count = self.total[cells]
+        first = np.cumsum(count) - count
+        n_keys = int(count.sum())
+        out = np.zeros(cells.shape[0], dtype=np.int64)
+        start, end = self.runs(pts, rho)
+        if n_keys == 0 or start.size == 0:
+            return out
+        keys = self.key[np.repeat(self.ptr[cells] - first, count) + np.arange(n_keys)]
+        order = np.argsort(start)
+        reach = np.maximum.accumulate(end[order])
+        at = np.searchsorted(start[order], keys, side="right") - 1
+        covered = (at >= 0) & (reach[np.maximum(at, 0)] >= keys)
+        csum = np.concatenate([[0], np.cumsum(covered)])
+        return np.asarray(csum[first + count] - csum[first], dtype=np.int64)
 
 
 class MapGeometry:
@@ -157,6 +275,11 @@ class MapGeometry:
     edge_cells: sp.csr_matrix
     cell_bound_m: FloatArray
 
+    @functools.cached_property
+    def _bound_sq(self) -> FloatArray:
+        """``cell_bound_m ** 2``, computed once."""
+        return self.cell_bound_m**2
+
     @property
     def n_cells(self) -> int:
         return int(self.centres_xy.shape[0])
@@ -178,9 +301,16 @@ class MapGeometry:
         """Superset of the cells within ``inflate_m`` of some point (bounding rectangles)."""
         raise NotImplementedError
 
-    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
+    def _pair_distance(
+        self,
+        cells: IntArray,
+        px: FloatArray,
+        py: FloatArray,
+        polar: tuple[FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:
         """Exact distance from point (px, py) to the area of ``cells``, elementwise with
-        broadcasting."""
+        broadcasting. ``polar``: (hypot(px, py), arctan2(py, px)) when the caller has them
+        (maps that need them use them; the same floats as computing them here)."""
         raise NotImplementedError
 
     def _distance(self, cells: IntArray, points_xy: FloatArray) -> FloatArray:
@@ -190,13 +320,27 @@ class MapGeometry:
         )
 
     # -- shared algorithms ----------------------------------------------------------------
-    def occupancy(self, points_xy: ArrayLike, inflate_m: ArrayLike) -> BoolArray:
-        """Cells that some point's disk of radius ``inflate_m`` (scalar or (P,)) overlaps."""
+    def occupancy(
+        self,
+        points_xy: ArrayLike,
+        inflate_m: ArrayLike,
+        group_sizes: ArrayLike | None = None,
+    ) -> BoolArray:
+        """Cells that some point's disk of radius ``inflate_m`` (scalar or (P,)) overlaps.
+
+        ``group_sizes``: the points come in consecutive groups of these sizes (one per
+        obstacle), each compact; the cells near each group's bounding circle are found
+        first, and only their pairs with that group's points are tested (the same cells,
+        found with far fewer pair tests when there are many points)."""
         pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
         occ = np.zeros(self.n_cells, dtype=bool)
         if pts.shape[0] == 0:
             return occ
         rho = np.broadcast_to(np.asarray(inflate_m, dtype=np.float64), (pts.shape[0],))
+        if group_sizes is not None and pts.shape[0] > _GROUPED_MIN_POINTS:
+            sizes = np.asarray(group_sizes, dtype=np.int64)
+            if sizes.sum() == pts.shape[0] and np.all(sizes > 0):
+                return self._occupancy_grouped(pts, rho, sizes)
         if self.n_cells * pts.shape[0] <= _PAIRWISE_MAX:
             # Small maps: a cell can only overlap a disk whose centre is within the cell's
             # bounding circle plus the disk radius; the exact test runs on those pairs.
@@ -211,19 +355,82 @@ class MapGeometry:
         cand = np.flatnonzero(self._candidates(pts, rho))
         if cand.size == 0:
             return occ
-        dist = self._distance(cand, pts)
-        occ[cand[np.any(dist <= rho[None, :], axis=1)]] = True
+        # The bounding-circle test of the small maps on the candidates, in blocks of points
+        # (memory stays bounded), then the exact test on the pairs left.
+        block = max(1, _PAIRWISE_MAX // cand.size)
+        cx, cy, cb = self.centres_xy[cand, 0], self.centres_xy[cand, 1], self.cell_bound_m[cand]
+        for lo in range(0, pts.shape[0], block):
+            p, r = pts[lo : lo + block], rho[lo : lo + block]
+            dx = cx[:, None] - p[None, :, 0]
+            dy = cy[:, None] - p[None, :, 1]
+            reach = cb[:, None] + r[None, :]
+            ci, pi = np.nonzero(dx * dx + dy * dy <= reach * reach)
+            if ci.size:
+                hit = self._pair_distance(cand[ci], p[pi, 0], p[pi, 1]) <= r[pi]
+                occ[cand[ci[hit]]] = True
         return occ
 
-    def coarse_samples(self, min_bound_m: float, spacing_m: float) -> tuple[FloatArray, IntArray]:
-        """Sample points (S, 2) on a square lattice of ``spacing_m`` over every cell whose
-        bounding radius exceeds ``min_bound_m``, with the cell of each (S,). Built once per
-        (geometry, arguments): the free fraction of a coarse cell is measured on them."""
+    def _occupancy_grouped(self, pts: FloatArray, rho: FloatArray, sizes: IntArray) -> BoolArray:
+        """``occupancy`` for points in compact groups (see there)."""
+        occ = np.zeros(self.n_cells, dtype=bool)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        owner = np.repeat(np.arange(sizes.size), sizes)
+        centre = np.add.reduceat(pts, starts, axis=0) / sizes[:, None]
+        off = pts - centre[owner]
+        spread = np.maximum.reduceat(np.hypot(off[:, 0], off[:, 1]), starts)
+        rho_g = np.maximum.reduceat(rho, starts)
+        # A point p of group g within rho_p of a cell is within bound + rho_p of the cell's
+        # centre, so the group's centre is within bound + rho_g + spread_g of it (the slack
+        # covers rounding): the (cell, group) pairs to look into.
+        gx = self.centres_xy[:, None, 0] - centre[None, :, 0]
+        gy = self.centres_xy[:, None, 1] - centre[None, :, 1]
+        lim = self.cell_bound_m[:, None] + (rho_g + spread)[None, :] + 1e-6
+        cg, gg = np.nonzero(gx * gx + gy * gy <= lim * lim)
+        if cg.size == 0:
+            return occ
+        # Every (cell, point) pair of those (cell, group) pairs, then the bounding-circle
+        # test of ``occupancy`` and the exact distance on what is left.
+        count = sizes[gg]
+        total = int(count.sum())
+        first = np.cumsum(count) - count
+        ci = np.repeat(cg, count)
+        pi = np.repeat(starts[gg] - first, count) + np.arange(total)
+        # Per point once (contiguous, as the gathered copies were): coordinates, and the
+        # range and bearing the exact distance needs, gathered per pair below.
+        px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+        pr, pb = np.hypot(px, py), np.arctan2(py, px)
+        cx, cy = self._centres_x, self._centres_y
+        for lo in range(0, total, _PAIRWISE_MAX):
+            c, p = ci[lo : lo + _PAIRWISE_MAX], pi[lo : lo + _PAIRWISE_MAX]
+            dx = cx[c] - px[p]
+            dy = cy[c] - py[p]
+            reach = self.cell_bound_m[c] + rho[p]
+            near = dx * dx + dy * dy <= reach * reach
+            c, p = c[near], p[near]
+            if c.size:
+                hit = self._pair_distance(c, px[p], py[p], (pr[p], pb[p])) <= rho[p]
+                occ[c[hit]] = True
+        return occ
+
+    @functools.cached_property
+    def _centres_x(self) -> FloatArray:
+        """``centres_xy[:, 0]`` as its own contiguous array, built once."""
+        return np.ascontiguousarray(self.centres_xy[:, 0])
+
+    @functools.cached_property
+    def _centres_y(self) -> FloatArray:
+        """``centres_xy[:, 1]`` as its own contiguous array, built once."""
+        return np.ascontiguousarray(self.centres_xy[:, 1])
+
+    def _coarse_lattice(self, min_bound_m: float, spacing_m: float) -> _CoarseLattice:
+        """The square lattice of ``coarse_samples`` with what ``covered_fraction`` needs
+        per cycle, built once per (geometry, arguments)."""
         key = (float(min_bound_m), float(spacing_m))
-        cache: dict[tuple[float, float], tuple[FloatArray, IntArray]] = self.__dict__.setdefault(
+        cache: dict[tuple[float, float], _CoarseLattice] = self.__dict__.setdefault(
             "_coarse_cache", {}
         )
-        if key not in cache:
+        lat = cache.get(key)
+        if lat is None:
             r = self.radius_m
             axis = np.arange(-r + spacing_m / 2, r, spacing_m)
             gx, gy = np.meshgrid(axis, axis, indexing="ij")
@@ -231,8 +438,26 @@ class MapGeometry:
             cells = self.locate(pts)
             big = np.flatnonzero(self.cell_bound_m > min_bound_m)
             keep = np.isin(cells, big)
-            cache[key] = (pts[keep], cells[keep].astype(np.int64))
-        return cache[key]
+            cell_of = cells[keep].astype(np.int64)
+            ij = np.flatnonzero(keep)
+            lkey = (ij // axis.shape[0]) * (axis.shape[0] + 1) + ij % axis.shape[0]
+            by_cell = np.argsort(cell_of, kind="stable")
+            total = np.bincount(cell_of, minlength=self.n_cells)
+            ptr = np.concatenate([[0], np.cumsum(total)])
+            guard = spacing_m * np.array([2.0, 1.0])
+            padded = np.concatenate([axis[0] - guard, axis, axis[-1] + guard[::-1]])
+            lat = _CoarseLattice(
+                axis, float(spacing_m), pts[keep], cell_of, lkey[by_cell], ptr, total, padded
+            )
+            cache[key] = lat
+        return lat
+
+    def coarse_samples(self, min_bound_m: float, spacing_m: float) -> tuple[FloatArray, IntArray]:
+        """Sample points (S, 2) on a square lattice of ``spacing_m`` over every cell whose
+        bounding radius exceeds ``min_bound_m``, with the cell of each (S,). Built once per
+        (geometry, arguments): the free fraction of a coarse cell is measured on them."""
+        lat = self._coarse_lattice(min_bound_m, spacing_m)
+        return lat.samples_xy, lat.samples_cell
 
     def covered_fraction(
         self,
@@ -243,27 +468,25 @@ class MapGeometry:
         cells: IntArray,
     ) -> FloatArray:
         """Fraction of each of ``cells`` (coarse ones, see ``coarse_samples``) lying within
-        ``inflate_m`` (P,) of some point (P, 2). A cell without samples counts as covered."""
-        from scipy.spatial import cKDTree
+        ``inflate_m`` (P,) of some point (P, 2). A cell without samples counts as covered.
 
-        samples, owner = self.coarse_samples(min_bound_m, spacing_m)
-        out = np.ones(len(cells))
-        sel = np.isin(owner, cells)
-        if points_xy.shape[0] == 0:  # nothing to cover the cells with
-            out[np.isin(cells, owner)] = 0.0
+        A sample s is covered by point p when (s_x - p_x)^2 + (s_y - p_y)^2 <= r_p^2, the
+        float test a k-d tree's ball query makes; the covered samples are found as runs along
+        the lattice rows instead (``_CoarseLattice.runs``), with no tree to build per cycle."""
+        lat = self._coarse_lattice(min_bound_m, spacing_m)
+        cells = np.asarray(cells, dtype=np.int64)
+        out = np.ones(cells.shape[0])
+        total = lat.total[cells]
+        has = total > 0
+        pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+        if pts.shape[0] == 0:  # nothing to cover the cells with
+            out[has] = 0.0
             return out
-        if not np.any(sel):
+        if not np.any(has):
             return out
-        sub, sub_owner = samples[sel], owner[sel]
-        hits = cKDTree(sub).query_ball_point(points_xy, r=inflate_m)
-        covered = np.zeros(sub.shape[0], dtype=bool)
-        idx = [np.asarray(h, dtype=np.int64) for h in hits if len(h)]
-        if idx:
-            covered[np.concatenate(idx)] = True
-        total = np.bincount(sub_owner, minlength=self.n_cells)
-        cov = np.bincount(sub_owner[covered], minlength=self.n_cells)
-        has = total[cells] > 0
-        out[has] = cov[cells][has] / total[cells][has]
+        rho = np.broadcast_to(np.asarray(inflate_m, dtype=np.float64), (pts.shape[0],))
+        cov = lat.covered_counts(pts, rho, cells)
+        out[has] = cov[has] / total[has]
         return out
 
     def _segment_cells_dense(self, a_xy: ArrayLike, b_xy: ArrayLike) -> tuple[IntArray, BoolArray]:
@@ -271,9 +494,15 @@ class MapGeometry:
 
         Every border crossing splits a segment; the midpoint of each piece lies in exactly one
         cell, so locating the midpoints lists the cells the segment passes through."""
-        a = np.atleast_2d(np.asarray(a_xy, dtype=np.float64))
-        b = np.atleast_2d(np.asarray(b_xy, dtype=np.float64))
-        a, b = np.broadcast_arrays(a, b)
+        a, b = _segment_arrays(a_xy, b_xy)
+        return self._segment_cells_of(a, b)
+
+    def _segment_pieces(
+        self, a: FloatArray, b: FloatArray
+    ) -> tuple[FloatArray, BoolArray, IntArray, IntArray, FloatArray, IntArray]:
+        """The pieces of segments a -> b ((S, 2) each) between border crossings: d = b - a,
+        the (S, T) mask of real pieces, each piece's segment and slot, its midpoint
+        parameter and the cell of its midpoint."""
         d = b - a
         t = _segment_params(a, d, self._crossing_roots(a, d))
         lo, hi = t[:, :-1], t[:, 1:]
@@ -283,19 +512,33 @@ class MapGeometry:
         valid[:, 0] |= ~np.any(valid, axis=1)
         rows, cols = np.nonzero(valid)
         mid = 0.5 * (lo[rows, cols] + hi[rows, cols])
+        return d, valid, rows, cols, mid, self.locate(a[rows] + mid[:, None] * d[rows])
+
+    def _border_sides(
+        self, a: FloatArray, d: FloatArray, rows: IntArray, mid: FloatArray, sel: BoolArray
+    ) -> tuple[IntArray, IntArray]:
+        """For the pieces ``sel`` of segments lying on a border: the cells on both sides."""
+        norm = np.hypot(d[:, 0], d[:, 1])
+        normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(norm, 1e-300)[:, None]
+        r_s = rows[sel]
+        base = a[r_s] + mid[sel][:, None] * d[r_s]
+        return (
+            self.locate(base + _NUDGE_M * normal[r_s]),
+            self.locate(base - _NUDGE_M * normal[r_s]),
+        )
+
+    def _segment_cells_of(self, a: FloatArray, b: FloatArray) -> tuple[IntArray, BoolArray]:
+        """``_segment_cells_dense`` for (S, 2) float arrays of the same shape."""
+        d, valid, rows, cols, mid, located = self._segment_pieces(a, b)
         cells = np.full(valid.shape, -1, dtype=np.int64)
-        cells[rows, cols] = self.locate(a[rows] + mid[:, None] * d[rows])
+        cells[rows, cols] = located
         along = self._runs_along_border(a, d)
         if np.any(along):
             # A segment lying on a border touches the cells on both sides; which side its
             # points round to is an accident of floating point, so take both.
-            norm = np.hypot(d[:, 0], d[:, 1])
-            normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(norm, 1e-300)[:, None]
             sel = along[rows]
             r_s, c_s = rows[sel], cols[sel]
-            base = a[r_s] + mid[sel][:, None] * d[r_s]
-            side_a = self.locate(base + _NUDGE_M * normal[r_s])
-            side_b = self.locate(base - _NUDGE_M * normal[r_s])
+            side_a, side_b = self._border_sides(a, d, rows, mid, sel)
             n_seg, width = int(valid.shape[0]), int(valid.shape[1])
             extra = np.full((n_seg, 2 * width), -1, dtype=np.int64)
             extra[r_s, c_s] = side_a
@@ -310,41 +553,77 @@ class MapGeometry:
     def segments_cells(self, a_xy: ArrayLike, b_xy: ArrayLike) -> sp.csr_matrix:
         """CSR incidence (S x N) of the cells crossed by the straight segments a -> b."""
         cells, keep = self._segment_cells_dense(a_xy, b_xy)
-        rows = np.broadcast_to(np.arange(cells.shape[0])[:, None], keep.shape)[keep]
+        n_seg = cells.shape[0]
+        rows = np.broadcast_to(np.arange(n_seg)[:, None], keep.shape)[keep]
+        # Canonical CSR straight from the sorted unique (row, cell) keys: what building from
+        # COO and summing duplicates gives, without scipy's conversions.
+        key = np.unique(rows * self.n_cells + cells[keep])
+        indptr = np.zeros(n_seg + 1, dtype=np.int64)
+        np.cumsum(np.bincount(key // self.n_cells, minlength=n_seg), out=indptr[1:])
+        indices = (key % self.n_cells).astype(np.int32)
         mat = sp.csr_matrix(
-            (np.ones(rows.shape[0]), (rows, cells[keep])), shape=(cells.shape[0], self.n_cells)
+            (np.ones(key.size), indices, indptr.astype(np.int32)),
+            shape=(n_seg, self.n_cells),
         )
-        mat.sum_duplicates()
-        mat.data[:] = 1.0
+        mat.has_sorted_indices = True
+        mat.has_canonical_format = True
         return mat
+
+    def occupied_cells_crossed(self, a_xy: ArrayLike, b_xy: ArrayLike, occupied: BoolArray) -> int:
+        """How many distinct occupied cells the segments a -> b cross together: the count
+        ``segments_cells(a, b).sum(axis=0)`` gives where ``occupied``, without the matrix."""
+        cells, keep = self._segment_cells_dense(a_xy, b_xy)
+        hit = cells[keep]
+        hit = hit[occupied[hit]]
+        return int(np.unique(hit).size)
 
     def segments_clear(self, a_xy: ArrayLike, b_xy: ArrayLike, occupied: BoolArray) -> BoolArray:
         """For each segment a -> b: True when it crosses no occupied cell."""
-        a = np.atleast_2d(np.asarray(a_xy, dtype=np.float64))
-        b = np.atleast_2d(np.asarray(b_xy, dtype=np.float64))
-        a, b = np.broadcast_arrays(a, b)
+        a, b = _segment_arrays(a_xy, b_xy)
         clear = np.ones(a.shape[0], dtype=bool)
         occ = np.flatnonzero(occupied)
         if occ.size == 0:
             return clear
+        if a.shape[0] <= _EXACT_ONLY_MAX_SEGMENTS:
+            # A few segments: the exact test on all of them. The bounding-circle filter
+            # below costs some 30 numpy calls, more than it saves the exact test here, and it
+            # only ever clears segments the exact test clears too.
+            return ~self._segments_hit(a, b, occupied)
         # Only segments passing within an occupied cell's bounding circle can cross it; the
         # exact (trigonometric) test runs on those alone.
         c = self.centres_xy[occ]
         d = b - a
         dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)[:, None]
-        t = np.clip(
-            ((c[None, :, 0] - a[:, 0:1]) * d[:, 0:1] + (c[None, :, 1] - a[:, 1:2]) * d[:, 1:2])
-            / dd,
-            0.0,
+        # np.minimum / np.maximum give np.clip's values without its overhead.
+        t = np.minimum(
+            np.maximum(
+                ((c[None, :, 0] - a[:, 0:1]) * d[:, 0:1] + (c[None, :, 1] - a[:, 1:2]) * d[:, 1:2])
+                / dd,
+                0.0,
+            ),
             1.0,
         )
         gx = a[:, 0:1] + t * d[:, 0:1] - c[None, :, 0]
         gy = a[:, 1:2] + t * d[:, 1:2] - c[None, :, 1]
-        near = np.any(gx * gx + gy * gy <= (self.cell_bound_m[occ] ** 2)[None, :], axis=1)
+        near = np.any(gx * gx + gy * gy <= self._bound_sq[occ][None, :], axis=1)
         if np.any(near):
-            cells, keep = self._segment_cells_dense(a[near], b[near])
-            clear[near] = ~np.any(keep & occupied[cells], axis=1)
+            clear[near] = ~self._segments_hit(a[near], b[near], occupied)
         return clear
+
+    def _segments_hit(self, a: FloatArray, b: FloatArray, occupied: BoolArray) -> BoolArray:
+        """The exact test of ``segments_clear``: True for each segment a -> b ((S, 2) each)
+        crossing an occupied cell (the pieces' cells straight to hits, as
+        ``_segment_cells_of`` finds them, without its matrix)."""
+        _, _, rows, _, mid, cells = self._segment_pieces(a, b)
+        hit = (cells >= 0) & occupied[cells]
+        along = self._runs_along_border(a, b - a)
+        if np.any(along):
+            sel = along[rows]
+            side_a, side_b = self._border_sides(a, b - a, rows, mid, sel)
+            hit[sel] |= ((side_a >= 0) & occupied[side_a]) | ((side_b >= 0) & occupied[side_b])
+        blocked = np.zeros(a.shape[0], dtype=bool)
+        blocked[rows[hit]] = True
+        return blocked
 
     @property
     def has_pair_table(self) -> bool:
@@ -359,6 +638,11 @@ class MapGeometry:
         table = getattr(self, "_pair_table_cache", None)
         if table is not None:
             return table
+        key = self._layout_key()
+        shared = _PAIR_TABLES.get(key) if key is not None else None
+        if shared is not None:
+            self._pair_table_cache = shared
+            return shared
         n = self.n_cells
         nodes = np.concatenate([np.zeros((1, 2)), self.centres_xy])
         ii, jj = np.triu_indices(n + 1, k=1)
@@ -375,12 +659,26 @@ class MapGeometry:
             table[jj[sl], ii[sl]] = packed
         table.flags.writeable = False
         self._pair_table_cache = table
+        if key is not None:
+            _PAIR_TABLES[key] = table
         return table
 
-    def nodes_clear(self, node: int, others: IntArray, occupied: BoolArray) -> BoolArray:
+    def _layout_key(self) -> object | None:
+        """A hashable value equal for geometries with the same cells (None: never shared)."""
+        return None
+
+    def nodes_clear(
+        self,
+        node: int,
+        others: IntArray,
+        occupied: BoolArray,
+        packed: NDArray[np.uint8] | None = None,
+    ) -> BoolArray:
         """Segments from node ``node`` to each of ``others`` (0 = MAV, i + 1 = cell i): True
-        when they cross no occupied cell. Needs ``has_pair_table``."""
-        packed = np.packbits(occupied)
+        when they cross no occupied cell. Needs ``has_pair_table``. ``packed``:
+        ``np.packbits(occupied)``, when the caller asks many times on one occupancy."""
+        if packed is None:
+            packed = np.packbits(occupied)
         return np.asarray(~np.any(self._pair_table()[node, others] & packed, axis=-1))
 
     def _finish(self, pairs: list[tuple[IntArray, IntArray]]) -> None:
@@ -450,6 +748,11 @@ class PolarGeometry(MapGeometry):
         self._cell_hw = 0.5 * (self.cell_b1 - self.cell_b0)
         self._cell_u0 = np.stack([np.cos(self.cell_b0), np.sin(self.cell_b0)], axis=1)
         self._cell_u1 = np.stack([np.cos(self.cell_b1), np.sin(self.cell_b1)], axis=1)
+        # Per cell, what ``_pair_distance`` reads: r0, r1, mid bearing, half width, then
+        # the unit vectors of the two straight borders.
+        self._cell_table = np.column_stack(
+            [self.cell_r0, self.cell_r1, self._cell_bc, self._cell_hw, self._cell_u0, self._cell_u1]
+        )
         self.cell_b_mid = np.arctan2(np.sin(b_mid), np.cos(b_mid))
         self.centres_xy = np.stack([r_mid * np.cos(b_mid), r_mid * np.sin(b_mid)], axis=1)
         # Radius of a circle about the centre holding the whole cell: the farthest point is
@@ -483,10 +786,18 @@ class PolarGeometry(MapGeometry):
         # Crossing borders: every ring circle and every finest-level sector line (coarser
         # sector borders are a subset of the finest ones, so extra splits are harmless).
         self._circles = np.unique(np.concatenate([self._r_inner[1:], self.cell_r1]))
+        self._circles_sq = (self._circles**2)[None, :]
+        # Per level (``locate``): inner radius, ring width, sector angle; last ring, sector
+        # count, first cell index.
+        self._level_f = np.stack([self._r_inner, self._ring_m, self._dtheta], axis=1)
+        self._level_i = np.stack([self._rings - 1, self._n_sec, self._base[:-1]], axis=1)
         n_fine = int(self._n_sec[0])
         phis = self._offset + np.arange(n_fine // 2) * self._dtheta[0]
         self._line_normals = np.stack([-np.sin(phis), np.cos(phis)], axis=1)
         self._finish(self._neighbour_pairs())
+
+    def _layout_key(self) -> object | None:
+        return ("polar", self.config)
 
     def cell_index(self, level: int, ring: int | IntArray, sector: int | IntArray) -> IntArray:
         n = self._n_sec[level]
@@ -523,12 +834,15 @@ class PolarGeometry(MapGeometry):
         lvl = np.searchsorted(self._r_outer, r, side="right")
         inside = lvl < len(self._r_outer)
         lvl_c = np.minimum(lvl, len(self._r_outer) - 1)
-        ring = np.floor((r - self._r_inner[lvl_c]) / self._ring_m[lvl_c]).astype(np.int64)
-        ring = np.clip(ring, 0, self._rings[lvl_c] - 1)
-        n = self._n_sec[lvl_c]
-        sec = np.floor(b / self._dtheta[lvl_c]).astype(np.int64) % n
-        idx = self._base[lvl_c] + ring * n + sec
-        return np.where(inside, idx, -1).astype(np.int64)
+        # Each level's numbers in two gathers (floats, ints) rather than six.
+        lf, li = self._level_f[lvl_c], self._level_i[lvl_c]
+        ring = np.floor((r - lf[..., 0]) / lf[..., 1]).astype(np.int64)
+        # np.minimum / np.maximum: np.clip's own overhead dominates on small arrays.
+        ring = np.maximum(np.minimum(ring, li[..., 0]), 0)
+        n = li[..., 1]
+        sec = np.floor(b / lf[..., 2]).astype(np.int64) % n
+        idx = li[..., 2] + ring * n + sec
+        return np.where(inside, idx, -1)
 
     def _runs_along_border(self, a: FloatArray, d: FloatArray) -> BoolArray:
         # Straight borders are the sector lines through the origin: the segment's line must
@@ -537,6 +851,8 @@ class PolarGeometry(MapGeometry):
         through_origin = np.abs(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]) <= 1e-9 * np.maximum(
             norm * np.hypot(a[:, 0], a[:, 1]), 1e-12
         )
+        if not through_origin.any():  # the usual case: no bearing to compare
+            return through_origin
         step = self._dtheta[0]
         frac = np.mod(np.arctan2(d[:, 1], d[:, 0]) - self._offset, step)
         on_line = np.minimum(frac, step - frac) <= 1e-9
@@ -546,16 +862,16 @@ class PolarGeometry(MapGeometry):
         dd = np.einsum("ij,ij->i", d, d)[:, None]
         ad = np.einsum("ij,ij->i", a, d)[:, None]
         aa = np.einsum("ij,ij->i", a, a)[:, None]
-        r2 = (self._circles**2)[None, :]
+        n_c, n_l = self._circles.shape[0], self._line_normals.shape[0]
+        out = np.empty((a.shape[0], 2 * n_c + n_l))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            disc = ad**2 - dd * (aa - r2)
+            disc = ad**2 - dd * (aa - self._circles_sq)
             sq = np.sqrt(np.where(disc >= 0.0, disc, np.nan))
-            t1 = (-ad - sq) / dd
-            t2 = (-ad + sq) / dd
-            na = a @ self._line_normals.T
-            nd = d @ self._line_normals.T
-            t3 = -na / nd
-        return np.concatenate([t1, t2, t3], axis=1)
+            nad = -ad
+            np.divide(nad - sq, dd, out=out[:, :n_c])
+            np.divide(nad + sq, dd, out=out[:, n_c : 2 * n_c])
+            np.divide(-(a @ self._line_normals.T), d @ self._line_normals.T, out=out[:, 2 * n_c :])
+        return out
 
     def _candidates(self, points_xy: FloatArray, inflate_m: FloatArray) -> BoolArray:
         r = np.hypot(points_xy[:, 0], points_xy[:, 1])
@@ -585,19 +901,27 @@ class PolarGeometry(MapGeometry):
             mask[self._base[li] : self._base[li + 1]] = grid.ravel()
         return mask
 
-    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
-        r = np.hypot(px, py)
-        b = np.arctan2(py, px)
-        r0, r1 = self.cell_r0[cells], self.cell_r1[cells]
-        bc, hw = self._cell_bc[cells], self._cell_hw[cells]
-        delta = np.abs(np.mod(b - bc + np.pi, _TWO_PI) - np.pi)
+    def _pair_distance(
+        self,
+        cells: IntArray,
+        px: FloatArray,
+        py: FloatArray,
+        polar: tuple[FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:
+        r, b = (np.hypot(px, py), np.arctan2(py, px)) if polar is None else polar
+        # One gather of the cells' numbers (see ``_cell_table``) rather than eight.
+        tab = self._cell_table[cells]
+        r0, r1, bc, hw = tab[..., 0], tab[..., 1], tab[..., 2], tab[..., 3]
+        off = b - bc
+        delta = np.abs(np.mod(off + np.pi, _TWO_PI) - np.pi)
         radial = np.maximum(np.maximum(r0 - r, r - r1), 0.0)
         # Outside the wedge the nearest point lies on one of the two straight borders; the
         # nearer border is the one on the point's side of the cell's mid bearing.
-        side = np.mod(b - bc, _TWO_PI) < np.pi
-        ux = np.where(side, self._cell_u1[cells, 0], self._cell_u0[cells, 0])
-        uy = np.where(side, self._cell_u1[cells, 1], self._cell_u0[cells, 1])
-        t = np.clip(px * ux + py * uy, r0, r1)
+        side = np.mod(off, _TWO_PI) < np.pi
+        ux = np.where(side, tab[..., 6], tab[..., 4])
+        uy = np.where(side, tab[..., 7], tab[..., 5])
+        # np.minimum / np.maximum: np.clip's values (r0 < r1) without its overhead.
+        t = np.minimum(np.maximum(px * ux + py * uy, r0), r1)
         edge = np.hypot(px - t * ux, py - t * uy)
         return np.asarray(np.where(delta <= hw, radial, edge), dtype=np.float64)
 
@@ -727,7 +1051,13 @@ class GridGeometry(MapGeometry):
         mask[self._lookup[inside]] = painted[inside]
         return mask
 
-    def _pair_distance(self, cells: IntArray, px: FloatArray, py: FloatArray) -> FloatArray:
+    def _pair_distance(
+        self,
+        cells: IntArray,
+        px: FloatArray,
+        py: FloatArray,
+        polar: tuple[FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:
         cx, cy = self.centres_xy[cells, 0], self.centres_xy[cells, 1]
         dx = np.maximum(np.abs(px - cx) - self.cell_m / 2, 0.0)
         dy = np.maximum(np.abs(py - cy) - self.cell_m / 2, 0.0)

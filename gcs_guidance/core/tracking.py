@@ -28,6 +28,7 @@ without seeing it (it was removed or was a false detection).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -134,20 +135,26 @@ def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> Ob
     r1, b1 = cart_to_polar(stacked)
     r2, b2 = propagate_polar(r1, b1, dn, de, old.yaw_rad, pose.yaw_rad)
     moved_xy = polar_to_cart(r2, b2)
+    # Frozen once: the per-obstacle slices below are read-only views of it.
+    moved_xy.flags.writeable = False
     centroids = moved_xy[-len(obs) :]
-    parts = np.split(moved_xy[: -len(obs)], np.cumsum(sizes)[:-1])
+    ends = list(itertools.accumulate(sizes))
+    parts = [moved_xy[e - n : e] for e, n in zip(ends, sizes, strict=True)]
+    # R P R^T + Q for every covariance in one stacked matmul (the same floats as one by one).
+    covs = rot @ np.stack([ob.cov_xy for ob in obs]) @ rot.T + grow
+    covs.flags.writeable = False
     moved = tuple(
         TrackedObstacle(
             ob.id,
-            _frozen(pts),
-            _frozen(c),
-            _frozen(rot @ ob.cov_xy @ rot.T + grow),
+            pts,
+            c,
+            cov,
             ob.first_seen_s,
             ob.last_seen_s,
             ob.hits,
             ob.misses,
         )
-        for ob, pts, c in zip(obs, parts, centroids, strict=True)
+        for ob, pts, c, cov in zip(obs, parts, centroids, covs, strict=True)
     )
     return ObstacleMemory(pose, moved, memory.next_id)
 
@@ -155,6 +162,34 @@ def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> Ob
 def _set_distance(a: FloatArray, b: FloatArray) -> float:
     d = a[:, None, :] - b[None, :, :]
     return float(np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d))))
+
+
+#: Point pairs up to which ``_set_distance_under`` compares all of them, without filtering:
+#: below this the filter's own dozen numpy calls cost more than the pairs it saves.
+_ALL_PAIRS_MAX = 4096
+
+
+def _set_distance_under(
+    ob: TrackedObstacle, det: Detection, ob_reach: float, det_reach: float, gate: float
+) -> float:
+    """``_set_distance`` of the two point sets where it is below ``gate``; some value of at
+    least ``gate`` (inf) otherwise. A pair of points closer than the gate lies within the
+    gate plus the other set's reach of the other set's centroid, so only those points are
+    compared: the same minimum, from far fewer pairs when obstacles are large."""
+    a, b = ob.points_xy, det.points_xy
+    if a.shape[0] * b.shape[0] <= _ALL_PAIRS_MAX:
+        # Few pairs: the minimum over all of them, in four numpy calls. Below the gate it is
+        # the minimum the filtered sets give (their closest pair survives the filter), and
+        # at or above it, it is still a value of at least the gate.
+        return _set_distance(a, b)
+    ra, rb = gate + det_reach + 1e-6, gate + ob_reach + 1e-6
+    da = a - det.centroid_xy
+    db = b - ob.centroid_xy
+    a = a[da[:, 0] * da[:, 0] + da[:, 1] * da[:, 1] <= ra * ra]
+    b = b[db[:, 0] * db[:, 0] + db[:, 1] * db[:, 1] <= rb * rb]
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return math.inf
+    return _set_distance(a, b)
 
 
 def _in_view(ob: TrackedObstacle, fov: FieldOfView, detections: tuple[Detection, ...]) -> bool:
@@ -187,18 +222,20 @@ def associate(
     next_id = memory.next_id
     # Per obstacle once: centroid, covariance and the reach of its points from the centroid,
     # for a cheap rejection on centroids before any point-set distance.
-    reach = [
-        float(np.max(np.linalg.norm(ob.points_xy - ob.centroid_xy, axis=1))) for ob in obstacles
-    ]
+    reach = _reaches(obstacles) if detections else []
+    # Centroid and covariance terms as Python floats, for the gate of every (detection,
+    # obstacle) pair: the same double arithmetic as numpy's on the 2-vectors and 2x2
+    # matrices (and ``sigma_max_m``), without a numpy call per pair.
+    terms = [_gate_terms(ob) for ob in obstacles] if detections else []
     for det in detections:
-        det_reach = float(np.max(np.linalg.norm(det.points_xy - det.centroid_xy, axis=1)))
+        det_reach = _reach(det.points_xy, det.centroid_xy)
         best, best_d = -1, math.inf
+        det_terms = _gate_terms(det)
         for j, ob in enumerate(obstacles):
-            gate = config.gate_m + 3.0 * sigma_max_m(ob.cov_xy + det.cov_xy)
-            gap = ob.centroid_xy - det.centroid_xy
-            if math.hypot(gap[0], gap[1]) > gate + reach[j] + det_reach:
+            gate, gap_m = _gate_and_gap(terms[j], det_terms, ob, det, config.gate_m)
+            if gap_m > gate + reach[j] + det_reach:
                 continue
-            d = _set_distance(ob.points_xy, det.points_xy)
+            d = _set_distance_under(ob, det, reach[j], det_reach, gate)
             if d < gate and d < best_d:
                 best, best_d = j, d
         if best < 0:
@@ -214,18 +251,79 @@ def associate(
             )
             matched.append(True)
             reach.append(det_reach)
+            terms.append(det_terms)
             next_id += 1
             continue
         obstacles[best] = _fuse(obstacles[best], det, time_s, config, fov)
         ob_new = obstacles[best]
-        reach[best] = float(np.max(np.linalg.norm(ob_new.points_xy - ob_new.centroid_xy, axis=1)))
+        reach[best] = _reach(ob_new.points_xy, ob_new.centroid_xy)
+        terms[best] = _gate_terms(ob_new)
         matched[best] = True
     if fov is not None:
         for j, ob in enumerate(obstacles):
-            if not matched[j]:
-                misses = ob.misses + 1 if _in_view(ob, fov, detections) else ob.misses
-                obstacles[j] = replace(ob, misses=misses)
+            if not matched[j] and _in_view(ob, fov, detections):
+                obstacles[j] = replace(ob, misses=ob.misses + 1)
     return replace(memory, obstacles=tuple(obstacles), next_id=next_id)
+
+
+def _reach(points_xy: FloatArray, centroid_xy: FloatArray) -> float:
+    """The largest distance of the points from the centroid (m): ``np.linalg.norm(...,
+    axis=1)``'s floats (the root of x^2 + y^2) without its wrapper."""
+    d = points_xy - centroid_xy
+    return float(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).max())
+
+
+_Terms = tuple[float, float, float, float, float] | None
+
+
+def _gate_terms(ob: TrackedObstacle | Detection) -> _Terms:
+    """(x, y, cov xx, cov xy, cov yy) as Python floats; None unless both arrays are float64
+    2-vectors and 2x2 matrices (then the pair's gate is computed with numpy, as before)."""
+    c, m = ob.centroid_xy, ob.cov_xy
+    if c.dtype != np.float64 or m.dtype != np.float64 or c.shape != (2,) or m.shape != (2, 2):
+        return None
+    x, y = c.tolist()
+    (a, b), (_, d) = m.tolist()
+    return x, y, a, b, d
+
+
+def _gate_and_gap(
+    ob_terms: _Terms,
+    det_terms: _Terms,
+    ob: TrackedObstacle,
+    det: Detection,
+    gate_m: float,
+) -> tuple[float, float]:
+    """The association gate of one pair, gate_m + 3 sigma_max(P_ob + P_det), and the
+    distance between their centroids (m)."""
+    if ob_terms is None or det_terms is None:
+        gap = ob.centroid_xy - det.centroid_xy
+        gate = gate_m + 3.0 * sigma_max_m(ob.cov_xy + det.cov_xy)
+        return gate, math.hypot(gap[0], gap[1])
+    x, y, a, b, d = ob_terms
+    dx, dy, da, db, dd = det_terms
+    # ``sigma_max_m`` of the summed covariance, written out on the same floats.
+    a, b, d = a + da, b + db, d + dd
+    lam = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    return gate_m + 3.0 * math.sqrt(max(lam, 0.0)), math.hypot(x - dx, y - dy)
+
+
+def _reaches(obstacles: list[TrackedObstacle]) -> list[float]:
+    """Per obstacle, the largest distance of its points from its centroid (m), for all of
+    them in one pass (the same floats as a norm per obstacle)."""
+    if not obstacles:
+        return []
+    sizes = [ob.points_xy.shape[0] for ob in obstacles]
+    if min(sizes) == 0:
+        return [
+            float(np.max(np.linalg.norm(ob.points_xy - ob.centroid_xy, axis=1))) for ob in obstacles
+        ]
+    pts = np.concatenate([ob.points_xy for ob in obstacles])
+    cen = np.repeat(np.stack([ob.centroid_xy for ob in obstacles]), sizes, axis=0)
+    d = pts - cen
+    norm = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    return [float(v) for v in np.maximum.reduceat(norm, starts)]
 
 
 def _fuse(
@@ -238,7 +336,7 @@ def _fuse(
     p, r = ob.cov_xy, det.cov_xy
     gain = p @ np.linalg.inv(p + r)
     centroid = ob.centroid_xy + gain @ (det.centroid_xy - ob.centroid_xy)
-    cov = (np.eye(2) - gain) @ p
+    cov = (_EYE2 - gain) @ p
     cov = 0.5 * (cov + cov.T)
     if fov is not None:
         bearing = np.arctan2(ob.points_xy[:, 1], ob.points_xy[:, 0])
@@ -249,29 +347,46 @@ def _fuse(
     if pts.shape[0] > config.max_points:
         # Keep the nearest points: they bound the free space the planner can use.
         pts = pts[np.argsort(np.hypot(pts[:, 0], pts[:, 1]))[: config.max_points]]
-    return replace(
-        ob,
-        points_xy=_frozen(pts),
-        centroid_xy=_frozen(centroid),
-        cov_xy=_frozen(cov),
-        last_seen_s=time_s,
-        hits=ob.hits + 1,
-        misses=0,
+    # The constructor straight away: ``dataclasses.replace`` costs as much again.
+    return TrackedObstacle(
+        ob.id,
+        _frozen(pts),
+        _frozen(centroid),
+        _frozen(cov),
+        ob.first_seen_s,
+        time_s,
+        ob.hits + 1,
+        0,
     )
+
+
+_EYE2 = np.eye(2)
+_EYE2.flags.writeable = False
 
 
 def prune(memory: ObstacleMemory, config: TrackerConfig) -> ObstacleMemory:
     """Apply the forgetting rule of the module docstring."""
     now = memory.pose.time_s if memory.pose is not None else 0.0
-    kept = []
-    for ob in memory.obstacles:
-        behind = bool(np.all(ob.points_xy[:, 0] < -config.forget_behind_m))
-        too_far = float(np.min(np.hypot(ob.points_xy[:, 0], ob.points_xy[:, 1]))) > (
-            config.forget_range_m
-        )
-        stale = now - ob.last_seen_s > config.max_age_s
-        if not (behind or too_far or stale or ob.misses >= config.max_misses):
-            kept.append(ob)
+    obs = memory.obstacles
+    sizes = [ob.points_xy.shape[0] for ob in obs]
+    if not obs or min(sizes) == 0:
+        behind = [bool(np.all(ob.points_xy[:, 0] < -config.forget_behind_m)) for ob in obs]
+        too_far = [
+            float(np.min(np.hypot(ob.points_xy[:, 0], ob.points_xy[:, 1]))) > config.forget_range_m
+            for ob in obs
+        ]
+    else:
+        # All obstacles at once: "every point behind" is "the foremost point behind".
+        pts = np.concatenate([ob.points_xy for ob in obs])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        behind = (np.maximum.reduceat(pts[:, 0], starts) < -config.forget_behind_m).tolist()
+        nearest = np.minimum.reduceat(np.hypot(pts[:, 0], pts[:, 1]), starts)
+        too_far = (nearest > config.forget_range_m).tolist()
+    kept = [
+        ob
+        for ob, b, f in zip(obs, behind, too_far, strict=True)
+        if not (b or f or now - ob.last_seen_s > config.max_age_s or ob.misses >= config.max_misses)
+    ]
     return replace(memory, obstacles=tuple(kept))
 
 

@@ -133,7 +133,7 @@ def read_tlog_track(
 
     The vehicle is the (sysid, compid) of the first autopilot HEARTBEAT (not ``MAV_TYPE_GCS``,
     not ``MAV_AUTOPILOT_INVALID``: the rule of :class:`~gcs_guidance.protocol.vehicle.
-    VehicleTracker`, so a camera component's heartbeat does not count), restricted to
+    VehicleView`, so a camera component's heartbeat does not count), restricted to
     ``vehicle_sysid`` when given. Only that component's packets are used, so the service's own
     (sysid 255) are ignored. Positions: GLOBAL_POSITION_INT lat/lon/alt (AMSL) through
     ``origin.geodetic_to_ned``; samples at exactly lat = lon = 0 (no position yet) are skipped.
@@ -708,6 +708,51 @@ def _sequence_waypoints(
             return i, None
         cur, prev = found, wp
     return k, cur
+
+
+class WaypointSequencer:
+    """The "Reached" rule of this module, fed one position at a time: what ``sim`` stops on,
+    so a flight is not ended at the goal while a waypoint before it is still to be passed
+    (the judge would then fail a run the vehicle could still have finished)."""
+
+    def __init__(self, waypoints_ne: ArrayLike, start_ne: ArrayLike, radius_m: float) -> None:
+        self.waypoints_ne = np.asarray(waypoints_ne, dtype=float).reshape(-1, 2)
+        if self.waypoints_ne.shape[0] == 0:
+            raise ValueError("a mission needs at least one waypoint")
+        if not radius_m > 0.0:
+            raise ValueError(f"radius_m must be > 0, got {radius_m}")
+        self.radius_m = float(radius_m)
+        self.passed = 0  # waypoints passed so far, in order
+        self._prev_ne = np.asarray(start_ne, dtype=float).reshape(2)
+
+    @property
+    def goal_reached(self) -> bool:
+        return self.passed == self.waypoints_ne.shape[0]
+
+    def distance_to_go_m(self, north_m: float, east_m: float) -> float:
+        """Along the mission: to the next waypoint, then leg by leg to the goal."""
+        rest = self.waypoints_ne[self.passed :]
+        if rest.shape[0] == 0:
+            return 0.0
+        here = np.array([north_m, east_m])
+        legs = np.diff(np.vstack([here, rest]), axis=0)
+        return float(np.sum(np.hypot(legs[:, 0], legs[:, 1])))
+
+    def update(self, north_m: float, east_m: float) -> bool:
+        """Take the vehicle's position; True once the goal (the last waypoint) is reached."""
+        k = self.waypoints_ne.shape[0]
+        while self.passed < k:
+            wp = self.waypoints_ne[self.passed]
+            rel = np.array([north_m, east_m]) - wp
+            hit = math.hypot(rel[0], rel[1]) <= self.radius_m
+            leg = wp - self._prev_ne
+            if not hit and self.passed < k - 1 and math.hypot(leg[0], leg[1]) > 0.0:
+                hit = float(rel @ leg) >= 0.0  # past the finish line, as _sequence_waypoints
+            if not hit:
+                break
+            self._prev_ne = wp
+            self.passed += 1
+        return self.goal_reached
 
 
 def _polyline_until(points_ne: FloatArray, u_end: float) -> FloatArray:

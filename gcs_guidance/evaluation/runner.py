@@ -48,6 +48,11 @@ class RunSpec:
     out_dir: str
     scenario: str | None = None  # shipped scenario name (family "shipped")
     engine: EngineConfig | None = None  # None: the defaults (the command mode set from above)
+    link: Any = None  # gcs_guidance.protocol.link_model.LinkProfile (None: a plain wire)
+    # ArduPilot's ArduPlane SITL binary to fly instead of the stub (None: the stub, lockstep),
+    # in real time at most ``arduplane_speedup`` times the wall clock.
+    arduplane: str | None = None
+    arduplane_speedup: float = 4.0
 
     @property
     def name(self) -> str:
@@ -84,8 +89,16 @@ def plan_runs(
     commands: Sequence[str],
     out_dir: Path,
     engine: EngineConfig | None = None,
+    link: Any = None,
+    arduplane: Path | None = None,
+    arduplane_speedup: float = 4.0,
 ) -> list[RunSpec]:
-    """Every run of an evaluation, in a fixed order (family, seed, command)."""
+    """Every run of an evaluation, in a fixed order (family, seed, command); with
+    ``arduplane`` (the binary) each flies ArduPlane's SITL instead of the stub."""
+    ap: dict[str, Any] = {
+        "arduplane": None if arduplane is None else str(arduplane),
+        "arduplane_speedup": arduplane_speedup,
+    }
     from virtual_obstacles.families import FAMILIES
     from virtual_obstacles.scenario import list_scenarios
 
@@ -100,18 +113,25 @@ def plan_runs(
         if family == SHIPPED:
             for name in list_scenarios():
                 runs += [
-                    RunSpec(SHIPPED, 0, c, str(out_dir), scenario=name, engine=engine)
+                    RunSpec(
+                        SHIPPED, 0, c, str(out_dir), scenario=name, engine=engine, link=link, **ap
+                    )
                     for c in commands
                 ]
             continue
         for seed in seeds:
-            runs += [RunSpec(family, seed, c, str(out_dir), engine=engine) for c in commands]
+            runs += [
+                RunSpec(family, seed, c, str(out_dir), engine=engine, link=link, **ap)
+                for c in commands
+            ]
     return runs
 
 
 def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
-    """Generate the field, fly it in lockstep, judge it from the tlog. One process's work:
-    returns a JSON-ready record (the verdict, a few report figures, the file paths)."""
+    """Generate the field, fly it in lockstep (ArduPlane: in real time), judge it from the
+    tlog. One process's work: returns a JSON-ready record (the verdict, a few report figures,
+    the file paths). On ArduPlane the tlog is judged from the moment the vehicle passed the
+    scenario's start, as the stub's flights begin there (before: take-off and lead-in)."""
     from gcs_guidance.evaluation.judge import judge_flight, obstacle_groups, read_tlog_track
     from gcs_guidance.shell.sim import SimOptions, run_sim
     from virtual_obstacles.families import generate
@@ -132,6 +152,14 @@ def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
     scenario = load_scenario(field_path)  # fly exactly what the file says
 
     t0 = time.perf_counter()
+    vehicle: dict[str, Any] = {}
+    if spec.arduplane is not None:
+        vehicle = {
+            "autopilot": "arduplane",
+            "arduplane": Path(spec.arduplane),
+            "pacing": "realtime",
+            "speedup": spec.arduplane_speedup,
+        }
     result = asyncio.run(
         run_sim(
             SimOptions(
@@ -139,6 +167,8 @@ def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
                 seed=spec.seed,
                 engine=replace(spec.engine or EngineConfig(), command=spec.command),  # type: ignore[arg-type]
                 tlog_dir=run_dir,
+                link=spec.link,
+                **vehicle,
             )
         )
     )
@@ -156,6 +186,10 @@ def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
     groups = obstacle_groups(scenario.world, points_ne)
     tlog = report["tlog"]
     track = read_tlog_track(tlog, scenario.origin)
+    if "arduplane" in report:
+        from gcs_guidance.shell.arduplane import trim_track
+
+        track = trim_track(track, float(report["arduplane"]["judged_from_s"]))
     verdict = judge_flight(
         track,
         scenario.world,
@@ -176,7 +210,7 @@ def fly_and_judge(spec: RunSpec) -> dict[str, Any]:
         "groups": [list(g) for g in groups],
         "optimal_length_m": round(optimal_m, 1) if math.isfinite(optimal_m) else None,
         "verdict": verdict.to_json(),
-        "planning_p99_ms": report["planning_ms"]["p99"],
+        "frame_p99_ms": report["frame_ms"]["p99"],
         "sim_time_s": report["sim_time_s"],
         "wall_time_s": round(wall_s, 2),
         "service_reached_goal": report["reached_goal"],
@@ -243,7 +277,7 @@ def summarize_family(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     verdicts = [r["verdict"] for r in records if "verdict" in r]
     v = summarize_verdicts(verdicts)
     clear = [x["min_clearance_m"] for x in verdicts if x["min_clearance_m"] is not None]
-    p99 = [r["planning_p99_ms"] for r in records if _finite(r.get("planning_p99_ms"))]
+    p99 = [r["frame_p99_ms"] for r in records if _finite(r.get("frame_p99_ms"))]
 
     def rounded(key: str, digits: int) -> float | None:
         return None if v[key] is None else _round(v[key], digits)
@@ -264,8 +298,8 @@ def summarize_family(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "runs_with_loops": sum(1 for x in verdicts if x["loops"]),
         # At most one GUIDED episode per group of obstacles the mission line runs into.
         "guided_over_groups": v["guided_violations"],
-        "planning_p99_ms_median": _round(float(np.median(p99)), 2) if p99 else None,
-        "planning_p99_ms_max": _round(max(p99), 2) if p99 else None,
+        "frame_p99_ms_median": _round(float(np.median(p99)), 2) if p99 else None,
+        "frame_p99_ms_max": _round(max(p99), 2) if p99 else None,
     }
 
 
@@ -303,7 +337,7 @@ _COLUMNS = (
     ("mode_changes_max", "modes max"),
     ("runs_with_loops", "loop runs"),
     ("guided_over_groups", ">1/group"),
-    ("planning_p99_ms_max", "p99 ms"),
+    ("frame_p99_ms_max", "p99 ms"),
 )
 
 
@@ -397,11 +431,15 @@ def evaluate(
     progress: bool = True,
     out: Callable[[str], None] = print,
     engine: EngineConfig | None = None,
+    link: Any = None,
+    arduplane: Path | None = None,
+    arduplane_speedup: float = 4.0,
 ) -> int:
     """The whole ``eval`` command; returns its exit status. ``engine``: the configuration
-    every run flies with (its command mode is set per run)."""
+    every run flies with (its command mode is set per run); ``arduplane``: fly ArduPlane's
+    SITL binary instead of the stub."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = plan_runs(families, seeds, commands, out_dir, engine)
+    runs = plan_runs(families, seeds, commands, out_dir, engine, link, arduplane, arduplane_speedup)
     t0 = time.perf_counter()
     records = run_all(runs, jobs, progress=progress)
     rows = summarize(records)
@@ -409,6 +447,7 @@ def evaluate(
         "families": list(families),
         "seeds": list(seeds),
         "commands": list(commands),
+        "autopilot": "stub" if arduplane is None else "arduplane",
         "wall_time_s": round(time.perf_counter() - t0, 1),
         "all_ok": all(_ok(r) for r in records),
         "table": rows,

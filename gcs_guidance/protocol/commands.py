@@ -1,4 +1,4 @@
-"""Ground-station command encoders and the COMMAND_ACK tracker (sans-I/O).
+"""Ground-station command encoders and the pending commands awaiting COMMAND_ACK (sans-I/O).
 
 Encoders return pymavlink message objects; the shell packs them with
 :meth:`gcs_guidance.protocol.codec.MavCodec.encode`. Nothing here reads a clock.
@@ -40,6 +40,7 @@ from typing import Any
 from gcs_guidance.protocol.codec import MavMessage, mavlink
 from gcs_guidance.protocol.errors import InvalidCommandError
 from gcs_guidance.protocol.vehicle import mode_number
+from mavcommon.quaternion import quaternion_from_euler as quaternion_from_euler
 
 #: Magic ``param2`` of MAV_CMD_COMPONENT_ARM_DISARM that bypasses ArduPilot's arming checks.
 FORCE_ARM_MAGIC = 21196.0
@@ -172,21 +173,6 @@ def set_mode(target_system: int, target_component: int, mode: int | str) -> MavM
         target_component,
         mavlink.MAV_CMD_DO_SET_MODE,
         (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode)),
-    )
-
-
-def quaternion_from_euler(
-    roll_rad: float, pitch_rad: float, yaw_rad: float
-) -> tuple[float, float, float, float]:
-    """(w, x, y, z) for the aerospace Z-Y-X Euler sequence (yaw, then pitch, then roll)."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
     )
 
 
@@ -371,7 +357,7 @@ def telemetry_requests(
     target_component: int,
     rates_hz: Mapping[int, float] = DEFAULT_TELEMETRY_RATES_HZ,
 ) -> list[MavMessage]:
-    """One SET_MESSAGE_INTERVAL per stream (submit them all: the tracker queues them)."""
+    """One SET_MESSAGE_INTERVAL per stream (submit them all: PendingCommands queues them)."""
     return [
         set_message_rate(target_system, target_component, msg_id, rate)
         for msg_id, rate in rates_hz.items()
@@ -459,7 +445,7 @@ CommandEvent = CommandResult | CommandProgress
 
 @dataclass(frozen=True)
 class CommandStep:
-    """What a :class:`CommandTracker` call produced: messages to send and events."""
+    """What a :class:`PendingCommands` call produced: messages to send and events."""
 
     send: tuple[MavMessage, ...] = ()
     events: tuple[CommandEvent, ...] = ()
@@ -485,7 +471,7 @@ class _Pending:
 _Key = tuple[int, int, int]
 
 
-class CommandTracker:
+class PendingCommands:
     """Send COMMAND_LONG / COMMAND_INT, match COMMAND_ACK, retry, and report results.
 
     Follows the MAVLink command protocol: COMMAND_ACK names only the MAV_CMD, so at most one
@@ -565,7 +551,7 @@ class CommandTracker:
         """
         kind = msg.get_type()
         if kind not in ("COMMAND_LONG", "COMMAND_INT"):
-            raise InvalidCommandError(f"CommandTracker tracks COMMAND_LONG/COMMAND_INT, not {kind}")
+            raise InvalidCommandError(f"only COMMAND_LONG or COMMAND_INT are tracked, not {kind}")
         key = (int(msg.target_system), int(msg.target_component), int(msg.command))
         if kind == "COMMAND_LONG" and msg.confirmation != 0:
             msg = _with_confirmation(msg, 0)
@@ -582,6 +568,20 @@ class CommandTracker:
             self._queued.setdefault(key, deque()).append(entry)
             return CommandStep()
         return CommandStep(send=(self._launch(key, entry, now_s),), events=tuple(events))
+
+    def cancel(
+        self, command: int, target_system: int, target_component: int, now_s: float
+    ) -> CommandStep:
+        """Forget the in-flight and queued ``command`` to the target (no more retries),
+        reporting each as :attr:`CommandOutcome.CANCELLED`."""
+        key = (target_system, target_component, command)
+        events = []
+        old = self._pending.pop(key, None)
+        if old is not None:
+            events.append(self._result(key, old, CommandOutcome.CANCELLED, None, now_s))
+        for q in self._queued.pop(key, deque()):
+            events.append(self._result(key, q, CommandOutcome.CANCELLED, None, now_s))
+        return CommandStep(events=tuple(events))
 
     def cancel_all(self, now_s: float) -> CommandStep:
         """Forget every in-flight and queued command (e.g. on link loss), reporting each."""

@@ -64,7 +64,7 @@ class MissionItem:
 
     @property
     def is_nav_waypoint(self) -> bool:
-        return self.command == mavlink.MAV_CMD_NAV_WAYPOINT
+        return bool(self.command == mavlink.MAV_CMD_NAV_WAYPOINT)
 
     @property
     def command_name(self) -> str:

@@ -18,7 +18,9 @@ them, not as the ADS-B message defines them:
   altitude and squawk all 0 ("radius 0 tells the GCS we don't care about it any more").
 
 An item is sent when it appears or changes, and every ``period_s`` again, so a ground station
-that joins late (or drops stale ADS-B contacts) still shows it.
+that joins late (or drops stale ADS-B contacts) still shows it. The default 2.5 s is half of
+MAVProxy's adsb timeout (5 s without an update and the contact goes), so a contact does not
+flicker off between two re-sends.
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ class OaDbPublisher:
     at most ``max_per_update`` messages a call (a 57600-baud radio carries about 5 kB/s, and a
     full field of 38 obstacles is 2 kB), the rest on the following calls, clearings first."""
 
-    def __init__(self, period_s: float = 5.0, max_per_update: int = 5) -> None:
+    def __init__(self, period_s: float = 2.5, max_per_update: int = 5) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0) or max_per_update < 1:
             raise ValueError("OaDbPublisher: period_s > 0 and max_per_update >= 1 needed")
         self.period_s = period_s

@@ -28,7 +28,7 @@ asks again one step lower (:data:`RATE_LADDER_HZ`: 50 -> 40 -> 25 -> 20 -> 10 ->
 -> 1 Hz), as does a refusal whatever its cause.
 
 It is fed :class:`~gcs_guidance.protocol.commands.CommandResult`s of its own
-SET_MESSAGE_INTERVALs (the shell submits them through the CommandTracker, which matches
+SET_MESSAGE_INTERVALs (the shell submits them through the PendingCommands, which matches
 the ACKs and retries) and PARAM_VALUE messages, and returns what to submit and send. No
 clock is read; ``now_s`` only stamps the events.
 """
@@ -50,7 +50,17 @@ from gcs_guidance.protocol.commands import (
 #: Rates tried after a refusal, fastest first: each DENIED moves to the next lower one.
 #: 40 Hz is on it because it is exactly ArduPlane's default limit (SCHED_LOOP_RATE 50).
 RATE_LADDER_HZ: tuple[float, ...] = (
-    400.0, 200.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 5.0, 2.0, 1.0,
+    400.0,
+    200.0,
+    100.0,
+    50.0,
+    40.0,
+    25.0,
+    20.0,
+    10.0,
+    5.0,
+    2.0,
+    1.0,
 )
 
 #: No ArduPilot refuses this rate (Hz): SCHED_LOOP_RATE is at least 50 Hz, 0.8 x 50 = 40.
@@ -164,8 +174,7 @@ class LoopRateLearned:
 
     def describe(self) -> str:
         return (
-            f"{LOOP_RATE_PARAM} {self.loop_rate_hz:g} Hz: streams at most"
-            f" {self.max_rate_hz:g} Hz"
+            f"{LOOP_RATE_PARAM} {self.loop_rate_hz:g} Hz: streams at most {self.max_rate_hz:g} Hz"
         )
 
 
@@ -176,7 +185,7 @@ StreamEvent = StreamGranted | StreamRateRefused | StreamNotGranted | LoopRateLea
 class StreamStep:
     """What a negotiator call produced.
 
-    ``submit``: SET_MESSAGE_INTERVAL commands for the CommandTracker (ACKed, retried);
+    ``submit``: SET_MESSAGE_INTERVAL commands for the PendingCommands (ACKed, retried);
     ``send``: plain messages (PARAM_REQUEST_READ); ``events``: what happened, for the log.
     """
 
@@ -385,3 +394,75 @@ class StreamRateNegotiator:
         return set_message_interval(
             self.target_system, self.target_component, msg_id, stream.asked_interval_us
         )
+
+
+# -- fitting the rates to the link's bandwidth --------------------------------------------------
+
+#: Share of the link's bandwidth the fitted telemetry may use: 10 points below the 60 %
+#: ceiling, for what is not fitted (retries, mission transfers, STATUSTEXT, the vehicle's
+#: own one-off messages) and a radio's framing overhead.
+LINK_BUDGET_FRACTION = 0.5
+
+#: Streams ArduPlane (and the stub) send by default that the service does not use: on a
+#: limited link they are asked down to this rate (Hz) instead of left at the default.
+LINK_QUIET_STREAMS_HZ: Mapping[int, float] = {
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+    mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 1.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+}
+
+#: What the vehicle sends that is not negotiated (bytes/s): HEARTBEAT at 1 Hz,
+#: EXTENDED_SYS_STATE at 1 Hz, HOME_POSITION every 5 s, a STATUSTEXT now and then.
+LINK_BACKGROUND_BPS = 150.0
+
+#: MAVLink 2 framing around a payload: 10 header bytes and a 2-byte checksum; a signature
+#: adds 13.
+MAVLINK2_OVERHEAD_BYTES = 12
+MAVLINK2_SIGNATURE_BYTES = 13
+
+
+def packet_bytes(msg_id: int, signed: bool = False) -> int:
+    """The largest MAVLink 2 packet of ``msg_id`` (extensions included, no zero-trimming)."""
+    cls = mavlink.mavlink_map[msg_id]
+    size = int(cls.unpacker.size) + MAVLINK2_OVERHEAD_BYTES
+    return size + (MAVLINK2_SIGNATURE_BYTES if signed else 0)
+
+
+def telemetry_bytes_per_s(rates_hz: Mapping[int, float], signed: bool = False) -> float:
+    """Bytes/s of the streams ``rates_hz`` (msg id -> Hz), at their largest packet size."""
+    return sum(packet_bytes(mid, signed) * hz for mid, hz in rates_hz.items())
+
+
+def fit_rates_to_link(
+    wanted_hz: Mapping[int, float],
+    bandwidth_Bps: float,
+    *,
+    budget_fraction: float = LINK_BUDGET_FRACTION,
+    signed: bool = False,
+    ladder_hz: tuple[float, ...] = RATE_LADDER_HZ,
+    min_rate_hz: float = 1.0,
+) -> dict[int, float]:
+    """Telemetry rates (msg id -> Hz) that fit ``budget_fraction`` of ``bandwidth_Bps``.
+
+    The result holds :data:`LINK_QUIET_STREAMS_HZ` (unused default streams asked down),
+    first, then ``wanted_hz``. While the total (with :data:`LINK_BACKGROUND_BPS`) is over budget,
+    the fastest stream (the lowest message id among equals, so GLOBAL_POSITION_INT and
+    ATTITUDE fall together) moves one step down ``ladder_hz``; no stream goes below
+    ``min_rate_hz``, so on a very slow link the result may still be over budget.
+    """
+    if not (math.isfinite(bandwidth_Bps) and bandwidth_Bps > 0.0):
+        raise ValueError(f"bandwidth_Bps must be finite and > 0, got {bandwidth_Bps!r}")
+    # The streams asked down come first: the negotiator asks in this order, one
+    # SET_MESSAGE_INTERVAL per round trip, so the link sheds load before it takes more.
+    rates = {mid: hz for mid, hz in LINK_QUIET_STREAMS_HZ.items() if mid not in wanted_hz}
+    rates.update({mid: float(hz) for mid, hz in wanted_hz.items()})
+    budget = budget_fraction * bandwidth_Bps - LINK_BACKGROUND_BPS
+    while telemetry_bytes_per_s(rates, signed) > budget:
+        lowerable = [
+            (hz, -mid) for mid, hz in rates.items() if any(min_rate_hz <= r < hz for r in ladder_hz)
+        ]
+        if not lowerable:
+            break
+        hz, neg_mid = max(lowerable)
+        rates[-neg_mid] = max(r for r in ladder_hz if min_rate_hz <= r < hz)
+    return rates

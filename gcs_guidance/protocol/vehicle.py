@@ -17,37 +17,18 @@ from typing import Any, ClassVar
 
 from gcs_guidance.protocol.codec import MavMessage, mavlink
 from gcs_guidance.protocol.errors import UnknownModeError
+from gcs_guidance.protocol.plausibility import (
+    PlausibilityLimits,
+    PositionFilter,
+    TimeFilter,
+    attitude_in_range,
+    local_position_in_range,
+    vfr_hud_in_range,
+)
 
-#: ArduPlane custom_mode numbers (ArduPlane/mode.h ``Mode::Number``).
-ARDUPLANE_MODES: dict[int, str] = {
-    0: "MANUAL",
-    1: "CIRCLE",
-    2: "STABILIZE",
-    3: "TRAINING",
-    4: "ACRO",
-    5: "FBWA",
-    6: "FBWB",
-    7: "CRUISE",
-    8: "AUTOTUNE",
-    10: "AUTO",
-    11: "RTL",
-    12: "LOITER",
-    13: "TAKEOFF",
-    14: "AVOID_ADSB",
-    15: "GUIDED",
-    16: "INITIALISING",
-    17: "QSTABILIZE",
-    18: "QHOVER",
-    19: "QLOITER",
-    20: "QLAND",
-    21: "QRTL",
-    22: "QAUTOTUNE",
-    23: "QACRO",
-    24: "THERMAL",
-    25: "LOITER_ALT_QLAND",
-    26: "AUTOLAND",
-}
-ARDUPLANE_MODE_NUMBERS: dict[str, int] = {name: num for num, name in ARDUPLANE_MODES.items()}
+# ArduPlane's custom modes, from the dialect's PLANE_MODE enum (shared with the SITL).
+from mavcommon.modes import ARDUPLANE_MODE_NUMBERS as ARDUPLANE_MODE_NUMBERS
+from mavcommon.modes import ARDUPLANE_MODES as ARDUPLANE_MODES
 
 
 def mode_name(custom_mode: int) -> str:
@@ -146,7 +127,7 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class VehicleFound:
-    """The tracker locked onto a vehicle (first matching autopilot HEARTBEAT)."""
+    """The vehicle view locked onto a vehicle (first matching autopilot HEARTBEAT)."""
 
     sysid: int
     compid: int
@@ -181,10 +162,23 @@ class StatusTextReceived:
 
 @dataclass(frozen=True)
 class VehicleRebooted:
-    """Vehicle time went backwards by more than a few seconds: the autopilot restarted."""
+    """Vehicle time went back by more than a few seconds, and stayed back for
+    ``PlausibilityLimits.reboot_confirm_samples`` messages in a row: the autopilot restarted."""
 
     old_time_boot_s: float
     new_time_boot_s: float
+
+
+@dataclass(frozen=True)
+class SampleDropped:
+    """A message the vehicle sent was implausible and changed nothing. ``reason``: ``range``
+    (a value no airframe has), ``jump`` (a move it cannot fly), ``time`` (a time step no
+    clock takes), ``mode`` (an unknown custom_mode not yet seen consistently). ``count`` is
+    the running total of dropped samples."""
+
+    message: str
+    reason: str
+    count: int
 
 
 VehicleEvent = (
@@ -194,33 +188,54 @@ VehicleEvent = (
     | MissionCurrentChanged
     | StatusTextReceived
     | VehicleRebooted
+    | SampleDropped
 )
 
 
 @dataclass(frozen=True)
 class TrackerStats:
+    """Message counts. ``implausible`` is every dropped sample, ``implausible_<reason>`` by
+    reason (see ``SampleDropped``); ``reanchored``: times a consistent new track was believed
+    (a GPS glitch that stayed, a forward clock jump); ``reboots``: confirmed reboots."""
+
     accepted: int = 0
     ignored_other_vehicle: int = 0
     ignored_before_lock: int = 0
     ignored_type: int = 0
+    implausible: int = 0
+    implausible_range: int = 0
+    implausible_jump: int = 0
+    implausible_time: int = 0
+    implausible_mode: int = 0
+    reanchored: int = 0
+    reboots: int = 0
 
 
 def is_autopilot_heartbeat(msg: MavMessage) -> bool:
     """True for a HEARTBEAT from a flight controller (not a GCS, not a gimbal/camera)."""
-    return (
+    return bool(
         msg.get_type() == "HEARTBEAT"
         and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
         and msg.type != mavlink.MAV_TYPE_GCS
     )
 
 
-class VehicleTracker:
+class VehicleView:
     """Pick one vehicle and keep its :class:`VehicleState` up to date.
 
     The vehicle is the first autopilot HEARTBEAT (``autopilot != MAV_AUTOPILOT_INVALID`` and
     ``type != MAV_TYPE_GCS``), restricted to ``target_system`` when given. Afterwards only
     messages from that (sysid, compid) update the state; STATUSTEXT is taken from any
     component of the vehicle's system (ArduPilot peripherals speak through it).
+
+    Telemetry is checked for plausibility first (``protocol.plausibility``): a sample with
+    values no airframe has, a move it cannot fly or a time step no clock takes is dropped,
+    counted (``stats``) and reported as ``SampleDropped``; it never reaches the state. A
+    reboot is declared only once vehicle time has gone back and stayed back for several
+    messages, never on one packet. A HEARTBEAT with a custom_mode that ArduPlane does not
+    have changes the mode only once ``mode_confirm`` heartbeats in a row carry it (a firmware
+    with a new mode is believed within seconds, a single corrupt packet never is); a known
+    mode (the pilot's FBWA, a failsafe's RTL) takes effect at once.
     """
 
     #: A backwards jump of vehicle time larger than this is a reboot, not reordering.
@@ -231,9 +246,20 @@ class VehicleTracker:
         target_system: int | None = None,
         target_component: int | None = None,
         statustext_limit: int = 50,
+        limits: PlausibilityLimits | None = None,
+        mode_confirm: int = 3,
     ) -> None:
         if statustext_limit < 1:
             raise ValueError(f"statustext_limit must be >= 1, got {statustext_limit}")
+        if mode_confirm < 1:
+            raise ValueError(f"mode_confirm must be >= 1, got {mode_confirm}")
+        self.limits = (
+            limits if limits is not None else PlausibilityLimits(reorder_s=self.REBOOT_BACKSTEP_S)
+        )
+        self._time = TimeFilter(self.limits)
+        self._position = PositionFilter(self.limits)
+        self._mode_confirm = mode_confirm
+        self._pending_mode: tuple[int, int] | None = None  # (custom_mode, heartbeats seen)
         self._target_system = target_system
         self._target_component = target_component
         self._state: VehicleState | None = None
@@ -309,6 +335,8 @@ class VehicleTracker:
             self._stats["ignored_type"] += 1
             return events
         changes = handler(self, msg, now_s, events)
+        if changes is None:
+            return events  # implausible: counted and dropped by the handler
         changes["last_message_wall_s"] = now_s
         self._state = _evolve(st, changes)
         self._stats["accepted"] += 1
@@ -347,14 +375,29 @@ class VehicleTracker:
         events.append(ModeChanged(None, self._state.mode_name, custom_mode))
         events.append(ArmedChanged(armed))
 
+    def _drop(self, kind: str, reason: str, events: list[VehicleEvent]) -> None:
+        self._stats["implausible"] += 1
+        self._stats[f"implausible_{reason}"] += 1
+        events.append(SampleDropped(kind, reason, self._stats["implausible"]))
+
     def _vehicle_time(
-        self, time_boot_ms: int, changes: dict[str, Any], events: list[VehicleEvent]
-    ) -> float:
-        t_s = time_boot_ms / 1000.0
+        self, msg: MavMessage, now_s: float, changes: dict[str, Any], events: list[VehicleEvent]
+    ) -> float | None:
+        """The message's vehicle time (s), or None when its time is implausible (dropped)."""
+        t_s = int(msg.time_boot_ms) / 1000.0
         assert self._state is not None
         old = self._state.time_boot_s
-        if old is not None and t_s < old - self.REBOOT_BACKSTEP_S:
-            events.append(VehicleRebooted(old, t_s))
+        verdict = self._time.check(t_s, now_s)
+        if verdict == "time":
+            self._drop(msg.get_type(), "time", events)
+            return None
+        if verdict == "rebooted":
+            self._stats["reboots"] += 1
+            self._position.reset()
+            events.append(VehicleRebooted(old if old is not None else t_s, t_s))
+            changes["time_boot_s"] = t_s
+        elif verdict == "reanchored":
+            self._stats["reanchored"] += 1
             changes["time_boot_s"] = t_s
         elif old is None or t_s > old:
             changes["time_boot_s"] = t_s
@@ -367,55 +410,103 @@ class VehicleTracker:
         assert st is not None
         custom_mode = int(msg.custom_mode)
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        if custom_mode != st.custom_mode:
-            events.append(ModeChanged(st.mode_name, mode_name(custom_mode), custom_mode))
-        if armed != st.armed:
-            events.append(ArmedChanged(armed))
-        return {
-            "custom_mode": custom_mode,
-            "mode_name": mode_name(custom_mode),
+        changes: dict[str, Any] = {
             "armed": armed,
             "system_status": int(msg.system_status),
             "last_heartbeat_wall_s": now_s,
         }
+        if custom_mode == st.custom_mode:
+            self._pending_mode = None
+        elif custom_mode not in ARDUPLANE_MODES:
+            # One corrupt or hostile heartbeat must not end avoidance (the engine treats an
+            # unknown mode as the pilot's): believe it once it is seen consistently.
+            seen = (
+                self._pending_mode[1] + 1
+                if self._pending_mode and (self._pending_mode[0] == custom_mode)
+                else 1
+            )
+            self._pending_mode = (custom_mode, seen)
+            if seen < self._mode_confirm:
+                self._drop("HEARTBEAT", "mode", events)
+                custom_mode = st.custom_mode
+        else:
+            self._pending_mode = None
+        if custom_mode != st.custom_mode:
+            self._pending_mode = None
+            events.append(ModeChanged(st.mode_name, mode_name(custom_mode), custom_mode))
+            changes["custom_mode"] = custom_mode
+            changes["mode_name"] = mode_name(custom_mode)
+        if armed != st.armed:
+            events.append(ArmedChanged(armed))
+        return changes
 
     def _on_global_position_int(
         self, msg: MavMessage, now_s: float, events: list[VehicleEvent]
-    ) -> dict[str, Any]:
-        changes: dict[str, Any] = {
-            "lat_deg": msg.lat * 1e-7,
-            "lon_deg": msg.lon * 1e-7,
-            "alt_amsl_m": msg.alt * 1e-3,
-            "relative_alt_m": msg.relative_alt * 1e-3,
-            "vel_ned_mps": (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
-            "heading_rad": (None if msg.hdg == _UINT16_UNKNOWN else math.radians(msg.hdg * 0.01)),
-        }
-        changes["position_time_boot_s"] = self._vehicle_time(msg.time_boot_ms, changes, events)
+    ) -> dict[str, Any] | None:
+        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+        vel = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
+        if not self._position.in_range(lat, lon, alt, vel):
+            self._drop("GLOBAL_POSITION_INT", "range", events)
+            return None
+        changes: dict[str, Any] = {}
+        t_s = self._vehicle_time(msg, now_s, changes, events)
+        if t_s is None:
+            return None
+        verdict = self._position.check(t_s, now_s, lat, lon, alt, vel)
+        if verdict == "jump":
+            self._drop("GLOBAL_POSITION_INT", "jump", events)
+            return None
+        if verdict == "reanchored":
+            self._stats["reanchored"] += 1
+        changes.update(
+            {
+                "lat_deg": lat,
+                "lon_deg": lon,
+                "alt_amsl_m": alt,
+                "relative_alt_m": msg.relative_alt * 1e-3,
+                "vel_ned_mps": vel,
+                "heading_rad": (
+                    None if msg.hdg == _UINT16_UNKNOWN else math.radians(msg.hdg * 0.01)
+                ),
+                "position_time_boot_s": t_s,
+            }
+        )
         return changes
 
     def _on_attitude(
         self, msg: MavMessage, now_s: float, events: list[VehicleEvent]
-    ) -> dict[str, Any]:
-        changes: dict[str, Any] = {
-            "roll_rad": float(msg.roll),
-            "pitch_rad": float(msg.pitch),
-            "yaw_rad": float(msg.yaw),
-            "body_rates_radps": (
-                float(msg.rollspeed),
-                float(msg.pitchspeed),
-                float(msg.yawspeed),
-            ),
-        }
-        changes["attitude_time_boot_s"] = self._vehicle_time(msg.time_boot_ms, changes, events)
+    ) -> dict[str, Any] | None:
+        rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+        roll, pitch, yaw = float(msg.roll), float(msg.pitch), float(msg.yaw)
+        if not attitude_in_range(roll, pitch, yaw, rates, self.limits):
+            self._drop("ATTITUDE", "range", events)
+            return None
+        changes: dict[str, Any] = {}
+        t_s = self._vehicle_time(msg, now_s, changes, events)
+        if t_s is None:
+            return None
+        changes.update(
+            {
+                "roll_rad": roll,
+                "pitch_rad": pitch,
+                "yaw_rad": yaw,
+                "body_rates_radps": rates,
+                "attitude_time_boot_s": t_s,
+            }
+        )
         return changes
 
     def _on_vfr_hud(
         self, msg: MavMessage, now_s: float, events: list[VehicleEvent]
-    ) -> dict[str, Any]:
+    ) -> dict[str, Any] | None:
+        airspeed, ground, climb = float(msg.airspeed), float(msg.groundspeed), float(msg.climb)
+        if not vfr_hud_in_range(airspeed, ground, climb, self.limits):
+            self._drop("VFR_HUD", "range", events)
+            return None
         return {
-            "airspeed_mps": float(msg.airspeed),
-            "groundspeed_mps": float(msg.groundspeed),
-            "climb_rate_mps": float(msg.climb),
+            "airspeed_mps": airspeed,
+            "groundspeed_mps": ground,
+            "climb_rate_mps": climb,
             "throttle_pct": int(msg.throttle),
         }
 
@@ -433,14 +524,18 @@ class VehicleTracker:
 
     def _on_local_position_ned(
         self, msg: MavMessage, now_s: float, events: list[VehicleEvent]
-    ) -> dict[str, Any]:
-        changes: dict[str, Any] = {
-            "pos_ned_m": (float(msg.x), float(msg.y), float(msg.z)),
-            "local_vel_ned_mps": (float(msg.vx), float(msg.vy), float(msg.vz)),
-        }
-        changes["local_position_time_boot_s"] = self._vehicle_time(
-            msg.time_boot_ms, changes, events
-        )
+    ) -> dict[str, Any] | None:
+        pos = (float(msg.x), float(msg.y), float(msg.z))
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if not local_position_in_range(pos, vel, self.limits):
+            self._drop("LOCAL_POSITION_NED", "range", events)
+            return None
+        changes: dict[str, Any] = {}
+        t_s = self._vehicle_time(msg, now_s, changes, events)
+        if t_s is None:
+            return None
+        changes.update({"pos_ned_m": pos, "local_vel_ned_mps": vel})
+        changes["local_position_time_boot_s"] = t_s
         return changes
 
     def _on_sys_status(

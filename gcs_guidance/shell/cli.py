@@ -13,13 +13,17 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gcs_guidance._version import __version__
 from gcs_guidance.errors import ConfigError, GuidanceError
+from gcs_guidance.shell.signing import add_signing_args, signing_from_args
 
 if TYPE_CHECKING:  # numpy and the planning core stay out of `health`, the container check
     from gcs_guidance.core.engine import EngineConfig
+    from gcs_guidance.shell.config import FileConfig
+    from gcs_guidance.shell.mqtt import MqttSettings
+    from gcs_guidance.shell.web import WebSettings
 
 
 def _positive(text: str) -> float:
@@ -129,6 +133,34 @@ def require_matplotlib(what: str) -> None:
         raise ConfigError(f"{what} needs matplotlib, which is not installed: {PLOT_EXTRA_HINT}")
 
 
+def _gcs_out(text: str) -> str:
+    """A ``--gcs-out`` value (``udp:HOST:PORT`` sends there, as MAVProxy's ``--out``)."""
+    from gcs_guidance.shell.service import gcs_out_connection
+
+    if "://" in text:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is written as a URL; use MAVProxy's form, e.g. udp:127.0.0.1:14551"
+        )
+    try:
+        gcs_out_connection(text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(f"{err}; expected e.g. udp:127.0.0.1:14551") from None
+    return text
+
+
+def _gcs_out_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--gcs-out",
+        type=_gcs_out,
+        metavar="CONN",
+        help="also feed the operator's ground station (MAVProxy, QGroundControl) here:"
+        " udp:HOST:PORT sends to it (as MAVProxy's --out; udpin:, tcpin:, tcp: too). It gets"
+        " the vehicle's packets unchanged plus the service's STATUSTEXT, ADSB_VEHICLE 'OA_DB'"
+        " and OBSTACLE_DISTANCE from the vehicle's system id, component 196; read-only:"
+        " nothing it sends reaches the vehicle. Default: none",
+    )
+
+
 def _mqtt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mqtt",
@@ -144,12 +176,48 @@ def _mqtt_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _mqtt_settings(args: argparse.Namespace) -> object:
+def _mqtt_settings(args: argparse.Namespace) -> MqttSettings | None:
     if not args.mqtt:
         return None
     from gcs_guidance.shell.mqtt import MqttSettings
 
     return MqttSettings.from_url(args.mqtt, prefix=args.mqtt_prefix, vehicle_id=args.vehicle_id)
+
+
+def _http_address(text: str) -> str:
+    """A ``--http`` value, checked before anything starts."""
+    from gcs_guidance.shell.web import WebSettings
+
+    try:
+        WebSettings.parse(text, env={})
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
+def _http_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--http",
+        type=_http_address,
+        metavar="HOST:PORT",
+        help="serve the live page (map, polar map, events, controls) here, e.g."
+        " 127.0.0.1:8080 (a bare port is on 127.0.0.1); a non-loopback address is read-only"
+        " without --http-token; default: no page",
+    )
+    p.add_argument(
+        "--http-token",
+        metavar="TOKEN",
+        help="the page's controls need this token (open it with ?token=TOKEN); default:"
+        " $GCS_HTTP_TOKEN, else none (controls open on loopback, off elsewhere)",
+    )
+
+
+def _http_settings(args: argparse.Namespace) -> WebSettings | None:
+    if not args.http:
+        return None
+    from gcs_guidance.shell.web import WebSettings
+
+    return WebSettings.parse(args.http, token=args.http_token)
 
 
 def _command_mode(p: argparse.ArgumentParser) -> None:
@@ -161,6 +229,37 @@ def _command_mode(p: argparse.ArgumentParser) -> None:
         help="how to steer round obstacles: roll (SET_ATTITUDE_TARGET roll commands in GUIDED)"
         " or waypoint (MAV_CMD_DO_REPOSITION targets); default roll",
     )
+
+
+#: ``--speedup`` with ``--autopilot arduplane``: ArduPlane's SIM_SPEEDUP ceiling (the pacer
+#: lowers it whenever the service lags); a 2-core machine keeps up at about this.
+ARDUPLANE_SPEEDUP = 4.0
+
+
+def _autopilot_args(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--autopilot",
+        choices=("stub", "arduplane"),
+        default="stub",
+        help=f"what {what}: stub (default), the in-repo SITL stub; arduplane, ArduPilot's own"
+        " ArduPlane SITL binary (--arduplane), paced in real time with its --speedup",
+    )
+    p.add_argument(
+        "--arduplane",
+        type=Path,
+        metavar="PATH",
+        help="the ArduPlane SITL binary (plane.parm beside it) for --autopilot arduplane"
+        " (default: $GCS_ARDUPLANE)",
+    )
+
+
+def _arduplane_binary(args: argparse.Namespace) -> Path | None:
+    """Checked before any work: the binary for ``--autopilot arduplane`` (None for the stub)."""
+    if args.autopilot != "arduplane":
+        return None
+    from gcs_guidance.shell.arduplane import find_arduplane
+
+    return find_arduplane(args.arduplane)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -219,11 +318,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="our own (GCS) MAVLink system id (default 255, or [service] sysid of --config)",
     )
     _mqtt_args(run)
+    add_signing_args(run)
+    _http_args(run)
+    _gcs_out_arg(run)
     run.add_argument(
         "--status-file",
         type=_output_file,
         metavar="FILE",
         help="rewrite this JSON status every second, for 'gcs-guidance health'; default: none",
+    )
+    run.add_argument(
+        "--link-bandwidth",
+        type=_positive,
+        metavar="BPS",
+        help="capacity of the vehicle link in bytes/s each way (a SiK radio at 57600 baud:"
+        " 5700): the telemetry rates asked for are fitted to half of it (default: no limit)",
     )
     run.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
 
@@ -255,9 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser(
         "sim",
-        help="fly a scenario against the in-repo SITL stub",
-        description="The SITL stub and the service together over real loopback UDP until the"
-        " last waypoint is reached; exit 0 when reached without collision.",
+        help="fly a scenario against the in-repo SITL stub (or ArduPilot's ArduPlane SITL)",
+        description="The SITL stub (or, with --autopilot arduplane, ArduPilot's ArduPlane SITL"
+        " over TCP) and the service together until the last waypoint is reached; exit 0 when"
+        " reached without collision.",
     )
     sim.add_argument(
         "--scenario",
@@ -265,19 +375,21 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME_OR_FILE",
         help="shipped scenario name or TOML file (default paper-sim, the paper's 16 obstacles)",
     )
+    _autopilot_args(sim, "flies")
     sim.add_argument(
         "--pacing",
         choices=("lockstep", "realtime"),
-        default="lockstep",
-        help="lockstep (default): the SITL steps only once the service has handled each step,"
-        " as fast as the CPU allows, the same flight for the same seed; realtime: the SITL"
-        " follows the wall clock times --speedup (demos, latency figures)",
+        help="lockstep (default with the stub): the SITL steps only once the service has"
+        " handled each step, as fast as the CPU allows, the same flight for the same seed;"
+        " realtime (the only one with --autopilot arduplane): the vehicle follows the wall"
+        " clock times --speedup (demos, latency figures)",
     )
     sim.add_argument(
         "--speedup",
         type=_positive,
-        default=10.0,
-        help="simulated seconds per wall second with --pacing realtime (default 10)",
+        help="simulated seconds per wall second with --pacing realtime (default 10); with"
+        f" --autopilot arduplane ArduPlane's --speedup at most (default {ARDUPLANE_SPEEDUP:g},"
+        " lowered while the service lags)",
     )
     sim.add_argument(
         "--command-delay",
@@ -321,6 +433,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="service TOML (every key: docs/config.toml); default: built-in values",
     )
     _mqtt_args(sim)
+    add_signing_args(sim)
+    _http_args(sim)
+    sim.add_argument(
+        "--max-speedup",
+        type=_positive,
+        metavar="N",
+        help="lockstep: fly at most N simulated seconds per wall second, the same flight"
+        " (default: as fast as the CPU allows; 1 with --http, so the page can be watched)",
+    )
+    _gcs_out_arg(sim)
+    sim.add_argument(
+        "--link",
+        metavar="PROFILE",
+        help="put a seeded radio link model between the SITL and the service: ideal, sik"
+        " (SiK at 57600 baud: 5.7 KB/s, 80 ms median latency, 3.5%% bursty loss), lossy (20%%"
+        " loss) or a profile TOML file (keys: docs/link.toml); the service fits its telemetry"
+        " rates to the link's bandwidth. Default: a plain loopback wire",
+    )
     sim.add_argument(
         "-q", "--quiet", action="store_true", help="no progress line (default: print progress)"
     )
@@ -349,6 +479,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="command mode(s) to fly (default both)",
     )
     ev.add_argument("--jobs", type=_at_least(1), default=2, help="parallel flights (default 2)")
+    _autopilot_args(ev, "every run flies (arduplane: in real time, not lockstep)")
+    ev.add_argument(
+        "--speedup",
+        type=_positive,
+        default=ARDUPLANE_SPEEDUP,
+        help="with --autopilot arduplane: ArduPlane's --speedup at most (default"
+        f" {ARDUPLANE_SPEEDUP:g}, lowered while the service lags)",
+    )
     ev.add_argument(
         "--out",
         type=_directory,
@@ -363,6 +501,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="service TOML every run flies with (default: built-in values)",
     )
     ev.add_argument(
+        "--link",
+        metavar="PROFILE",
+        help="fly every run through this radio link model (as sim --link; default: none)",
+    )
+    ev.add_argument(
         "--json", action="store_true", help="print the summary as JSON (default: tables)"
     )
     ev.add_argument(
@@ -371,29 +514,68 @@ def build_parser() -> argparse.ArgumentParser:
         help="no progress bar (default: a progress bar on stderr)",
     )
 
+    export = sub.add_parser(
+        "export",
+        help="write a sim report as GeoJSON and KML for QGIS, geojson.io, Google Earth",
+        description="Read the report.json of 'gcs-guidance sim' and write its obstacles"
+        " (polygons, named by id), mission, flown track, mode changes and the plan at each"
+        " avoidance transition as GeoJSON (RFC 7946: QGIS, geojson.io) and/or KML.",
+    )
+    export.add_argument(
+        "--report",
+        type=_existing_file,
+        default=Path("report.json"),
+        metavar="FILE",
+        help="the sim's JSON report (default report.json)",
+    )
+    export.add_argument(
+        "--geojson",
+        type=_output_file,
+        metavar="FILE",
+        help="write a GeoJSON FeatureCollection here (default: none; give it or --kml)",
+    )
+    export.add_argument(
+        "--kml",
+        type=_output_file,
+        metavar="FILE",
+        help="write KML here (default: none; give it or --geojson)",
+    )
+    export.add_argument(
+        "--scenario",
+        metavar="NAME_OR_FILE",
+        help="take origin, obstacles and mission from this scenario (default: from the report;"
+        " reports older than these keys fall back to their shipped scenario's name)",
+    )
+
     bench = sub.add_parser(
         "bench",
-        help="benchmark one full planning cycle on three map kinds",
-        description="One full planning cycle on the multi-resolution map, the finest uniform"
-        " polar map and an 8 m grid, side by side.",
+        help="benchmark the closed-loop planning cycle, stage by stage, on three map kinds",
+        description="Flies the densest evaluation families in lockstep, records every camera"
+        " frame, and replays them through render, perception, tracking, occupancy, risk,"
+        " Dijkstra and smoothing on the multi-resolution map, the finest uniform polar map"
+        " and an 8 m grid, side by side; then the cost against the number of tracked"
+        " obstacles.",
     )
     bench.add_argument(
         "--json", action="store_true", help="print the figures as JSON only (default: a table)"
     )
     bench.add_argument(
-        "--views", type=_at_least(1), default=200, help="number of replayed views (default 200)"
+        "--families",
+        default="forest,poles",
+        help="comma-separated families to fly and replay, alternating roll and waypoint"
+        " mode (default forest,poles)",
     )
     bench.add_argument(
         "--repeats",
         type=_at_least(1),
-        default=5,
-        help="timed passes over the views (default 5)",
+        default=1,
+        help="timed passes over the recorded frames (default 1)",
     )
-    bench.add_argument("--seed", type=int, default=0, help="seed of the views (default 0)")
+    bench.add_argument("--seed", type=int, default=0, help="seed of the fields (default 0)")
     return parser
 
 
-def _engine(mode: str, config: Path | None) -> tuple[EngineConfig, object]:
+def _engine(mode: str, config: Path | None) -> tuple[EngineConfig, FileConfig]:
     from gcs_guidance.core.engine import EngineConfig
     from gcs_guidance.shell.config import load_config
 
@@ -402,13 +584,13 @@ def _engine(mode: str, config: Path | None) -> tuple[EngineConfig, object]:
 
 
 async def _run_service(args: argparse.Namespace) -> int:
-    from gcs_guidance.shell.config import FileConfig
+    from gcs_guidance.shell.mqtt import run_with_bridge
     from gcs_guidance.shell.service import GuidanceService, ServiceConfig
     from virtual_obstacles.scenario import load_scenario
 
     engine, file_cfg = _engine(args.mode, args.config)
-    assert isinstance(file_cfg, FileConfig)
     scenario = load_scenario(args.scenario)
+    mqtt = _mqtt_settings(args)
     service = GuidanceService(
         ServiceConfig(
             connect=args.connect,
@@ -419,30 +601,63 @@ async def _run_service(args: argparse.Namespace) -> int:
             tlog_dir=args.tlog,
             link_timeout_s=file_cfg.link_timeout_s,
             roll_rate_hz=file_cfg.roll_rate_hz,
-            mqtt=_mqtt_settings(args),
+            http=_http_settings(args),
             status_file=args.status_file,
+            signing=signing_from_args(args),
+            gcs_out=args.gcs_out,
+            link_bandwidth_Bps=args.link_bandwidth,
         )
     )
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    await service.run(stop)
+    # The service publishes to its bus port; the MQTT bridge (if any) runs beside it.
+    await run_with_bridge(service.run, service, mqtt, stop)
     return 0
 
 
 async def _run_sim(args: argparse.Namespace) -> int:
-    from gcs_guidance.shell.sim import SimOptions, print_summary, run_sim, write_plot
+    from gcs_guidance.shell.sim import (
+        SimOptions,
+        max_speed_pace,
+        print_summary,
+        run_sim,
+        write_plot,
+    )
 
     if args.plot is not None:
         require_matplotlib("sim --plot")
+    arduplane = _arduplane_binary(args)
+    pacing, speedup = args.pacing, args.speedup
+    if arduplane is not None:
+        given = [
+            opt
+            for opt, value in (
+                ("--pacing lockstep", args.pacing == "lockstep"),
+                ("--command-delay", args.command_delay is not None),
+                ("--max-speedup", args.max_speedup is not None),
+                ("--link", args.link is not None),
+            )
+            if value
+        ]
+        if given:
+            raise ConfigError(
+                f"sim --autopilot arduplane: {', '.join(given)} apply to the stub only"
+                " (ArduPlane flies in real time on its own link)"
+            )
+        pacing, speedup = "realtime", speedup or ARDUPLANE_SPEEDUP
     engine, file_cfg = _engine(args.mode, args.config)
-    link_timeout_s = getattr(file_cfg, "link_timeout_s", 3.0)
+    link_timeout_s = file_cfg.link_timeout_s
+    http = _http_settings(args)
+    max_speedup = args.max_speedup if args.max_speedup else (1.0 if http else None)
     result = await run_sim(
         SimOptions(
             scenario=args.scenario,
-            speedup=args.speedup,
-            pacing=args.pacing,
+            speedup=speedup or 10.0,
+            pacing=pacing or "lockstep",
+            autopilot=args.autopilot,
+            arduplane=arduplane,
             command_delay_s=args.command_delay,
             engine=engine,
             seed=args.seed,
@@ -451,6 +666,11 @@ async def _run_sim(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             mqtt=_mqtt_settings(args),
             link_timeout_s=link_timeout_s,
+            signing=signing_from_args(args),
+            http=http,
+            pace=max_speed_pace(max_speedup) if max_speedup and arduplane is None else None,
+            gcs_out=args.gcs_out,
+            link=_link_profile(args.link),
         )
     )
     args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
@@ -459,6 +679,14 @@ async def _run_sim(args: argparse.Namespace) -> int:
     print_summary(result.report)
     print(f"report: {args.report}" + (f", plot: {args.plot}" if args.plot else ""))
     return 0 if result.report["reached_goal"] and result.report["collisions"] == 0 else 1
+
+
+def _link_profile(spec: str | None) -> Any:
+    if spec is None:
+        return None
+    from gcs_guidance.shell.radio import load_link_profile
+
+    return load_link_profile(spec)
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -475,6 +703,9 @@ def _eval(args: argparse.Namespace) -> int:
     families = split_list(args.families, [*FAMILIES, SHIPPED])
     commands = list(COMMANDS) if args.mode == "both" else [args.mode]
     engine, _ = _engine("roll", args.config)
+    arduplane = _arduplane_binary(args)
+    if arduplane is not None and args.link is not None:
+        raise ConfigError("eval --autopilot arduplane: --link applies to the stub only")
     return evaluate(
         families,
         parse_seeds(args.seeds),
@@ -484,7 +715,21 @@ def _eval(args: argparse.Namespace) -> int:
         as_json=args.json,
         progress=not args.no_progress,
         engine=engine,
+        link=_link_profile(args.link),
+        arduplane=arduplane,
+        arduplane_speedup=args.speedup,
     )
+
+
+def _export(args: argparse.Namespace) -> int:
+    from gcs_guidance.shell.export import export
+
+    if args.geojson is None and args.kml is None:
+        raise ConfigError("export: nothing to write: give --geojson FILE and/or --kml FILE")
+    features = export(args.report, args.geojson, args.kml, args.scenario)
+    written = [str(p) for p in (args.geojson, args.kml) if p is not None]
+    print(f"{len(features)} features from {args.report} -> {', '.join(written)}")
+    return 0
 
 
 def _health(path: Path, max_age_s: float, require_link: bool) -> int:
@@ -520,9 +765,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench":
             from gcs_guidance.shell.bench import run_cli
 
-            return run_cli(
-                views=args.views, repeats=args.repeats, seed=args.seed, as_json=args.json
-            )
+            families = [f.strip() for f in args.families.split(",") if f.strip()]
+            return run_cli(families, seed=args.seed, repeats=args.repeats, as_json=args.json)
         if args.command == "run":
             return asyncio.run(_run_service(args))
         if args.command == "health":
@@ -531,6 +775,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return asyncio.run(_run_sim(args))
         if args.command == "eval":
             return _eval(args)
+        if args.command == "export":
+            return _export(args)
     except (ConfigError, GuidanceError) as err:
         print(f"gcs-guidance: {err}", file=sys.stderr)
         return 2

@@ -43,6 +43,8 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "safety_margin_m": (float, 0.0, 1000.0, True),
         "risk_cap_m": (float, 0.0, math.inf, False),
         "goal_pull": (float, 0.0, 1e6, True),
+        "coarse_block_fraction": (float, 0.0, 1.0, True),
+        "coarse_occupied_cost": (float, 0.0, math.inf, True),
     },
     "guidance": {
         "acceptance_radius_m": (float, 0.0, 10000.0, False),
@@ -50,6 +52,11 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "clear_frames_to_rejoin": (int, 1, 10000, True),
         "roll_block_horizon_m": (float, 0.0, math.inf, False),
         "roll_rejoin_horizon_m": (float, 0.0, math.inf, False),
+        "rejoin_max_bearing_deg": (float, 0.0, 180.0, False),
+        "bounce_window_s": (float, 0.0, 3600.0, True),
+        "rejoin_bounce_bearing_deg": (float, 0.0, 180.0, False),
+        "bounce_exempt_m": (float, 0.0, math.inf, True),
+        "bounce_hold_s": (float, 0.0, math.inf, True),
     },
 }
 
@@ -88,6 +95,8 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as err:
         raise ConfigError(f"{source}: cannot read: {err.strerror}") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{source}: not UTF-8 text: {err}") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from err
     values: dict[str, dict[str, Any]] = {}
@@ -108,6 +117,9 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         follower = engine.follower
         if "roll_limit_deg" in g:
             follower = replace(follower, roll_limit_rad=math.radians(g.pop("roll_limit_deg")))
+        for deg in ("rejoin_max_bearing_deg", "rejoin_bounce_bearing_deg"):
+            if deg in g:
+                g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))
         new_engine = replace(engine, planner=planner, follower=follower, **g)
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{source}: {err}") from err

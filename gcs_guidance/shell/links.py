@@ -47,131 +47,27 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, Self, cast
 
 from gcs_guidance.errors import ConfigError
+from mavcommon import connection as _connection
+from mavcommon.connection import ConnectionStringError, LinkKind
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SERIAL_BAUD = 115200  # mavutil.mavlink_connection's default
-_STANDARD_BAUDS = frozenset(
-    {
-        1200, 2400, 4800, 9600, 19200, 38400, 57600, 111100, 115200, 230400, 460800,
-        500000, 921600, 1000000, 1500000, 2000000, 3000000,
-    }
-)  # fmt: skip
-
-
-class LinkKind(enum.Enum):
-    UDPIN = "udpin"
-    UDPOUT = "udpout"
-    TCP = "tcp"
-    TCPIN = "tcpin"
-    SERIAL = "serial"
-
 
 @dataclass(frozen=True)
-class ConnectionSpec:
-    """A parsed connection string. ``host``/``port`` for sockets, ``device``/``baud`` for serial."""
-
-    kind: LinkKind
-    text: str
-    host: str | None = None
-    port: int | None = None
-    device: str | None = None
-    baud: int | None = None
-
-    @property
-    def canonical(self) -> str:
-        if self.kind is LinkKind.SERIAL:
-            return f"{self.device},{self.baud}"
-        host = f"[{self.host}]" if self.host and ":" in self.host else self.host
-        return f"{self.kind.value}:{host}:{self.port}"
-
-    def __str__(self) -> str:
-        return self.canonical
+class ConnectionSpec(_connection.ConnectionSpec):
+    """A parsed connection string (``mavcommon.connection``, shared with the SITL);
+    ``parse`` raises the service's :class:`ConfigError`."""
 
     @classmethod
-    def parse(cls, text: str) -> ConnectionSpec:
+    def parse(cls, text: str, *, bare_udp: LinkKind = LinkKind.UDPIN) -> Self:
         """Parse a pymavlink/MAVProxy connection string; raise :class:`ConfigError` if bad."""
-        if not isinstance(text, str):
-            raise ConfigError(f"connection string must be a str, got {type(text).__name__}")
-        s = text.strip()
-        if not s:
-            raise ConfigError("connection string is empty")
-        prefixes = {
-            "udpin:": LinkKind.UDPIN,
-            "udp:": LinkKind.UDPIN,
-            "udpout:": LinkKind.UDPOUT,
-            "tcp:": LinkKind.TCP,
-            "tcpin:": LinkKind.TCPIN,
-        }
-        for prefix, kind in prefixes.items():
-            if s.lower().startswith(prefix):
-                host, port = _host_port(text, s[len(prefix) :], kind)
-                return cls(kind, text, host=host, port=port)
-        scheme = s.split(":", 1)[0].lower()
-        if scheme in {"udpbcast", "mcast", "ws", "wss", "wsserver", "uds", "unix", "serial"}:
-            raise ConfigError(
-                f"connection string {text!r}: scheme {scheme!r} is not supported "
-                "(use udpin:, udpout:, udp:, tcp:, tcpin: or DEVICE,BAUD)"
-            )
-        if "," in s or s.startswith("/") or s.upper().startswith("COM"):
-            return _parse_serial(text, s)
-        if ":" in s:
-            host, port = _host_port(text, s, LinkKind.UDPIN)
-            return cls(LinkKind.UDPIN, text, host=host, port=port)
-        raise ConfigError(
-            f"connection string {text!r}: not a known form (expected udpin:HOST:PORT, "
-            "udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or DEVICE,BAUD)"
-        )
-
-
-def _host_port(text: str, rest: str, kind: LinkKind) -> tuple[str, int]:
-    if rest.startswith("["):  # [IPv6]:port
-        end = rest.find("]")
-        if end < 0 or rest[end + 1 : end + 2] != ":":
-            raise ConfigError(f"connection string {text!r}: expected [IPV6]:PORT")
-        host, port_s = rest[1:end], rest[end + 2 :]
-    else:
-        host, sep, port_s = rest.rpartition(":")
-        if not sep:
-            raise ConfigError(f"connection string {text!r}: expected HOST:PORT after the scheme")
-        if ":" in host:
-            raise ConfigError(
-                f"connection string {text!r}: too many ':' (write IPv6 hosts as [ADDR]:PORT)"
-            )
-    if not host:
-        raise ConfigError(f"connection string {text!r}: host is empty")
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ConfigError(f"connection string {text!r}: port {port_s!r} is not a number") from None
-    listening = kind in (LinkKind.UDPIN, LinkKind.TCPIN)
-    low = 0 if listening else 1  # port 0 = "any free port" only makes sense for listening
-    if not low <= port <= 65535:
-        raise ConfigError(f"connection string {text!r}: port {port} is outside {low}..65535")
-    return host, port
-
-
-def _parse_serial(text: str, s: str) -> ConnectionSpec:
-    device, sep, baud_s = s.partition(",")
-    device = device.strip()
-    if not device:
-        raise ConfigError(f"connection string {text!r}: serial device is empty")
-    baud = DEFAULT_SERIAL_BAUD
-    if sep:
         try:
-            baud = int(baud_s.strip())
-        except ValueError:
-            raise ConfigError(
-                f"connection string {text!r}: baud rate {baud_s.strip()!r} is not a number"
-            ) from None
-        if baud <= 0:
-            raise ConfigError(f"connection string {text!r}: baud rate must be > 0, got {baud}")
-    if baud not in _STANDARD_BAUDS:
-        log.warning("connection %r: unusual baud rate %d", text, baud)
-    return ConnectionSpec(LinkKind.SERIAL, text, device=device, baud=baud)
+            return super().parse(text, bare_udp=bare_udp)
+        except ConnectionStringError as err:
+            raise ConfigError(str(err)) from None
 
 
 # -- events, stats, received data ------------------------------------------------------------
@@ -216,6 +112,15 @@ class LinkStats:
 
 DataCallback = Callable[[bytes, str], None]
 EventCallback = Callable[[LinkEvent], None]
+
+
+def log_link_event(event: LinkEvent) -> None:
+    """What a link does with its events when no ``on_event`` is given: log them (errors as
+    warnings). An ``on_event`` that only adds to this calls it first."""
+    level = logging.WARNING if event.kind is LinkEventKind.ERROR else logging.INFO
+    peer = f" {event.peer}" if event.peer else ""
+    log.log(level, "link %s: %s%s: %s", event.link, event.kind.value, peer, event.detail)
+
 
 _CLOSED = object()
 
@@ -404,9 +309,7 @@ class Link:
             except Exception:
                 log.exception("link %s: on_event callback failed", self.spec)
         else:
-            level = logging.WARNING if kind is LinkEventKind.ERROR else logging.INFO
-            log.log(level, "link %s: %s%s: %s", event.link, kind.value,
-                    f" {peer}" if peer else "", detail)  # fmt: skip
+            log_link_event(event)
 
     async def _backoff_sleep(self, delay_s: float) -> float:
         """Sleep ``delay_s`` and return the next, doubled, delay (close() cancels the sleep)."""

@@ -23,6 +23,15 @@ task drains it while connected. When the broker is down, refuses us or restarts,
 reconnects with a doubling backoff (0.5 s to 5 s), subscribes again and republishes the
 retained ``status`` and ``obstacles``.
 
+Hostile or broken input never ends a session: every incoming message is handled inside one
+boundary that answers any error, even an internal one, with a ``command_rejected`` event
+(``topic``, ``reason``). A publisher that stops publishing while messages wait (a task stuck,
+a connection that accepts nothing) is detected after ``publisher_stall_s`` (10 s) and the
+session is restarted like a lost connection. The retained obstacle list goes out on connect
+and then at most once per ``obstacles_min_interval_s`` (1 s), the newest list only: a burst
+of injections costs one publication a second, whatever its size (at most 200 obstacles,
+about 30 KB).
+
 The vehicle id in the default prefix is fixed when the bridge starts (subscribers must not
 see topics move): ``--vehicle-id`` if given, else ``sys<--target-system>``, else ``sys1``
 (the ArduPilot and SITL default). If the tracked vehicle turns out to have another sysid, a
@@ -36,24 +45,18 @@ import contextlib
 import json
 import logging
 import math
-import os
-import ssl
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
-from urllib.parse import parse_qsl, quote, unquote, urlsplit
+from typing import Any
 
 import aiomqtt
 
 from gcs_guidance.errors import ConfigError
-
-if TYPE_CHECKING:
-    from gcs_guidance.shell.service import GuidanceService
+from gcs_guidance.shell.bus import BusHost
+from mavcommon.mqtt_url import MqttUrlError, display_url, parse_broker_url, redact, tls_context
 
 log = logging.getLogger("gcs_guidance.mqtt")
 
-DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
 #: Topic suffix -> the injection op hint handed to ``apply_injection_payload``.
 INJECTION_TOPICS = {"obstacles/set": "set", "obstacles/add": "add", "obstacles/remove": "remove"}
 CONTROL_TOPIC = "control"
@@ -66,18 +69,6 @@ OUT_TOPICS: dict[str, tuple[int, bool]] = {
     "obstacles": (1, True),
     "status": (1, True),
 }
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off", "")
-_QUERY_KEYS = ("ca_file", "insecure", "keepalive", "client_id")
-
-
-def _flag(value: str, where: str, url: str) -> bool:
-    text = value.strip().lower()
-    if text in _TRUE:
-        return True
-    if text in _FALSE:
-        return False
-    raise ConfigError(f"MQTT URL {url}: {where}: expected true/false (1/0), got {value!r}")
 
 
 def _check_topic_part(value: str, name: str, url: str) -> str:
@@ -114,16 +105,15 @@ class MqttSettings:
     state_rate_hz: float = 2.0
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 5.0
+    #: No publication for this long while messages wait: the session is restarted.
+    publisher_stall_s: float = 10.0
+    #: The retained obstacle list is republished at most this often (the newest wins).
+    obstacles_min_interval_s: float = 1.0
 
     @property
     def display_url(self) -> str:
         """The broker URL with the password replaced by ``***`` (safe to log)."""
-        scheme = "mqtts" if self.tls else "mqtt"
-        auth = ""
-        if self.username is not None:
-            auth = quote(self.username, safe="") + (":***" if self.password else "") + "@"
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"{scheme}://{auth}{host}:{self.port}"
+        return display_url(self.host, self.port, self.username, self.password, tls=self.tls)
 
     def topic_prefix(self, default_sysid: int = 1) -> str:
         """``prefix`` if set, else ``gcs/<vehicle_id>/`` (``vehicle_id`` else ``sys<id>``)."""
@@ -153,84 +143,18 @@ class MqttSettings:
         ``MQTT_CA_FILE``, ``MQTT_TLS_INSECURE`` (TLS only). Keyword arguments win over the
         query, the query over the environment. Raises ``ConfigError`` naming the field.
         """
-        env = os.environ if env is None else env
         try:
-            parts = urlsplit(url.strip())
-            raw_port = parts.port
-        except ValueError as err:
-            raise ConfigError(f"MQTT URL {_redact(url)}: port: {err}") from None
-        shown = _redact(url)
-        scheme = parts.scheme.lower()
-        if scheme not in DEFAULT_PORTS:
-            raise ConfigError(
-                f"MQTT URL {shown}: scheme: must be mqtt:// or mqtts://, got {parts.scheme!r}"
+            broker = parse_broker_url(
+                url,
+                env,
+                ca_file=ca_file,
+                tls_insecure=tls_insecure,
+                keepalive_s=keepalive_s,
+                client_id=client_id,
             )
-        host = parts.hostname
-        if not host:
-            raise ConfigError(f"MQTT URL {shown}: host: missing")
-        if parts.path not in ("", "/"):
-            raise ConfigError(f"MQTT URL {shown}: path: must be empty, got {parts.path!r}")
-        if parts.fragment:
-            raise ConfigError(f"MQTT URL {shown}: fragment: not allowed")
-        port = raw_port if raw_port is not None else DEFAULT_PORTS[scheme]
-        if not 0 < port < 65536:
-            raise ConfigError(f"MQTT URL {shown}: port: must be 1..65535, got {port}")
-        query: dict[str, str] = {}
-        for key, value in parse_qsl(parts.query, keep_blank_values=True):
-            if key not in _QUERY_KEYS:
-                raise ConfigError(
-                    f"MQTT URL {shown}: query: unknown option {key!r}"
-                    f" (known: {', '.join(_QUERY_KEYS)})"
-                )
-            query[key] = value
-        tls = scheme == "mqtts"
-
-        if parts.username is not None:
-            username: str | None = unquote(parts.username)
-            password = unquote(parts.password) if parts.password is not None else None
-        else:
-            username = env.get("MQTT_USERNAME") or None
-            password = env.get("MQTT_PASSWORD") or None
-        if username == "":
-            raise ConfigError(f"MQTT URL {shown}: username: empty")
-        if password is not None and username is None:
-            raise ConfigError(f"MQTT URL {shown}: password: given without a username")
-
-        ca = ca_file if ca_file is not None else query.get("ca_file")
-        explicit_ca = ca is not None
-        if ca is None and tls:
-            ca = env.get("MQTT_CA_FILE") or None
-        if ca is not None:
-            if not tls:
-                raise ConfigError(f"MQTT URL {shown}: ca_file: needs mqtts:// (TLS)")
-            if not Path(ca).is_file():
-                what = "ca_file" if explicit_ca else "MQTT_CA_FILE"
-                raise ConfigError(f"MQTT URL {shown}: {what}: no such file {ca!r}")
-        if tls_insecure is not None:
-            insecure = tls_insecure
-        elif "insecure" in query:
-            insecure = _flag(query["insecure"], "insecure", shown)
-        elif tls and "MQTT_TLS_INSECURE" in env:
-            insecure = _flag(env["MQTT_TLS_INSECURE"], "MQTT_TLS_INSECURE", shown)
-        else:
-            insecure = False
-        if insecure and not tls:
-            raise ConfigError(f"MQTT URL {shown}: insecure: needs mqtts:// (TLS)")
-
-        keepalive = keepalive_s
-        if keepalive is None and "keepalive" in query:
-            try:
-                keepalive = int(query["keepalive"])
-            except ValueError:
-                raise ConfigError(
-                    f"MQTT URL {shown}: keepalive: expected whole seconds,"
-                    f" got {query['keepalive']!r}"
-                ) from None
-        if keepalive is None:
-            keepalive = cls.keepalive_s
-        if not 1 <= keepalive <= 65535:
-            raise ConfigError(f"MQTT URL {shown}: keepalive: must be 1..65535 s, got {keepalive}")
-
+        except MqttUrlError as err:
+            raise ConfigError(str(err)) from None
+        shown = redact(url)
         if prefix is not None:
             _check_topic_part(prefix, "prefix", shown)
             if not prefix.endswith("/"):
@@ -240,31 +164,18 @@ class MqttSettings:
             if "/" in vehicle_id:
                 raise ConfigError(f"MQTT URL {shown}: vehicle_id: must not contain '/'")
         return cls(
-            host=host,
-            port=port,
-            username=username,
-            password=password,
-            tls=tls,
-            ca_file=ca,
-            tls_insecure=insecure,
+            host=broker.host,
+            port=broker.port,
+            username=broker.username,
+            password=broker.password,
+            tls=broker.tls,
+            ca_file=broker.ca_file,
+            tls_insecure=broker.tls_insecure,
             prefix=prefix,
             vehicle_id=vehicle_id,
-            keepalive_s=keepalive,
-            client_id=client_id if client_id is not None else query.get("client_id") or None,
+            keepalive_s=broker.keepalive_s if broker.keepalive_s is not None else cls.keepalive_s,
+            client_id=broker.client_id,
         )
-
-
-def _redact(url: str) -> str:
-    """``url`` with any password replaced by ``***`` (for messages). Everything between the
-    user's ':' and the last '@' goes, so a password with unescaped '/', '?' or '@' never
-    shows (at worst a little more than the password is hidden)."""
-    scheme, sep, rest = url.partition("://")
-    if not sep:
-        return url
-    userinfo, at, tail = rest.rpartition("@")
-    if at and ":" in userinfo:
-        return f"{scheme}://{userinfo.split(':', 1)[0]}:***@{tail}"
-    return url
 
 
 def _finite(value: Any) -> Any:
@@ -312,16 +223,20 @@ def _close_socket(client: aiomqtt.Client) -> None:
 
 
 class MqttBridge:
-    """Connects one ``GuidanceService`` to the broker until ``run``'s ``stop`` is set.
+    """Connects one guidance service (its bus port, ``BusHost``) to the broker until
+    ``run``'s ``stop`` is set.
 
     Counters (read them in tests or logs): ``dropped`` (queue overflow), ``published``,
-    ``connects``, ``received``; ``connected`` says whether a session is up.
+    ``connects``, ``received``, ``handler_errors`` (messages answered with an internal-error
+    rejection), ``stalls`` (sessions restarted because the publisher stopped); ``connected``
+    says whether a session is up; ``abandoned`` holds the tasks of ended sessions that ignored
+    their cancellation (normally empty).
     """
 
-    def __init__(self, settings: MqttSettings, service: GuidanceService) -> None:
+    def __init__(self, settings: MqttSettings, service: BusHost) -> None:
         self.settings = settings
         self.service = service
-        target = getattr(getattr(service, "config", None), "target_system", None)
+        target = service.target_system
         self.default_sysid = int(target) if target is not None else 1
         self.prefix = settings.topic_prefix(self.default_sysid)
         self._queue: asyncio.Queue[tuple[str, Any]] = asyncio.Queue(
@@ -334,6 +249,12 @@ class MqttBridge:
         self.received = 0
         self.connects = 0
         self.connected = False
+        self.handler_errors = 0
+        self.stalls = 0
+        self.abandoned: set[asyncio.Task[Any]] = set()
+        self._next_obstacles_s = 0.0
+        self._obstacles_timer: asyncio.TimerHandle | None = None
+        self._progress_s = 0.0  # loop time of the last publication (or session start)
         self._warned_sysid = False
         self._last_error: str | None = None
         self._repeats = 0
@@ -399,16 +320,6 @@ class MqttBridge:
             log.log(level, "MQTT still failing (%d times): %s", self._repeats + 1, text)
         self._last_error = text
 
-    def _tls_context(self) -> ssl.SSLContext | None:
-        s = self.settings
-        if not s.tls:
-            return None
-        ctx = ssl.create_default_context(cafile=s.ca_file)
-        if s.tls_insecure:
-            ctx.check_hostname = False
-            ctx.verify_mode = ssl.CERT_NONE
-        return ctx
-
     def _client(self) -> aiomqtt.Client:
         s = self.settings
         return aiomqtt.Client(
@@ -423,7 +334,7 @@ class MqttBridge:
             clean_session=True,
             # Bounded: a flood of commands is dropped by the client, not buffered forever.
             max_queued_incoming_messages=200,
-            tls_context=self._tls_context(),
+            tls_context=tls_context(s.tls, s.ca_file, s.tls_insecure),
             logger=logging.getLogger("gcs_guidance.mqtt.client"),
         )
 
@@ -468,11 +379,14 @@ class MqttBridge:
                 log.warning("MQTT broker refused the subscription to %s", topic)
         self._obstacles = {"obstacles": self.service.obstacles_snapshot()}
         self._obstacles_dirty = True
+        self._next_obstacles_s = 0.0  # the retained list goes out at once on connect
+        self._progress_s = asyncio.get_running_loop().time()
         self._put(_WAKE)
         publisher = asyncio.create_task(self._publisher(client))
         workers = [
             asyncio.create_task(self._receiver(client)),
             asyncio.create_task(self._state_loop()),
+            asyncio.create_task(self._watchdog()),
         ]
         stopped = asyncio.create_task(stop.wait())
         try:
@@ -485,15 +399,21 @@ class MqttBridge:
             if not stop.is_set():
                 raise aiomqtt.MqttError("session ended unexpectedly")
         finally:
+            self._cancel_obstacles_timer()
             for task in [*workers, stopped]:
                 task.cancel()
-            for task in workers:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
+            # Bounded waits: a task that ignores its cancellation must not hang the bridge
+            # (the next session starts with fresh tasks either way).
+            await asyncio.wait(workers, timeout=2.0)
             if not stop.is_set():
                 publisher.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await publisher
+                await asyncio.wait([publisher], timeout=2.0)
+            for task in [publisher, *workers]:
+                if not task.done():
+                    # Held, not dropped: a task nobody references may be collected mid-await
+                    # or (if not) hang the loop's shutdown, and either way it goes unseen.
+                    self.abandoned.add(task)
+                    task.add_done_callback(self.abandoned.discard)
         # Clean shutdown: what the service emitted (the hand-back events) goes out first.
         # 1.5 s + 1.5 s keeps us inside the 5 s the service gives the bridge to stop.
         self._put(("stop", None))
@@ -508,16 +428,40 @@ class MqttBridge:
         qos, retain = OUT_TOPICS[kind]
         await client.publish(self.prefix + kind, encode_json(payload), qos=qos, retain=retain)
         self.published += 1
+        self._progress_s = asyncio.get_running_loop().time()
+
+    def _cancel_obstacles_timer(self) -> None:
+        if self._obstacles_timer is not None:
+            self._obstacles_timer.cancel()
+            self._obstacles_timer = None
+
+    def _obstacles_due(self) -> None:
+        self._obstacles_timer = None
+        self._put(_WAKE)
+
+    async def _publish_obstacles_if_due(self, client: aiomqtt.Client) -> None:
+        """The retained list, at most once per ``obstacles_min_interval_s``; a change that
+        comes sooner is published (as the newest list) when the interval is over."""
+        if not self._obstacles_dirty or self._obstacles is None:
+            return
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        if now < self._next_obstacles_s:
+            if self._obstacles_timer is None:
+                delay = self._next_obstacles_s - now
+                self._obstacles_timer = loop.call_later(delay, self._obstacles_due)
+            return
+        self._obstacles_dirty = False
+        self._next_obstacles_s = now + self.settings.obstacles_min_interval_s
+        try:
+            await self._publish(client, "obstacles", self._obstacles)
+        except BaseException:
+            self._obstacles_dirty = True
+            raise
 
     async def _publisher(self, client: aiomqtt.Client) -> None:
         while True:
-            if self._obstacles_dirty and self._obstacles is not None:
-                self._obstacles_dirty = False
-                try:
-                    await self._publish(client, "obstacles", self._obstacles)
-                except BaseException:
-                    self._obstacles_dirty = True
-                    raise
+            await self._publish_obstacles_if_due(client)
             kind, payload = await self._queue.get()
             if kind == "stop":
                 if self._obstacles_dirty and self._obstacles is not None:
@@ -525,6 +469,25 @@ class MqttBridge:
                 return
             if kind:
                 await self._publish(client, kind, payload)
+
+    async def _watchdog(self) -> None:
+        """Raise (ending the session, which is then restarted) when nothing was published
+        for ``publisher_stall_s`` while messages wait: the state loop queues one every half
+        second, so a healthy publisher never goes that long."""
+        stall_s = self.settings.publisher_stall_s
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(min(stall_s / 4.0, 1.0))
+            waiting = not self._queue.empty()
+            if waiting and loop.time() - self._progress_s > stall_s:
+                self.stalls += 1
+                log.warning(
+                    "MQTT publisher stalled (%d messages waiting, nothing sent for %.0f s):"
+                    " restarting the session",
+                    self._queue.qsize(),
+                    loop.time() - self._progress_s,
+                )
+                raise aiomqtt.MqttError("publisher stalled")
 
     async def _state_loop(self) -> None:
         period = 1.0 / self.settings.state_rate_hz
@@ -535,7 +498,7 @@ class MqttBridge:
 
     def _check_sysid(self) -> None:
         s = self.settings
-        found = getattr(self.service.tracker, "sysid", None)
+        found = self.service.vehicle_sysid
         if (
             self._warned_sysid
             or found is None
@@ -555,7 +518,20 @@ class MqttBridge:
     async def _receiver(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
             self.received += 1
-            self._handle(str(message.topic), message.payload, message.retain)
+            self._handle_safely(str(message.topic), message.payload, message.retain)
+
+    def _handle_safely(self, topic: str, payload: Any, retained: bool) -> None:
+        """The boundary of every handler: whatever goes wrong in one, the sender gets a
+        ``command_rejected`` event and the session goes on."""
+        try:
+            self._handle(topic, payload, retained)
+        except Exception as err:  # hostile input must never end the session
+            self.handler_errors += 1
+            log.exception("MQTT message on %s failed", topic)
+            suffix = topic[len(self.prefix) :] if topic.startswith(self.prefix) else topic
+            reason = f"internal error: {type(err).__name__}: {err}"[:200]
+            with contextlib.suppress(Exception):
+                self.service.bus_event("command_rejected", topic=suffix, reason=reason)
 
     def _handle(self, topic: str, payload: Any, retained: bool) -> None:
         suffix = topic[len(self.prefix) :] if topic.startswith(self.prefix) else topic
@@ -579,3 +555,37 @@ class MqttBridge:
             self.service.apply_injection_payload(data, op_hint=INJECTION_TOPICS[suffix])
         elif suffix == CONTROL_TOPIC:
             self.service.apply_control_payload(data)
+
+
+async def run_with_bridge(
+    service_run: Callable[[asyncio.Event], Awaitable[None]],
+    service: BusHost,
+    settings: MqttSettings | None,
+    stop: asyncio.Event,
+) -> None:
+    """Run a service (``service_run(stop)``) and, with ``settings``, its MQTT bridge beside it.
+
+    The bridge is stopped only once the service has returned, after its hand-back, so the
+    hand-back's events still reach the bus; it then publishes "offline" and disconnects. A
+    failing bridge never takes the service down with it.
+    """
+    if settings is None:
+        await service_run(stop)
+        return
+    bridge = MqttBridge(settings, service)
+    bridge_stop = asyncio.Event()
+
+    async def bridge_run() -> None:
+        try:
+            await bridge.run(bridge_stop)
+        except Exception:
+            log.exception("MQTT bridge failed")
+
+    async with asyncio.TaskGroup() as tg:
+        bridge_task = tg.create_task(bridge_run(), name="mqtt-bridge")
+        try:
+            await service_run(stop)
+        finally:
+            bridge_stop.set()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(bridge_task, timeout=5.0)

@@ -1,11 +1,13 @@
 """The guidance service: a MAVLink ground station that flies the avoidance engine.
 
-Wiring (all I/O here; the decisions are in ``core.engine`` and ``protocol``):
+Wiring (all I/O here; the decisions are in ``core.engine``, ``protocol`` and
+``shell.session``):
 
-    link bytes -> MavCodec -> VehicleTracker / LinkHealth / MissionDownloader / CommandTracker
+    link bytes -> MavCodec -> VehicleView / LinkHealth / MissionDownloader / PendingCommands
     GLOBAL_POSITION_INT (vehicle time) -> virtual camera at the camera rate -> engine.on_frame
                                        -> engine.on_telemetry (roll commands, >= 10 Hz)
-    engine commands -> protocol encoders -> CommandTracker (ACKed ones) / link
+    engine commands -> session.Commander (mode-request limit, hand-back) -> actions
+                    -> PendingCommands (ACKed ones) / link
 
 Guidance intervals follow vehicle time (``time_boot_ms``), so an accelerated SITL is flown
 correctly; link health, command retries and every other timer read the service's ``Clock``
@@ -16,16 +18,16 @@ lockstep ``sim``.
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import hashlib
+import itertools
 import json
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -34,10 +36,7 @@ from gcs_guidance.core.engine import (
     Command,
     EngineConfig,
     FrameResult,
-    Reposition,
     RollCommand,
-    SetMissionCurrent,
-    SetMode,
     Telemetry,
     Transition,
     Waypoint,
@@ -45,7 +44,8 @@ from gcs_guidance.core.engine import (
 from gcs_guidance.core.tracking import FieldOfView
 from gcs_guidance.errors import ConfigError, InvalidInputError
 from gcs_guidance.protocol import commands as cmds
-from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.codec import CodecStats, MavCodec, mavlink
+from gcs_guidance.protocol.limits import HoldOff, ModeRequestLimiter, accept_mission
 from gcs_guidance.protocol.link_health import LinkHealth, LinkState
 from gcs_guidance.protocol.mission import MissionDownloader
 from gcs_guidance.protocol.oa_db import OaDbItem, OaDbPublisher, obstacle_distance
@@ -55,20 +55,51 @@ from gcs_guidance.protocol.streams import (
     StreamNotGranted,
     StreamRateNegotiator,
     StreamStep,
+    fit_rates_to_link,
+    message_name,
 )
 from gcs_guidance.protocol.vehicle import (
     ModeChanged,
+    SampleDropped,
     StatusTextReceived,
     VehicleFound,
     VehicleRebooted,
-    VehicleTracker,
+    VehicleView,
 )
+from gcs_guidance.shell.bus import BusListener
 from gcs_guidance.shell.clock import Clock, SystemClock
-from gcs_guidance.shell.links import Link, open_link
+from gcs_guidance.shell.links import (
+    ConnectionSpec,
+    Link,
+    LinkEvent,
+    LinkEventKind,
+    log_link_event,
+    open_link,
+)
+from gcs_guidance.shell.session import (
+    Action,
+    CancelRepositions,
+    Commander,
+    ControlRejected,
+    Send,
+    Submit,
+    back_in_auto,
+    injection_obstacle_id,
+    is_item_result,
+    mission_waypoints,
+    parse_control,
+    parse_topic_injection,
+    payload_digest,
+    takeoff_seqs,
+    telemetry_from_state,
+)
+from gcs_guidance.shell.signing import SigningOptions
 from gcs_guidance.shell.tlog import TlogWriter, tlog_path
+from mavcommon.connection import LinkKind
+from mavsign import ACCEPT_UNSIGNED_IDS, Rejection, SigningKeyError, SigningSession
 from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.errors import InjectionError
-from virtual_obstacles.injection import MAX_PAYLOAD_BYTES, apply_injection, parse_injection
+from virtual_obstacles.injection import apply_injection
 from virtual_obstacles.scenario import Scenario
 from virtual_obstacles.solids import Box, obstacle_to_fields
 from virtual_obstacles.world import World
@@ -92,25 +123,153 @@ class ServiceConfig:
     link_timeout_s: float = 3.0
     roll_rate_hz: float = 20.0
     camera_seed: int | None = None
-    mqtt: Any = None  # gcs_guidance.shell.mqtt.MqttSettings; None: no bus
+    http: Any = None  # gcs_guidance.shell.web.WebSettings; None: no live page
     # JSON snapshot of ``state_snapshot()`` rewritten every second (for health checks).
     status_file: Path | None = None
+    #: MAVLink 2 signing (None: packets go out unsigned and anything is accepted).
+    signing: SigningOptions | None = None
+    # The operator's own ground station (``--gcs-out``): a read-only mirror of the vehicle
+    # link plus the service's operator messages (see ``GuidanceService._send_operator``).
+    gcs_out: str | None = None
+    #: Capacity of the vehicle link, bytes/s each way (a SiK radio at 57600 baud: about
+    #: 5700); the telemetry rates asked for are fitted to it
+    #: (``gcs_guidance.protocol.streams.fit_rates_to_link``). None: no limit assumed.
+    link_bandwidth_Bps: float | None = None
+
+
+class Samples(Sequence[float]):
+    """The latest ``capacity`` values of a timing series (a ring of float64, 8 bytes a
+    value): a service that runs for days keeps a bounded window, not every value it ever
+    measured. ``total`` counts every value appended."""
+
+    def __init__(self, capacity: int = 1 << 17) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self._buf = np.empty(capacity, dtype=np.float64)
+        self.total = 0
+
+    def append(self, value: float) -> None:
+        self._buf[self.total % self._buf.size] = value
+        self.total += 1
+
+    def __len__(self) -> int:
+        return min(self.total, self._buf.size)
+
+    def values(self) -> np.ndarray:
+        """The values held, oldest first (a copy)."""
+        n, cap = len(self), self._buf.size
+        if self.total <= cap:
+            return self._buf[:n].copy()
+        start = self.total % cap
+        return np.concatenate([self._buf[start:], self._buf[:start]])
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        return self.values() if dtype is None else self.values().astype(dtype)
+
+    @overload
+    def __getitem__(self, index: int) -> float: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[float]: ...
+    def __getitem__(self, index: int | slice) -> float | list[float]:
+        if isinstance(index, slice):
+            return [float(v) for v in self.values()[index]]
+        n = len(self)
+        if not -n <= index < n:
+            raise IndexError("Samples index out of range")
+        first = self.total - n  # the oldest value held
+        return float(self._buf[(first + index % n) % self._buf.size])
+
+    def __iter__(self) -> Iterator[float]:
+        return iter(self.values().tolist())
+
+
+Row = tuple[float, float, float, float]
+
+
+class Track(Sequence[Row]):
+    """The flown track, ``(t_s, north_m, east_m, down_m)`` rows (float64, 32 bytes a row),
+    sampled every ``period_s`` of vehicle time. Bounded by decimation: once ``capacity``
+    rows are held, every other row is dropped and the period doubles, so the whole flight
+    stays in the track, at 10 Hz for the first 3.6 hours (the default capacity), 5 Hz up to
+    7.3 h, and so on, in at most 4 MiB."""
+
+    def __init__(self, period_s: float = 0.1, capacity: int = 1 << 17) -> None:
+        if capacity < 2:
+            raise ValueError(f"capacity must be >= 2, got {capacity}")
+        self.period_s = period_s
+        self._rows = np.empty((capacity, 4), dtype=np.float64)
+        self._n = 0
+        self._last_s = -math.inf
+
+    def offer(self, t_s: float, pos_ned: tuple[float, float, float]) -> bool:
+        """Record the position at ``t_s`` when a period has passed since the last row (or
+        time went back: a reboot); True when recorded."""
+        if t_s - self._last_s < self.period_s and t_s >= self._last_s:
+            return False
+        if self._n == self._rows.shape[0]:
+            # Keep the first row and every other one after it: whole-flight coverage.
+            kept = self._rows[: self._n : 2]
+            self._n = kept.shape[0]
+            self._rows[: self._n] = kept.copy()
+            self.period_s *= 2.0
+        self._rows[self._n] = (t_s, *pos_ned)
+        self._n += 1
+        self._last_s = t_s
+        return True
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        rows = self._rows[: self._n].copy()
+        return rows if dtype is None else rows.astype(dtype)
+
+    @overload
+    def __getitem__(self, index: int) -> Row: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Row]: ...
+    def __getitem__(self, index: int | slice) -> Row | list[Row]:
+        if isinstance(index, slice):
+            return [self._row(i) for i in range(self._n)[index]]
+        if not -self._n <= index < self._n:
+            raise IndexError("Track index out of range")
+        return self._row(index % self._n)
+
+    def _row(self, i: int) -> Row:
+        t, n, e, d = self._rows[i].tolist()
+        return (t, n, e, d)
+
+    def __iter__(self) -> Iterator[Row]:
+        yield from ((t, n, e, d) for t, n, e, d in self._rows[: self._n].tolist())
+
+
+#: Events kept in each of the service's histories (transitions, modes, link): the latest
+#: ones, so a vehicle that flips modes for days cannot grow them without bound.
+MAX_HISTORY = 10_000
+
+
+def _history() -> deque[Any]:
+    return deque(maxlen=MAX_HISTORY)
 
 
 @dataclass
 class ServiceStats:
+    """What the service measured and decided, bounded for a service that runs for days:
+    the timing series keep their latest values (``Samples``), the track decimates
+    (``Track``), the event histories keep their latest ``MAX_HISTORY``."""
+
     frames: int = 0
-    engine_ms: list[float] = field(default_factory=list)  # perception to decision
-    cycle_ms: list[float] = field(default_factory=list)  # camera render included
-    latency_ms: list[float] = field(default_factory=list)
+    engine_ms: Samples = field(default_factory=Samples)  # perception to decision
+    frame_ms: Samples = field(default_factory=Samples)  # a camera frame: render + engine
+    latency_ms: Samples = field(default_factory=Samples)
     roll_commands: int = 0
     commands_refused: int = 0
     #: Telemetry rates the vehicle granted, by message name (Hz).
     stream_rates_hz: dict[str, float] = field(default_factory=dict)
-    transitions: list[Transition] = field(default_factory=list)
-    mode_changes: list[tuple[float, str]] = field(default_factory=list)
-    link_events: list[tuple[float, str]] = field(default_factory=list)
-    trajectory: list[tuple[float, float, float, float]] = field(default_factory=list)
+    transitions: deque[Transition] = field(default_factory=_history)
+    mode_changes: deque[tuple[float, str]] = field(default_factory=_history)
+    link_events: deque[tuple[float, str]] = field(default_factory=_history)
+    trajectory: Track = field(default_factory=Track)
 
 
 class GuidanceService:
@@ -134,10 +293,35 @@ class GuidanceService:
         self.frame_period_s = 1.0 / cam_cfg.rate_hz
         fov = FieldOfView(cam_cfg.fov_rad[0] / 2, cam_cfg.max_range_m)
         self.engine = AvoidanceEngine((), config.engine, fov)
+        # Packs everything sent, and parses what a datagram or single-stream link receives.
         self.codec = MavCodec(config.sysid, config.compid)
-        self.tracker = VehicleTracker(target_system=config.target_system)
+        # A TCP server (``tcpin``) has one byte stream per client: each gets its own parser
+        # (interleaved partial packets from two clients would corrupt a shared one, and a
+        # resync on one client's garbage would throw away another's packets), keyed by the
+        # link's peer name and dropped when the client disconnects.
+        self._per_peer_rx = False
+        self._peer_codecs: dict[str, MavCodec] = {}
+        self._peer_link_ids: dict[str, int] = {}
+        self._next_link_id = itertools.count(1)  # signing link ids; 0 is ``self.codec``'s
+        #: Receive counters of the clients that have disconnected, summed.
+        self.closed_peers_rx = CodecStats()
+        self.signing: SigningSession | None = None
+        if config.signing is not None:
+            try:
+                self.signing = SigningSession(
+                    config.signing.key,
+                    # Signing timestamps are wall time on both ends, whatever the pacing.
+                    now_unix_s=time.time(),
+                    timestamp_file=config.signing.timestamp_file,
+                    accept_unsigned=ACCEPT_UNSIGNED_IDS if config.signing.require_signed else None,
+                    on_reject=self._on_signing_reject,
+                )
+            except SigningKeyError as err:
+                raise ConfigError(f"--signing-timestamp-file {err}") from None
+            self.signing.attach(self.codec.mav, 0)
+        self.vehicle_view = VehicleView(target_system=config.target_system)
         self.health = LinkHealth(timeout_s=config.link_timeout_s)
-        self.commands = cmds.CommandTracker(src_system=config.sysid)
+        self.commands = cmds.PendingCommands(src_system=config.sysid)
         self.mission_dl: MissionDownloader | None = None
         # Telemetry rates: one negotiation per vehicle boot (SCHED_LOOP_RATE may change
         # across a reboot, and ArduPilot forgets requested rates).
@@ -148,14 +332,19 @@ class GuidanceService:
         self.tlog: TlogWriter | None = None
         self.tlog_file: Path | None = None
         self._link: Link | None = None
+        self._gcs_link: Link | None = None
+        self._gcs_codec: MavCodec | None = None
+        self._gcs_heard = False
         self._next_frame_s = -math.inf
         self._next_roll_s = -math.inf
-        self._last_traj_s = -math.inf
         self._last_hb_vehicle_s = -math.inf
-        self._pending_auto: tuple[int, str] | None = None
         self.bad_telemetry = 0
-        self._last_mode_req: tuple[str, float] = ("", -math.inf)
-        self._took_vehicle = False
+        # What the engine's commands become on the wire, within a few mode requests per
+        # 10 s whatever the vehicle sends, and the hand-back to AUTO (``shell.session``).
+        self.commander = Commander(self.origin)
+        # One round of stream and mission re-requests per 10 s after reboots
+        # (``protocol.limits``; service clock).
+        self.rerequest = HoldOff(10.0)
         # Set when shutdown begins: from then on only the hand-back commands the vehicle.
         self._stopping = False
         # The virtual obstacles on the ground station's map (ADSB_VEHICLE "OA_DB").
@@ -164,11 +353,36 @@ class GuidanceService:
         self._next_obstacle_distance_s = -math.inf
         self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
-        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        # The timer loop (``_timer_loop``): when its status file is next due, when it last
+        # ran and when it next wakes (service clock), and the event that wakes it early.
+        self._next_status_s = 0.0
+        self._timer_pass_s = -math.inf
+        self._timer_due_s = math.inf
+        self._timer_wake: asyncio.Event | None = None
+        # The bus port (``shell/bus.py``): adapters such as the MQTT bridge add themselves.
+        self.listeners: list[BusListener] = []
         self._last_plan_key: tuple[object, ...] | None = None
         self.last_frame: FrameResult | None = None
+        # Called after each camera frame (the live page draws the polar map from it).
+        self.frame_listeners: list[Callable[[FrameResult], None]] = []
+        self.web: Any = None  # gcs_guidance.shell.web.WebServer while it serves
 
     # -- the bus (MQTT or anything else) -----------------------------------------------------
+    @property
+    def target_system(self) -> int | None:
+        """The configured vehicle system id, None: the first vehicle heard."""
+        return self.config.target_system
+
+    @property
+    def mode_limiter(self) -> ModeRequestLimiter:
+        """The limit on mode requests (``commander.mode_limiter``)."""
+        return self.commander.mode_limiter
+
+    @property
+    def vehicle_sysid(self) -> int | None:
+        """The system id of the tracked vehicle, None before its first heartbeat."""
+        return self.vehicle_view.sysid
+
     def _emit(self, kind: str, payload: dict[str, Any]) -> None:
         """Tell every listener; a failing listener never disturbs guidance."""
         for listener in list(self.listeners):
@@ -178,7 +392,7 @@ class GuidanceService:
                 log.exception("listener failed on %s", kind)
 
     def _event(self, event_type: str, **fields: Any) -> None:
-        st = self.tracker.state
+        st = self.vehicle_view.state
         t = st.time_boot_s if st is not None else None
         self._emit(
             "events", {"type": event_type, "time_boot_s": t, "wall_s": self.clock.wall(), **fields}
@@ -199,20 +413,9 @@ class GuidanceService:
         carry ``digest`` (``payload_digest(payload)``) so a sender can match its answer."""
         obstacle_id: str | None = None
         digest = payload_digest(payload)
-        allowed = _TOPIC_OPS.get(op_hint, (op_hint,)) if op_hint is not None else None
         try:
-            if op_hint is not None:
-                payload = _with_default_op(payload, op_hint)
-            injection = parse_injection(payload)
-            if allowed is not None and injection.op not in allowed:
-                raise InjectionError(
-                    getattr(injection, "obstacle_id", None),
-                    f"topic expects op {' or '.join(map(repr, allowed))},"
-                    f" message has {injection.op!r}",
-                )
-            obstacle_id = getattr(injection, "obstacle_id", None) or getattr(
-                getattr(injection, "obstacle", None), "id", None
-            )
+            injection = parse_topic_injection(payload, op_hint)
+            obstacle_id = injection_obstacle_id(injection)
             tel = self.telemetry()
             pos = tel.pos_ned if tel is not None else None
             new = apply_injection(self.world.obstacles, injection, pos)
@@ -237,23 +440,11 @@ class GuidanceService:
     def apply_control_payload(self, payload: bytes | str) -> bool:
         """Apply a control message ``{"avoidance": "on" | "off"}``; answered with a
         ``control_applied`` or ``control_rejected`` event (with the reason)."""
-        try:
-            text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
-            doc = json.loads(text)
-        except RecursionError:  # nesting deeper than the parser's stack: hostile input
-            return self._reject_control("invalid JSON: nested too deeply")
-        except (UnicodeDecodeError, ValueError) as exc:
-            return self._reject_control(f"invalid JSON: {exc}")
-        if not isinstance(doc, dict):
-            return self._reject_control("message must be a JSON object")
-        unknown = sorted(set(doc) - {"avoidance"})
-        if unknown:
-            return self._reject_control(f"unknown field(s) {', '.join(unknown)} (known: avoidance)")
-        value = doc.get("avoidance")
-        if value not in ("on", "off"):
-            return self._reject_control(f'avoidance: must be "on" or "off", got {value!r}')
-        self.set_avoidance(value == "on")
-        self._event("control_applied", avoidance=value)
+        request = parse_control(payload)
+        if isinstance(request, ControlRejected):
+            return self._reject_control(request.reason)
+        self.set_avoidance(request.avoidance_enabled)
+        self._event("control_applied", avoidance=request.avoidance)
         return True
 
     def _reject_control(self, reason: str) -> bool:
@@ -269,7 +460,7 @@ class GuidanceService:
 
     def state_snapshot(self) -> dict[str, Any]:
         """The vehicle as the service sees it (degrees at this edge)."""
-        st = self.tracker.state
+        st = self.vehicle_view.state
         tel = self.telemetry()
         out: dict[str, Any] = {
             "wall_s": self.clock.wall(),
@@ -321,6 +512,25 @@ class GuidanceService:
         if self._link is not None:
             self._link.send(data)
 
+    #: Component id of the service's operator messages on ``--gcs-out``: they carry the
+    #: vehicle's system id, as a companion computer's would.
+    GCS_OUT_COMPID = mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE
+
+    def _send_operator(self, msg: Any) -> None:
+        """An operator message (STATUSTEXT, ADSB_VEHICLE, OBSTACLE_DISTANCE): on the vehicle
+        link from the service's own ids, and on ``--gcs-out`` from the vehicle's system id
+        and component 196 (MAV_COMP_ID_OBSTACLE_AVOIDANCE). Ground stations attach messages
+        to a vehicle by system id: MAVProxy passes only its target system's messages to its
+        console and modules (adsb, proximity), and draws OBSTACLE_DISTANCE around the
+        position of the system that sent it."""
+        self._send(msg)
+        sysid = self.vehicle_view.sysid
+        if self._gcs_link is None or sysid is None:
+            return
+        if self._gcs_codec is None or self._gcs_codec.src_system != sysid:
+            self._gcs_codec = MavCodec(sysid, self.GCS_OUT_COMPID)
+        self._gcs_link.send(self._gcs_codec.encode(msg))
+
     def _submit(self, msg: Any, tag: str, supersede: bool = False) -> None:
         step = self.commands.submit(msg, self.clock.now(), tag=tag, supersede=supersede)
         self._handle_command_step(step)
@@ -330,7 +540,7 @@ class GuidanceService:
             self._send(m)
         for ev in step.events:
             if isinstance(ev, cmds.CommandResult):
-                if ev.command == cmds.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                if ev.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                     # A refused rate is part of the negotiation, which logs its outcome.
                     log.debug("%s", ev.describe())
                     if self.streams is not None:
@@ -343,8 +553,10 @@ class GuidanceService:
                 else:
                     self.stats.commands_refused += 1
                     log.warning("command %s", ev.describe())
-                if ev.tag is not None and ev.tag.startswith("mission current"):
-                    self._after_mission_current(ev)
+                if is_item_result(ev):
+                    self._apply(
+                        self.commander.hand_back.on_item_result(ev, self._target(), self.link_ok)
+                    )
 
     def _handle_stream_step(self, step: StreamStep) -> None:
         for m in step.send:
@@ -363,81 +575,136 @@ class GuidanceService:
         else:
             log.info("telemetry: %s", ev.describe())
 
-    def _after_mission_current(self, result: cmds.CommandResult) -> None:
-        """Hand-back step two: AUTO only once the current item is set, so the vehicle never
-        resumes at a stale item behind it. A refused DO_SET_MISSION_CURRENT (older firmware)
-        falls back to the MISSION_SET_CURRENT message, which has no ACK."""
-        pending, self._pending_auto = self._pending_auto, None
-        if pending is None:
-            return
-        seq, reason = pending
-        ts, tc = self.tracker.sysid, self.tracker.compid
-        if ts is None or tc is None or not self.link_ok:
-            return
-        if not result.accepted and result.outcome is not cmds.CommandOutcome.SUPERSEDED:
-            self._send(cmds.mission_set_current(ts, tc, seq))
-        log.info("requesting AUTO at item %d: %s", seq, reason)
-        self._submit(cmds.set_mode(ts, tc, "AUTO"), "mode AUTO", supersede=True)
+    def _target(self) -> tuple[int, int] | None:
+        """The tracked vehicle's (system, component), None before its first heartbeat."""
+        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
+        return None if ts is None or tc is None else (ts, tc)
+
+    def _apply(self, actions: list[Action]) -> None:
+        """Carry out the session's actions, in order."""
+        for action in actions:
+            if isinstance(action, Submit):
+                self._submit(action.msg, action.tag, supersede=action.supersede)
+            elif isinstance(action, Send):
+                self._send(action.msg)
+            elif isinstance(action, CancelRepositions):
+                self._stop_repositioning(*action.target)
+
+    def _stop_repositioning(self, ts: int, tc: int) -> None:
+        """Handing back: no DO_REPOSITION retry may follow the AUTO request. ArduPlane
+        switches to GUIDED on a DO_REPOSITION in AUTO, so a retry whose first ACK was lost
+        on the radio would take the vehicle back from its mission."""
+        step = self.commands.cancel(mavlink.MAV_CMD_DO_REPOSITION, ts, tc, self.clock.now())
+        for ev in step.events:
+            if isinstance(ev, cmds.CommandResult):
+                log.debug("handing back: %s", ev.describe())
 
     def _execute(self, commands: tuple[Command, ...] | list[Command], tel: Telemetry) -> None:
-        ts, tc = self.tracker.sysid, self.tracker.compid
-        if ts is None or tc is None or not self.link_ok or self._stopping:
+        target = self._target()
+        if target is None or not self.link_ok or self._stopping:
             return  # nothing is commanded while the link is down, nor once shutdown began
-        sets_current = any(isinstance(c, SetMissionCurrent) for c in commands)
-        for c in commands:
-            if isinstance(c, SetMode) and c.mode == "AUTO" and sets_current:
-                continue  # sent by _after_mission_current once the item is set
-            if isinstance(c, SetMode):
-                last_mode, last_t = self._last_mode_req
-                if c.mode == last_mode and tel.time_s - last_t < 1.0:
-                    continue
-                self._last_mode_req = (c.mode, tel.time_s)
-                if c.mode == "GUIDED":
-                    self._took_vehicle = True
-                log.info("requesting %s: %s", c.mode, c.reason)
-                self._submit(cmds.set_mode(ts, tc, c.mode), f"mode {c.mode}", supersede=True)
-            elif isinstance(c, SetMissionCurrent):
-                reason = next((m.reason for m in commands if isinstance(m, SetMode)), "")
-                self._pending_auto = (c.seq, reason)
-                self._last_mode_req = ("AUTO", tel.time_s)
-                self._submit(
-                    cmds.set_mission_current(ts, tc, c.seq),
-                    f"mission current {c.seq}",
-                    supersede=True,
-                )
-            elif isinstance(c, Reposition):
-                lat, lon, alt = self.origin.ned_to_geodetic(*c.pos_ned)
-                rel_alt = alt - self.origin.alt_m
-                self._submit(
-                    cmds.reposition(ts, tc, lat, lon, rel_alt), "reposition", supersede=True
-                )
-            elif isinstance(c, RollCommand):
-                self._send(
-                    cmds.roll_target(
-                        ts, tc, c.roll_rad, time_boot_ms=int(tel.time_s * 1000) & 0xFFFFFFFF
-                    )
-                )
-                self.stats.roll_commands += 1
+        self._apply(self.commander.execute(commands, target, tel.time_s, self.clock.now()))
+        self.stats.roll_commands += sum(isinstance(c, RollCommand) for c in commands)
 
     # -- receiving ---------------------------------------------------------------------------
-    def _on_data(self, data: bytes, peer: Any) -> None:
+    def _on_signing_reject(self, rejection: Rejection) -> None:
+        """``--require-signed``: the packet is dropped; the first one is logged, all counted."""
+        assert self.signing is not None
+        if self.signing.counts.rejected <= 1:
+            src = f" from sysid {rejection.src_system}" if rejection.src_system is not None else ""
+            log.warning(
+                "ignoring %s MAVLink %s%s (--require-signed); further ones are only counted",
+                rejection.kind,
+                rejection.msg_name,
+                src,
+            )
+
+    def _on_gcs_data(self, data: bytes, peer: Any) -> None:
+        """Bytes from the ground station on ``--gcs-out``: dropped. Passing them on would
+        mix two ground stations under one system id (255 is QGroundControl's and MAVProxy's
+        default too), and the vehicle's answers to either would reach both."""
+        if not self._gcs_heard:
+            self._gcs_heard = True
+            log.info(
+                "--gcs-out: %s is sending; the link is read-only, nothing from it reaches the"
+                " vehicle (share the vehicle link through a router to command it)",
+                peer,
+            )
+
+    @property
+    def rx_stats_by_peer(self) -> dict[str, CodecStats]:
+        """Receive counters (messages, bad packets, skipped bytes) of each connected client
+        of a ``tcpin`` link, by peer (``host:port``); empty for other links, whose one
+        parser's counters are ``codec.stats``."""
+        return {peer: codec.stats for peer, codec in self._peer_codecs.items()}
+
+    def _rx_codec(self, peer: str) -> MavCodec:
+        """The parser for bytes from ``peer``: its own on a ``tcpin`` link, else the one."""
+        if not self._per_peer_rx:
+            return self.codec
+        codec = self._peer_codecs.get(peer)
+        if codec is None:
+            codec = self._peer_codecs[peer] = MavCodec(self.config.sysid, self.config.compid)
+            if self.signing is not None:
+                # One signing session: the stream table is shared, so a packet captured from
+                # one client is a replay when another client sends it.
+                link_id = next(self._next_link_id)
+                self._peer_link_ids[peer] = link_id
+                self.signing.attach(codec.mav, link_id)
+        return codec
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        log_link_event(event)
+        if event.kind is LinkEventKind.DISCONNECTED and event.peer is not None:
+            self._forget_peer(event.peer)
+
+    def _forget_peer(self, peer: str) -> None:
+        """A ``tcpin`` client went away: drop its parser (a server that clients reconnect to
+        for days must not keep one per connection it ever had), keep its counts."""
+        codec = self._peer_codecs.pop(peer, None)
+        if codec is None:
+            return
+        link_id = self._peer_link_ids.pop(peer, None)
+        if link_id is not None and self.signing is not None:
+            self.signing.detach(link_id)
+        st = codec.stats
+        if st.dropped:
+            log.warning(
+                "client %s: %d bad packets, %d stray bytes, %d unknown messages in %d bytes",
+                peer,
+                st.bad_packets,
+                st.bad_prefix_bytes,
+                st.unknown_messages,
+                st.bytes_in,
+            )
+        self.closed_peers_rx = CodecStats(
+            **{
+                name: getattr(self.closed_peers_rx, name) + getattr(st, name)
+                for name in CodecStats.__dataclass_fields__
+            }
+        )
+
+    def _on_data(self, data: bytes, peer: str) -> None:
         self._rx_wall_s = time.perf_counter()
-        for msg in self.codec.feed(data):
+        if self._gcs_link is not None:
+            self._gcs_link.send(data)  # the vehicle's own packets, unchanged, for --gcs-out
+        for msg in self._rx_codec(peer).feed(data):
             try:
                 self._on_message(msg)
             except Exception:  # the loop must survive anything a vehicle sends
                 log.exception("error handling %s", msg.get_type())
+        self._rearm_timers()
 
     def _on_message(self, msg: Any) -> None:
         if self.tlog is not None:
             self.tlog.write(bytes(msg.get_msgbuf()), self._tlog_us())
         now = self.clock.now()
-        for ev in self.tracker.on_message(msg, now):
+        for ev in self.vehicle_view.on_message(msg, now):
             if isinstance(ev, VehicleFound):
                 log.info("vehicle found: sysid %d compid %d", ev.sysid, ev.compid)
                 self._on_vehicle_found()
             elif isinstance(ev, ModeChanged):
-                t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
+                t = self.vehicle_view.state.time_boot_s if self.vehicle_view.state else 0.0
                 self.stats.mode_changes.append((float(t or 0.0), ev.new_mode))
                 log.info("vehicle mode %s -> %s", ev.old_mode, ev.new_mode)
                 self._event("mode", old=ev.old_mode, new=ev.new_mode)
@@ -445,7 +712,9 @@ class GuidanceService:
                 log.info("vehicle says: %s", ev.status.text)
             elif isinstance(ev, VehicleRebooted):
                 self._on_reboot(ev)
-        if self.tracker.is_vehicle_heartbeat(msg):
+            elif isinstance(ev, SampleDropped):
+                self._on_dropped(ev)
+        if self.vehicle_view.is_vehicle_heartbeat(msg):
             for change in self.health.on_heartbeat(now):
                 self._on_link_change(change)
         self._handle_command_step(self.commands.on_message(msg, now))
@@ -455,7 +724,7 @@ class GuidanceService:
             for m in self.mission_dl.on_message(msg, now):
                 self._send(m)
             self._check_mission()
-        if msg.get_type() == "GLOBAL_POSITION_INT" and self.tracker.found:
+        if msg.get_type() == "GLOBAL_POSITION_INT" and self.vehicle_view.found:
             self._on_position()
 
     def _on_reboot(self, ev: VehicleRebooted) -> None:
@@ -466,26 +735,49 @@ class GuidanceService:
             ev.old_time_boot_s,
             ev.new_time_boot_s,
         )
-        self._next_frame_s = self._next_roll_s = self._last_traj_s = -math.inf
+        self._next_frame_s = self._next_roll_s = -math.inf
         self._last_hb_vehicle_s = -math.inf
-        self._last_mode_req = ("", -math.inf)
         self.engine.reset_timers()
         self._event(
             "vehicle_rebooted",
             old_time_boot_s=ev.old_time_boot_s,
             new_time_boot_s=ev.new_time_boot_s,
         )
-        self._on_vehicle_found()
+        if self.rerequest.request(self.clock.now()):
+            self._on_vehicle_found()
+        else:
+            log.warning("another reboot within 10 s: streams and mission re-requested later")
+
+    def _on_dropped(self, ev: SampleDropped) -> None:
+        """An implausible sample was dropped by the vehicle view: log the 1st, 10th, 100th, then
+        every 1000th (a hostile vehicle must not flood the log either)."""
+        n = ev.count
+        if n in (1, 10, 100) or n % 1000 == 0:
+            log.warning(
+                "dropping implausible telemetry (%d so far): %s (%s)", n, ev.message, ev.reason
+            )
 
     def _on_vehicle_found(self) -> None:
-        ts, tc = self.tracker.sysid, self.tracker.compid
+        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
         assert ts is not None and tc is not None
-        self.streams = StreamRateNegotiator(ts, tc)
+        bw = self.config.link_bandwidth_Bps
+        if bw is None:
+            self.streams = StreamRateNegotiator(ts, tc)
+        else:
+            wanted = fit_rates_to_link(
+                cmds.DEFAULT_TELEMETRY_RATES_HZ, bw, signed=self.signing is not None
+            )
+            log.info(
+                "telemetry fitted to a %.0f B/s link: %s",
+                bw,
+                ", ".join(f"{message_name(k)} {v:g} Hz" for k, v in wanted.items()),
+            )
+            self.streams = StreamRateNegotiator(ts, tc, wanted_hz=wanted)
         self._handle_stream_step(self.streams.start(self.clock.now()))
         self._start_mission_download()
 
     def _start_mission_download(self) -> None:
-        ts, tc = self.tracker.sysid, self.tracker.compid
+        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
         assert ts is not None and tc is not None
         self.mission_dl = MissionDownloader(ts, tc)
         for m in self.mission_dl.start(self.clock.now()):
@@ -499,28 +791,23 @@ class GuidanceService:
             log.warning("mission download failed: %s; retrying in 2 s", dl.error)
             self._mission_retry_s = self.clock.now() + 2.0
             return
-        wps = []
-        home_alt = dl.home.alt_m if dl.home is not None else self.origin.alt_m
-        for item in dl.items:
-            if item.seq == 0 or not item.is_nav_waypoint:
-                continue
-            if item.lat_deg is None or item.lon_deg is None:
-                continue
-            n, e, _ = self.origin.geodetic_to_ned(item.lat_deg, item.lon_deg, self.origin.alt_m)
-            wps.append(Waypoint(item.seq, (n, e, self._item_down_m(item, home_alt))))
-        self.engine.set_mission(wps, items=len(dl.items))
+        home_alt_m = dl.home.alt_m if dl.home is not None else self.origin.alt_m
+        wps = mission_waypoints(dl.items, self.origin, home_alt_m)
+        if not accept_mission(len(wps), len(self.engine.mission), self.engine.state):
+            log.warning(
+                "vehicle sent a mission without waypoints while %s: keeping the %d known"
+                " waypoints; downloading again in 10 s",
+                self.engine.state,
+                len(self.engine.mission),
+            )
+            self._mission_retry_s = self.clock.now() + 10.0
+            return
+        self.engine.set_mission(wps, items=len(dl.items), hold_seqs=takeoff_seqs(dl.items))
         self.mission_ready = True
         log.info("mission downloaded: %d waypoints", len(wps))
 
-    def _item_down_m(self, item: Any, home_alt_amsl_m: float) -> float:
-        """NED down (m, from the scenario origin) of a mission item's altitude, by frame:
-        AMSL for MAV_FRAME_GLOBAL(_INT), above home for the relative frames."""
-        if item.frame in (0, 5):  # MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT
-            return -(float(item.alt_m) - self.origin.alt_m)
-        return -(float(item.alt_m) + home_alt_amsl_m - self.origin.alt_m)
-
     def _on_link_change(self, change: Any) -> None:
-        t = self.tracker.state.time_boot_s if self.tracker.state else 0.0
+        t = self.vehicle_view.state.time_boot_s if self.vehicle_view.state else 0.0
         self.stats.link_events.append((float(t or 0.0), change.new.value))
         self._event(
             "link_lost" if change.new is LinkState.LINK_LOST else "link",
@@ -535,48 +822,16 @@ class GuidanceService:
             log.info("link ok: %s", change.reason)
 
     def telemetry(self) -> Telemetry | None:
-        st = self.tracker.state
-        if (
-            st is None
-            or st.lat_deg is None
-            or st.lon_deg is None
-            or st.alt_amsl_m is None
-            or st.roll_rad is None
-            or st.time_boot_s is None
-        ):
-            return None
-        n, e, d = self.origin.geodetic_to_ned(st.lat_deg, st.lon_deg, st.alt_amsl_m)
-        vn, ve, _ = st.vel_ned_mps or (0.0, 0.0, 0.0)
-        course = math.atan2(ve, vn) if math.hypot(vn, ve) > 1.0 else float(st.yaw_rad or 0.0)
-        airspeed = (
-            st.airspeed_mps
-            if st.airspeed_mps and st.airspeed_mps > 1.0
-            else max(math.hypot(vn, ve), 1.0)
-        )
+        """The engine's view of the vehicle now (``session.telemetry_from_state``); None
+        until position and attitude have arrived, or for a non-finite sample (counted)."""
         try:
-            return self._make_telemetry(st, n, e, d, course, airspeed)
+            return telemetry_from_state(self.vehicle_view.state, self.origin)
         except InvalidInputError as err:
             # A NaN or inf from the vehicle: this sample is dropped, guidance goes on.
             self.bad_telemetry += 1
             if self.bad_telemetry in (1, 10, 100) or self.bad_telemetry % 1000 == 0:
                 log.warning("dropping telemetry sample (%d so far): %s", self.bad_telemetry, err)
             return None
-
-    @staticmethod
-    def _make_telemetry(
-        st: Any, n: float, e: float, d: float, course: float, airspeed: float
-    ) -> Telemetry:
-        return Telemetry(
-            time_s=float(st.position_time_boot_s or st.time_boot_s),
-            pos_ned=(n, e, d),
-            roll_rad=float(st.roll_rad),
-            pitch_rad=float(st.pitch_rad or 0.0),
-            yaw_rad=float(st.yaw_rad or 0.0),
-            course_rad=course,
-            airspeed_mps=float(airspeed),
-            mode=st.mode_name,
-            mission_seq=st.mission_seq,
-        )
 
     def _on_position(self) -> None:
         tel = self.telemetry()
@@ -587,9 +842,7 @@ class GuidanceService:
         if tel.time_s - self._last_hb_vehicle_s >= 1.0 or tel.time_s < self._last_hb_vehicle_s:
             self._last_hb_vehicle_s = tel.time_s
             self._send(cmds.gcs_heartbeat())
-        if tel.time_s - self._last_traj_s >= 0.1:
-            self._last_traj_s = tel.time_s
-            self.stats.trajectory.append((tel.time_s, *tel.pos_ned))
+        self.stats.trajectory.offer(tel.time_s, tel.pos_ned)
         if not self.mission_ready or not self.link_ok or self._stopping:
             return
         # The roll command goes out first, on the current plan: it is what the autopilot
@@ -629,7 +882,12 @@ class GuidanceService:
         self._publish_obstacle_distance(tel)
         self.stats.frames += 1
         self.stats.engine_ms.append(engine_ms)
-        self.stats.cycle_ms.append((time.perf_counter() - t0) * 1e3)
+        self.stats.frame_ms.append((time.perf_counter() - t0) * 1e3)
+        for frame_listener in list(self.frame_listeners):
+            try:
+                frame_listener(result)
+            except Exception:
+                log.exception("frame listener failed")
         if self.on_frame is not None:
             self.on_frame(result)
 
@@ -638,9 +896,9 @@ class GuidanceService:
         back control, or stops commanding (ArduPilot forwards it to its other links)."""
         text = transition_text(ev, self.engine.target(), self.engine.handback_seq, self._mode())
         if text is not None and self.link_ok and not self._stopping:
-            mav = cmds.mavlink
+            mav = mavlink
             severity = mav.MAV_SEVERITY_WARNING if ev.new == "avoiding" else mav.MAV_SEVERITY_NOTICE
-            self._send(cmds.statustext(text, severity))
+            self._send_operator(cmds.statustext(text, severity))
 
     def _publish_oa_db(self) -> None:
         """The virtual obstacles as ArduPilot's object database items (``protocol.oa_db``):
@@ -655,7 +913,7 @@ class GuidanceService:
                 items[ob.id] = OaDbItem(lat, lon, alt, radius)
             self._oa_db_items = (self.world, items)
         for msg in self.oa_db.update(self._oa_db_items[1], self.clock.now()):
-            self._send(msg)
+            self._send_operator(msg)
 
     #: OBSTACLE_DISTANCE period (s of vehicle time): 2 Hz of 158 bytes suits a radio link.
     OBSTACLE_DISTANCE_PERIOD_S = 0.5
@@ -669,10 +927,10 @@ class GuidanceService:
         obs = self.engine.memory.obstacles
         pts = np.concatenate([ob.points_xy for ob in obs]) if obs else np.zeros((0, 2))
         radius_m = self.engine.geometry.radius_m
-        self._send(obstacle_distance(pts, int(tel.time_s * 1e6), max_distance_m=radius_m))
+        self._send_operator(obstacle_distance(pts, int(tel.time_s * 1e6), max_distance_m=radius_m))
 
     def _mode(self) -> str:
-        st = self.tracker.state
+        st = self.vehicle_view.state
         return st.mode_name if st is not None else "?"
 
     def _publish_plan(self, result: FrameResult, engine_ms: float) -> None:
@@ -695,7 +953,7 @@ class GuidanceService:
                 "path_geo": [[round(la, 7), round(lo, 7), round(al, 2)] for la, lo, al in geo],
                 "occupied_cells": result.plan.occupied_count,
                 "obstacles_tracked": result.obstacles,
-                "planning_ms": round(engine_ms, 3),
+                "engine_ms": round(engine_ms, 3),
                 "avoidance": self.engine.state,
             },
         )
@@ -717,14 +975,67 @@ class GuidanceService:
         except OSError as err:
             log.warning("cannot write status file %s: %s", path, err)
 
-    async def _poll_loop(self) -> None:
-        next_status = 0.0
+    #: Longest sleep of the timer pass while signing: the signing timestamps are raised to
+    #: the wall clock on each pass (``SigningSession.tick``).
+    SIGNING_TICK_S = 1.0
+    #: Shortest sleep of the timer pass (s): a deadline that a pass could not clear (none
+    #: should) must not spin the event loop.
+    MIN_TIMER_SLEEP_S = 0.001
+
+    def next_deadline_s(self) -> float:
+        """When the timer pass (``_poll_once``) next has work, on the service's clock: the
+        earliest of the status file, the link timeout, command retries, the stream and
+        mission-download timeouts, the mission retry and a deferred re-request; inf when
+        only a message can bring work."""
+        due = [self._mission_retry_s, self.rerequest.due_s]
+        if self.config.status_file is not None:
+            due.append(self._next_status_s)
+        if self.signing is not None:
+            due.append(self._timer_pass_s + self.SIGNING_TICK_S)
+        mission_dl = (
+            self.mission_dl if self.mission_dl is not None and not self.mission_dl.done else None
+        )
+        for deadline in (
+            self.health.next_deadline_s,
+            self.commands.next_deadline_s,
+            self.streams.next_deadline_s if self.streams is not None else None,
+            mission_dl.next_deadline_s if mission_dl is not None else None,
+        ):
+            if deadline is not None:
+                due.append(deadline)
+        return min(due)
+
+    async def _timer_loop(self) -> None:
+        """One timer pass at each next deadline (``next_deadline_s``), not on a fixed tick;
+        a message that brings a deadline forward wakes the loop early (``_on_data``)."""
+        wake = self._timer_wake = asyncio.Event()
         while True:
             try:
-                next_status = self._poll_once(next_status)
+                self._timer_pass_s = self.clock.now()
+                self._next_status_s = self._poll_once(self._next_status_s)
             except Exception:  # timers must outlive any bad state a message left behind
                 log.exception("error in the timer loop")
-            await self.clock.sleep(0.05)
+            self._timer_due_s = self.next_deadline_s()
+            wake.clear()
+            delay_s = max(self._timer_due_s - self.clock.now(), self.MIN_TIMER_SLEEP_S)
+            waiter = asyncio.ensure_future(wake.wait())
+            sleeper = (
+                None if math.isinf(delay_s) else asyncio.ensure_future(self.clock.sleep(delay_s))
+            )
+            try:
+                await asyncio.wait(
+                    [f for f in (waiter, sleeper) if f is not None],
+                    return_when=asyncio.FIRST_COMPLETED,
+                )
+            finally:
+                waiter.cancel()
+                if sleeper is not None:
+                    sleeper.cancel()
+
+    def _rearm_timers(self) -> None:
+        """Wake the timer loop when what was just handled brought a deadline forward."""
+        if self._timer_wake is not None and self.next_deadline_s() < self._timer_due_s:
+            self._timer_wake.set()
 
     def _poll_once(self, next_status: float) -> float:
         """One pass of the wall-clock timers; returns when the status file is next due."""
@@ -732,6 +1043,8 @@ class GuidanceService:
         if now >= next_status:
             next_status = now + 1.0
             self._write_status()
+        if self.signing is not None:
+            self.signing.tick(time.time())
         for change in self.health.poll(now):
             self._on_link_change(change)
         self._handle_command_step(self.commands.poll(now))
@@ -741,9 +1054,11 @@ class GuidanceService:
             for m in self.mission_dl.poll(now):
                 self._send(m)
             self._check_mission()
-        if now >= self._mission_retry_s and self.tracker.found:
+        if now >= self._mission_retry_s and self.vehicle_view.found:
             self._mission_retry_s = math.inf
             self._start_mission_download()
+        if self.rerequest.poll(now) and self.vehicle_view.found:
+            self._on_vehicle_found()  # the re-request a reboot storm deferred
         return next_status
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -757,19 +1072,25 @@ class GuidanceService:
             except OSError as err:
                 raise ConfigError(f"--tlog {self.config.tlog_dir}: cannot write: {err}") from err
         try:
-            async with open_link(self.config.connect, on_data=self._on_data) as link:
+            if self.config.gcs_out is not None:
+                self._gcs_link = open_link(
+                    gcs_out_connection(self.config.gcs_out), on_data=self._on_gcs_data
+                )
+                await self._gcs_link.start()
+                log.info("operator ground station: %s", self.config.gcs_out)
+            spec = ConnectionSpec.parse(self.config.connect)
+            self._per_peer_rx = spec.kind is LinkKind.TCPIN
+            async with open_link(spec, on_data=self._on_data, on_event=self._on_link_event) as link:
                 self._link = link
+                if self.config.http is not None:  # first: a port in use fails at once
+                    from gcs_guidance.shell.web import WebServer
+
+                    self.web = WebServer(self.config.http, self)
+                    await self.web.start()
                 tasks = [
                     asyncio.create_task(self._heartbeat_loop()),
-                    asyncio.create_task(self._poll_loop()),
+                    asyncio.create_task(self._timer_loop()),
                 ]
-                bridge_stop = asyncio.Event()
-                bridge_task = None
-                if self.config.mqtt is not None:
-                    from gcs_guidance.shell.mqtt import MqttBridge
-
-                    bridge = MqttBridge(self.config.mqtt, self)
-                    bridge_task = asyncio.create_task(bridge.run(bridge_stop))
                 try:
                     await stop.wait()
                 finally:
@@ -780,23 +1101,33 @@ class GuidanceService:
                         t.cancel()
                     await asyncio.gather(*tasks, return_exceptions=True)
                     await self._hand_back_on_exit()
-                    if bridge_task is not None:
-                        # After the hand-back, so its events still reach the bus; the
-                        # bridge then publishes "offline" and disconnects cleanly.
-                        bridge_stop.set()
-                        with contextlib.suppress(Exception):
-                            await asyncio.wait_for(bridge_task, timeout=5.0)
+                    if self.web is not None:
+                        await self.web.stop()  # after the hand-back, so the page sees it
                 self._link = None
         finally:
+            if self._gcs_link is not None:
+                await self._gcs_link.close()
+                self._gcs_link = None
             if self.tlog is not None:
                 self.tlog.close()
+            if self.signing is not None:
+                self.signing.close()
+                counts = self.signing.counts
+                if counts.rejected:
+                    log.warning(
+                        "signing: ignored %d packets (%d unsigned, %d bad signature, %d replay)",
+                        counts.rejected,
+                        counts.unsigned_rejected,
+                        counts.bad_signature,
+                        counts.replayed,
+                    )
 
     async def _hand_back_on_exit(self) -> None:
         """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
-        if not self._took_vehicle or self.engine.state == "monitor" or not self.link_ok:
+        if not self.commander.took_vehicle or self.engine.state == "monitor" or not self.link_ok:
             return
-        ts, tc = self.tracker.sysid, self.tracker.compid
-        if ts is None or tc is None:
+        target = self._target()
+        if target is None:
             return
         wp = self.engine.target()
         seq = (
@@ -805,19 +1136,15 @@ class GuidanceService:
             else (self.engine.mission[-1].seq if self.engine.mission else 1)
         )
         log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
-        self._send(cmds.statustext(f"stopping -> AUTO at item {seq}"))
+        self._send_operator(cmds.statustext(f"stopping -> AUTO at item {seq}"))
         # Same order as in flight: the current item first, AUTO once it is acknowledged.
-        self._pending_auto = (seq, "service shutting down")
-        self._submit(
-            cmds.set_mission_current(ts, tc, seq), f"mission current {seq}", supersede=True
-        )
+        self._apply(self.commander.hand_back_on_exit(target, seq))
         deadline = self.clock.now() + 5.0
         next_hb = self.clock.now() + 1.0
         while self.clock.now() < deadline:
             self._handle_command_step(self.commands.poll(self.clock.now()))
-            st = self.tracker.state
-            # At the item, or already past it: AUTO has taken the leg back.
-            if st is not None and st.mode_name == "AUTO" and (st.mission_seq or 0) >= seq:
+            st = self.vehicle_view.state
+            if st is not None and back_in_auto(st.mode_name, st.mission_seq, seq):
                 log.info("vehicle back in AUTO at item %d", seq)
                 break
             if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the GCS
@@ -847,37 +1174,26 @@ def transition_text(
     return None
 
 
-# The injection ops each bus topic accepts (``apply_injection_payload``'s ``op_hint``).
-_TOPIC_OPS = {"set": ("set",), "add": ("add", "move"), "remove": ("remove",)}
+def gcs_out_connection(text: str) -> str:
+    """The connection string of ``--gcs-out``: as MAVProxy's ``--out``, ``udp:HOST:PORT``
+    sends to HOST:PORT (``udpout:``); ``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:`` and serial
+    ports as everywhere else. Raises ConfigError for a bad string."""
+    from gcs_guidance.shell.links import ConnectionSpec
+
+    s = text.strip()
+    if s.lower().startswith("udp:"):
+        s = "udpout:" + s[4:]
+    return ConnectionSpec.parse(s).canonical
 
 
-def payload_digest(payload: bytes | str) -> str:
-    """First 16 hex digits of the SHA-256 of a bus message (UTF-8 for text)."""
-    data = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
-    return hashlib.sha256(data).hexdigest()[:16]
-
-
-def _with_default_op(payload: bytes | str, op: str) -> bytes | str:
-    """The message with ``"op": op`` added when it is a JSON object without one; anything
-    else unchanged (``parse_injection`` then rejects it with the precise reason)."""
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        return payload
-    try:
-        text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
-        doc = json.loads(text)
-    except (UnicodeDecodeError, ValueError, RecursionError):
-        return payload
-    if not isinstance(doc, dict) or "op" in doc:
-        return payload
-    return json.dumps({"op": op, **doc})
-
-
-def summarize_ms(values: list[float]) -> dict[str, float]:
+def summarize_ms(values: Sequence[float]) -> dict[str, float]:
+    """``count`` (every value measured), ``median`` and ``p99`` (of those held: a
+    ``Samples`` keeps the latest ``2**17``, about 3.6 h of frames at 10 Hz)."""
     if not values:
         return {"count": 0, "median": math.nan, "p99": math.nan}
-    arr = np.asarray(values)
+    arr = np.asarray(values, dtype=np.float64)
     return {
-        "count": int(arr.size),
+        "count": int(getattr(values, "total", arr.size)),
         "median": round(float(np.median(arr)), 3),
         "p99": round(float(np.percentile(arr, 99)), 3),
     }

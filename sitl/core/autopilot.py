@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
+from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
 from sitl.core.mission import (
     CMD_DO_JUMP,
     CMD_NAV_LAND,
@@ -25,7 +26,7 @@ from sitl.core.mission import (
     CMD_NAV_RETURN_TO_LAUNCH,
     LOITER_COMMANDS,
     NAV_COMMANDS,
-    MissionItem,
+    StoredItem,
     home_item,
     waypoint_item,
 )
@@ -41,15 +42,15 @@ SEVERITY_INFO = 6
 
 
 class Mode(IntEnum):
-    """ArduPlane custom modes supported by the stub."""
+    """ArduPlane custom modes supported by the stub (numbers from the dialect's enum)."""
 
-    MANUAL = 0
-    CIRCLE = 1
-    FBWA = 5
-    AUTO = 10
-    RTL = 11
-    LOITER = 12
-    GUIDED = 15
+    MANUAL = ARDUPLANE_MODE_NUMBERS["MANUAL"]
+    CIRCLE = ARDUPLANE_MODE_NUMBERS["CIRCLE"]
+    FBWA = ARDUPLANE_MODE_NUMBERS["FBWA"]
+    AUTO = ARDUPLANE_MODE_NUMBERS["AUTO"]
+    RTL = ARDUPLANE_MODE_NUMBERS["RTL"]
+    LOITER = ARDUPLANE_MODE_NUMBERS["LOITER"]
+    GUIDED = ARDUPLANE_MODE_NUMBERS["GUIDED"]
 
 
 # -- events the protocol layer turns into messages -------------------------------------------
@@ -78,7 +79,7 @@ class MissionCurrentChanged:
 
 
 @dataclass(frozen=True, slots=True)
-class ModeChanged:
+class ModeSwitched:
     """The flight mode changed (``reason`` is free text for the log)."""
 
     mode: Mode
@@ -94,7 +95,7 @@ class Collision:
     pos_ned: tuple[float, float, float]
 
 
-Event = StatusText | WaypointReached | MissionCurrentChanged | ModeChanged | Collision
+Event = StatusText | WaypointReached | MissionCurrentChanged | ModeSwitched | Collision
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,7 +212,7 @@ class Autopilot:
         self.nav_info = NavInfo()
         self.failsafe_active = False
         self.last_gcs_heartbeat_s: float | None = None
-        self.mission: list[MissionItem] = [home_item(self.origin)] + [
+        self.mission: list[StoredItem] = [home_item(self.origin)] + [
             waypoint_item(i + 1, wp, self.origin) for i, wp in enumerate(setup.waypoints_ned)
         ]
         self.mission_current = 1 if len(self.mission) > 1 else 0
@@ -339,7 +340,7 @@ class Autopilot:
             self.failsafe_active = False
             self.events.append(StatusText(SEVERITY_INFO, "GCS failsafe cleared"))
 
-    def set_mission(self, items: list[MissionItem]) -> None:
+    def set_mission(self, items: list[StoredItem]) -> None:
         """Replace the mission (item 0 is home and is kept as the vehicle's own home)."""
         home = home_item(self.origin)
         self.mission = [home] + [it.with_seq(i) for i, it in enumerate(items) if i > 0]
@@ -389,7 +390,7 @@ class Autopilot:
         elif mode in (Mode.MANUAL, Mode.FBWA, Mode.GUIDED):
             self._nav = _FixedRoll(0.0, m.up_m)
         if mode != self.mode:
-            self.events.append(ModeChanged(mode, reason))
+            self.events.append(ModeSwitched(mode, reason))
             if mode == Mode.GUIDED:
                 self._guided_since_s = self.time_s
         self.mode = mode
@@ -430,7 +431,7 @@ class Autopilot:
         n, e, d = self._item_ned(item)
         self._nav = _Line(self._leg_start_ne, (n, e), -d)
 
-    def _item_ned(self, item: MissionItem) -> tuple[float, float, float]:
+    def _item_ned(self, item: StoredItem) -> tuple[float, float, float]:
         m = self.model
         if not item.has_position or (item.x == 0 and item.y == 0):
             return (m.north_m, m.east_m, -m.up_m)
@@ -491,7 +492,7 @@ class Autopilot:
         ):
             self._advance_from(nav.center_ne)
 
-    def _start_item_loiter(self, item: MissionItem, line: _Line) -> None:
+    def _start_item_loiter(self, item: StoredItem, line: _Line) -> None:
         radius = abs(item.param3) or self.params["WP_LOITER_RAD"]
         direction = -1 if item.param3 < 0 else 1
         self._nav = _Orbit(line.end_ne, radius, direction, line.up_m)

@@ -1,6 +1,6 @@
 """Mission items as MAVLink MISSION_ITEM_INT carries them, and their conversion to local NED.
 
-Constants are the MAVLink enum values (the core does not import pymavlink).
+Constants are the MAVLink enum values, taken from the pymavlink dialect (``mavcommon``).
 """
 
 from __future__ import annotations
@@ -8,14 +8,16 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+from mavcommon.codec import mavlink
+
 # MAV_FRAME
-FRAME_GLOBAL = 0
-FRAME_MISSION = 2
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-FRAME_GLOBAL_TERRAIN_ALT = 10
-FRAME_GLOBAL_TERRAIN_ALT_INT = 11
+FRAME_GLOBAL: int = mavlink.MAV_FRAME_GLOBAL
+FRAME_MISSION: int = mavlink.MAV_FRAME_MISSION
+FRAME_GLOBAL_RELATIVE_ALT: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+FRAME_GLOBAL_INT: int = mavlink.MAV_FRAME_GLOBAL_INT
+FRAME_GLOBAL_RELATIVE_ALT_INT: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+FRAME_GLOBAL_TERRAIN_ALT: int = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT
+FRAME_GLOBAL_TERRAIN_ALT_INT: int = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
 
 ABSOLUTE_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset(
@@ -30,15 +32,15 @@ RELATIVE_FRAMES = frozenset(
 POSITION_FRAMES = ABSOLUTE_FRAMES | RELATIVE_FRAMES
 
 # MAV_CMD
-CMD_NAV_WAYPOINT = 16
-CMD_NAV_LOITER_UNLIM = 17
-CMD_NAV_LOITER_TURNS = 18
-CMD_NAV_LOITER_TIME = 19
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_NAV_SPLINE_WAYPOINT = 82
-CMD_DO_JUMP = 177
+CMD_NAV_WAYPOINT: int = mavlink.MAV_CMD_NAV_WAYPOINT
+CMD_NAV_LOITER_UNLIM: int = mavlink.MAV_CMD_NAV_LOITER_UNLIM
+CMD_NAV_LOITER_TURNS: int = mavlink.MAV_CMD_NAV_LOITER_TURNS
+CMD_NAV_LOITER_TIME: int = mavlink.MAV_CMD_NAV_LOITER_TIME
+CMD_NAV_RETURN_TO_LAUNCH: int = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+CMD_NAV_LAND: int = mavlink.MAV_CMD_NAV_LAND
+CMD_NAV_TAKEOFF: int = mavlink.MAV_CMD_NAV_TAKEOFF
+CMD_NAV_SPLINE_WAYPOINT: int = mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT
+CMD_DO_JUMP: int = mavlink.MAV_CMD_DO_JUMP
 
 #: NAV commands flown as "go to the point".
 WAYPOINT_COMMANDS = frozenset({CMD_NAV_WAYPOINT, CMD_NAV_TAKEOFF, CMD_NAV_SPLINE_WAYPOINT})
@@ -49,7 +51,7 @@ LOITER_COMMANDS = frozenset(
 NAV_COMMANDS = WAYPOINT_COMMANDS | LOITER_COMMANDS | {CMD_NAV_RETURN_TO_LAUNCH}
 
 # MAV_MISSION_TYPE
-MISSION_TYPE_MISSION = 0
+MISSION_TYPE_MISSION: int = mavlink.MAV_MISSION_TYPE_MISSION
 
 
 class Geodesy(Protocol):
@@ -68,7 +70,7 @@ class Geodesy(Protocol):
 
 
 @dataclass(frozen=True, slots=True)
-class MissionItem:
+class StoredItem:
     """One MISSION_ITEM_INT: x/y are latitude/longitude in degE7, z the altitude in metres."""
 
     seq: int
@@ -85,7 +87,7 @@ class MissionItem:
     z: float = 0.0
     mission_type: int = MISSION_TYPE_MISSION
 
-    def with_seq(self, seq: int) -> MissionItem:
+    def with_seq(self, seq: int) -> StoredItem:
         """The same item renumbered."""
         return replace(self, seq=seq)
 
@@ -103,10 +105,10 @@ class MissionItem:
         return (n, e, -self.z)
 
 
-def home_item(origin: Geodesy) -> MissionItem:
+def home_item(origin: Geodesy) -> StoredItem:
     """Mission item 0: home, at the origin, altitude AMSL (ArduPilot convention)."""
     lat, lon, alt = origin.ned_to_geodetic(0.0, 0.0, 0.0)
-    return MissionItem(
+    return StoredItem(
         seq=0,
         frame=FRAME_GLOBAL,
         command=CMD_NAV_WAYPOINT,
@@ -116,10 +118,10 @@ def home_item(origin: Geodesy) -> MissionItem:
     )
 
 
-def waypoint_item(seq: int, pos_ned: tuple[float, float, float], origin: Geodesy) -> MissionItem:
+def waypoint_item(seq: int, pos_ned: tuple[float, float, float], origin: Geodesy) -> StoredItem:
     """A NAV_WAYPOINT at ``pos_ned``, altitude relative to home (frame GLOBAL_RELATIVE_ALT)."""
     lat, lon, _ = origin.ned_to_geodetic(pos_ned[0], pos_ned[1], pos_ned[2])
-    return MissionItem(
+    return StoredItem(
         seq=seq,
         frame=FRAME_GLOBAL_RELATIVE_ALT,
         command=CMD_NAV_WAYPOINT,

@@ -55,7 +55,12 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("ALT_HOLD_RTL", -1, -1, 500000, PARAM_TYPE_INT32, "cm", "RTL altitude (-1: current)"),
     ParamSpec(
-        "SCHED_LOOP_RATE", 50, 50, 2000, PARAM_TYPE_INT16, "Hz",
+        "SCHED_LOOP_RATE",
+        50,
+        50,
+        2000,
+        PARAM_TYPE_INT16,
+        "Hz",
         "main loop rate: streams at most 0.8x (read at boot, as ArduPilot)",
     ),
     ParamSpec("GUIDED_TIMEOUT", 3.0, 0.1, 60.0, units="s", description="attitude target hold"),

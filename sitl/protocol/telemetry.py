@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavcommon.quaternion import quaternion_from_euler
 from sitl.core.autopilot import Autopilot, Mode
 from sitl.protocol.codec import Message
 
@@ -63,7 +64,7 @@ def _geodetic(ap: Autopilot) -> tuple[float, float, float]:
 
 def base_mode(ap: Autopilot) -> int:
     """HEARTBEAT.base_mode as ArduPlane computes it."""
-    bits = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    bits: int = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if ap.mode == Mode.MANUAL:
         bits |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     else:
@@ -124,7 +125,7 @@ def attitude(ap: Autopilot, now: float) -> Message:
 
 def attitude_quaternion(ap: Autopilot, now: float) -> Message:
     m = ap.model
-    w, x, y, z = euler_to_quaternion(m.roll_rad, m.pitch_rad, m.heading_rad)
+    w, x, y, z = quaternion_from_euler(m.roll_rad, m.pitch_rad, m.heading_rad)
     return mav.MAVLink_attitude_quaternion_message(
         _ms(now), w, x, y, z, m.roll_rate_rps, 0.0, m.turn_rate_rps
     )
@@ -239,25 +240,6 @@ def autopilot_version(ap: Autopilot, now: float) -> Message:
         0,
         0,
     )
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) -> quaternion (w, x, y, z)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def quaternion_roll(q: tuple[float, float, float, float] | list[float]) -> float:
-    """Roll (rad) of quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
 
 
 Builder = Callable[[Autopilot, float], Message]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavcommon.quaternion import quaternion_roll
 from sitl.core.autopilot import (
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
@@ -21,7 +22,7 @@ from sitl.core.autopilot import (
     Collision,
     MissionCurrentChanged,
     Mode,
-    ModeChanged,
+    ModeSwitched,
     StatusText,
     WaypointReached,
 )
@@ -30,11 +31,11 @@ from sitl.core.mission import (
     FRAME_MISSION,
     MISSION_TYPE_MISSION,
     POSITION_FRAMES,
-    MissionItem,
+    StoredItem,
 )
 from sitl.errors import ParameterError
 from sitl.protocol.codec import Message
-from sitl.protocol.telemetry import ONE_SHOT, STREAMS, mission_current, quaternion_roll
+from sitl.protocol.telemetry import ONE_SHOT, STREAMS, mission_current
 
 Outbound = tuple[int | None, Message]
 
@@ -46,6 +47,8 @@ UPLOAD_MAX_TRIES = 5
 MAX_MISSION_ITEMS = 724
 #: Forced disarm magic number (MAV_CMD_COMPONENT_ARM_DISARM param2).
 FORCE_DISARM_MAGIC = 21196
+#: Fastest airspeed DO_CHANGE_SPEED may ask for (m/s; the top of AIRSPEED_CRUISE's range).
+MAX_AIRSPEED_MPS = 50.0
 _EPS = 1e-6
 _STATUSTEXT_LEN = 50
 _STATUSTEXT_MAX_CHUNKS = 30
@@ -63,6 +66,8 @@ class ProtocolCounters:
     other_target: int = 0
     from_self: int = 0
     ignored: int = 0
+    #: Packets the link's signing refused (unsigned, wrongly signed, replayed).
+    signing_rejected: int = 0
 
 
 @dataclass(slots=True)
@@ -79,7 +84,7 @@ class _Upload:
     compid: int
     mission_type: int
     count: int
-    items: list[MissionItem]
+    items: list[StoredItem]
     deadline_s: float
     tries: int = 1
 
@@ -95,6 +100,7 @@ class VehicleProtocol:
         self._links: dict[int, _LinkState] = {}
         self._upload: _Upload | None = None
         self._statustext_id = 0
+        self._signing_announced = False
         autopilot.params.set("SYSID_THISMAV", sysid, force=True)
         # ArduPilot reads SCHED_LOOP_RATE once, when the scheduler starts: a PARAM_SET takes
         # effect at the next reboot. The stub never reboots, so it is read here, at "boot".
@@ -199,8 +205,22 @@ class VehicleProtocol:
                 n, e, d = ev.pos_ned
                 text = f"Collision with obstacle {ev.obstacle_id} at N{n:.0f} E{e:.0f} U{-d:.0f}"
                 out += self._statustext(None, SEVERITY_CRITICAL, text)
-            elif isinstance(ev, ModeChanged):
+            elif isinstance(ev, ModeSwitched):
                 out.append((None, STREAMS[mav.MAVLINK_MSG_ID_HEARTBEAT].build(self.ap, 0.0)))
+
+    # -- signing -----------------------------------------------------------------------------
+
+    def signing_rejected(self, kind: str, msg_name: str, count: int = 1) -> list[Outbound]:
+        """``count`` packets were refused by the link's MAVLink 2 signing (``kind``:
+        unsigned, bad signature, replayed); the first refusal is announced once, in a
+        STATUSTEXT WARNING to every link, so the ground station learns that someone without
+        the key is talking to the vehicle. The rest are only counted."""
+        self.counters.signing_rejected += count
+        if self._signing_announced:
+            return []
+        self._signing_announced = True
+        text = f"Signing: rejected {kind} {msg_name}"
+        return self._statustext(None, mav.MAV_SEVERITY_WARNING, text)
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -252,14 +272,32 @@ class VehicleProtocol:
         if msg.command == mav.MAV_CMD_DO_REPOSITION:
             # COMMAND_LONG carries no frame: latitude/longitude in degrees, altitude AMSL.
             loc = (msg.param5, msg.param6, msg.param7, FRAME_GLOBAL)
-        result = self._command(link, msg.command, p, loc, now, out)
+        result = self._command_checked(link, msg.command, p, loc, now, out)
         self._ack(link, msg, msg.command, result, out)
 
     def _on_command_int(self, link: int, msg: Message, now: float, out: list[Outbound]) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
         loc = (msg.x * 1e-7, msg.y * 1e-7, msg.z, msg.frame)
-        result = self._command(link, msg.command, p, loc, now, out)
+        result = self._command_checked(link, msg.command, p, loc, now, out)
         self._ack(link, msg, msg.command, result, out)
+
+    def _command_checked(
+        self,
+        link: int,
+        command: int,
+        p: tuple[float, ...],
+        loc: tuple[float, float, float, int] | None,
+        now: float,
+        out: list[Outbound],
+    ) -> int:
+        """``_command``, with a parameter that is no whole number where one is expected (NaN
+        or inf as a mode, a sequence number, a message id) denied instead of raised."""
+        try:
+            return self._command(link, command, p, loc, now, out)
+        except (OverflowError, ValueError) as err:
+            if isinstance(err, ParameterError):
+                raise
+            return int(mav.MAV_RESULT_DENIED)
 
     def _command(
         self,
@@ -271,10 +309,11 @@ class VehicleProtocol:
         out: list[Outbound],
     ) -> int:
         ap = self.ap
-        ok, failed = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_FAILED
+        ok: int = mav.MAV_RESULT_ACCEPTED
+        failed: int = mav.MAV_RESULT_FAILED
         if command == mav.MAV_CMD_DO_SET_MODE:
             if not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return mav.MAV_RESULT_DENIED
+                return int(mav.MAV_RESULT_DENIED)
             return ok if ap.set_mode(int(p[1])) else failed
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = p[0] >= 0.5
@@ -284,14 +323,14 @@ class VehicleProtocol:
             return self._reposition(p, loc)
         if command == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
             if not ap.set_mission_current(int(p[0])):
-                return mav.MAV_RESULT_DENIED
+                return int(mav.MAV_RESULT_DENIED)
             out.append((None, mission_current(ap, now)))
             return ok
         if command == mav.MAV_CMD_MISSION_START:
             if len(ap.mission) <= 1:
                 return failed
             if int(p[0]) > 0 and not ap.set_mission_current(int(p[0])):
-                return mav.MAV_RESULT_DENIED
+                return int(mav.MAV_RESULT_DENIED)
             ap.set_mode(Mode.AUTO, "MISSION_START")
             return ok
         if command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -305,14 +344,25 @@ class VehicleProtocol:
             if speed == -2.0:
                 ap.set_airspeed(None)
             elif speed > 0.0:
+                # ArduPlane takes a new airspeed only within AIRSPEED_MIN..AIRSPEED_MAX; an
+                # inf or absurd one would make the flight model's state non-finite.
+                if not speed <= MAX_AIRSPEED_MPS:
+                    return failed
                 ap.set_airspeed(speed)
             return ok
+        return self._message_command(link, command, p, now, out)
+
+    def _message_command(
+        self, link: int, command: int, p: tuple[float, ...], now: float, out: list[Outbound]
+    ) -> int:
+        """The commands about messages: their intervals and one-off requests."""
+        ok: int = mav.MAV_RESULT_ACCEPTED
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_message_interval(link, int(p[0]), p[1], now)
         if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0])
             if mid not in STREAMS:
-                return mav.MAV_RESULT_UNSUPPORTED
+                return int(mav.MAV_RESULT_UNSUPPORTED)
             iv = self._links[link].intervals.get(mid) if link in self._links else None
             out.append(
                 (
@@ -329,19 +379,19 @@ class VehicleProtocol:
             return self._request_message(link, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now, out)
         if command == mav.MAV_CMD_GET_HOME_POSITION:
             return self._request_message(link, mav.MAVLINK_MSG_ID_HOME_POSITION, now, out)
-        return mav.MAV_RESULT_UNSUPPORTED
+        return int(mav.MAV_RESULT_UNSUPPORTED)
 
     def _reposition(self, p: tuple[float, ...], loc: tuple[float, float, float, int] | None) -> int:
         ap = self.ap
         if loc is None:
-            return mav.MAV_RESULT_DENIED
+            return int(mav.MAV_RESULT_DENIED)
         lat, lon, alt, frame = loc
         change_mode = int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if ap.mode != Mode.GUIDED and not change_mode:
-            return mav.MAV_RESULT_FAILED  # ArduPlane: only in GUIDED unless asked to switch
+            return int(mav.MAV_RESULT_FAILED)  # ArduPlane: only in GUIDED unless asked to switch
         if not (math.isfinite(lat) and math.isfinite(lon)) or frame not in POSITION_FRAMES:
-            return mav.MAV_RESULT_DENIED
-        item = MissionItem(0, frame, 0, x=round(lat * 1e7), y=round(lon * 1e7), z=alt)
+            return int(mav.MAV_RESULT_DENIED)
+        item = StoredItem(0, frame, 0, x=round(lat * 1e7), y=round(lon * 1e7), z=alt)
         n, e, d = item.to_ned(ap.origin)
         if not math.isfinite(alt):
             d = -ap.model.up_m
@@ -352,12 +402,12 @@ class VehicleProtocol:
         radius = p[2] if math.isfinite(p[2]) and p[2] > 0.0 else 0.0
         ccw = math.isfinite(p[3]) and (p[3] == 1.0 or p[3] < 0.0)
         ap.reposition((n, e, d), radius, ccw=ccw)
-        return mav.MAV_RESULT_ACCEPTED
+        return int(mav.MAV_RESULT_ACCEPTED)
 
     def _set_message_interval(self, link: int, mid: int, param2: float, now: float) -> int:
         """ArduPilot's ``GCS_MAVLINK::set_message_interval`` (GCS_Common.cpp), rule by rule."""
         if mid not in STREAMS or link not in self._links:
-            return mav.MAV_RESULT_DENIED  # ArduPilot: no ap_message for that MAVLink id
+            return int(mav.MAV_RESULT_DENIED)  # ArduPilot: no ap_message for that MAVLink id
         interval_us = int(param2) if math.isfinite(param2) else -2  # C's (int32_t) cast
         interval_ms: int | None
         if interval_us == 0:
@@ -366,7 +416,7 @@ class VehicleProtocol:
         elif interval_us == -1:
             interval_ms = None
         elif interval_us < 0:
-            return mav.MAV_RESULT_DENIED
+            return int(mav.MAV_RESULT_DENIED)
         elif interval_us < 1000:
             interval_ms = 1  # "don't squash sub-ms times to zero"
         elif interval_us > 60_000_000:
@@ -382,9 +432,9 @@ class VehicleProtocol:
                     f"Requested rate for message ID {mid} too fast. Increase SCHED_LOOP_RATE",
                 )
             )
-            return mav.MAV_RESULT_DENIED
+            return int(mav.MAV_RESULT_DENIED)
         self.set_interval(link, mid, None if not interval_ms else interval_ms / 1000.0, now)
-        return mav.MAV_RESULT_ACCEPTED
+        return int(mav.MAV_RESULT_ACCEPTED)
 
     def _statustext(self, link: int | None, severity: int, text: str) -> list[Outbound]:
         """``text`` as ArduPilot sends it: chunked, each long text with its own id."""
@@ -397,9 +447,9 @@ class VehicleProtocol:
     def _request_message(self, link: int, mid: int, now: float, out: list[Outbound]) -> int:
         build = ONE_SHOT.get(mid) or (STREAMS[mid].build if mid in STREAMS else None)
         if build is None:
-            return mav.MAV_RESULT_UNSUPPORTED
+            return int(mav.MAV_RESULT_UNSUPPORTED)
         out.append((link, build(self.ap, now)))
-        return mav.MAV_RESULT_ACCEPTED
+        return int(mav.MAV_RESULT_ACCEPTED)
 
     def _on_set_mode(self, link: int, msg: Message, now: float, out: list[Outbound]) -> None:
         ok = msg.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and self.ap.set_mode(
@@ -428,7 +478,7 @@ class VehicleProtocol:
             self.counters.ignored += 1
             return
         pos_ignored = msg.type_mask & 0b111 == 0b111
-        item = MissionItem(0, msg.coordinate_frame, 0, x=msg.lat_int, y=msg.lon_int, z=msg.alt)
+        item = StoredItem(0, msg.coordinate_frame, 0, x=msg.lat_int, y=msg.lon_int, z=msg.alt)
         n, e, d = item.to_ned(self.ap.origin)
         if pos_ignored:
             self.ap.set_altitude_target(-d)
@@ -582,12 +632,18 @@ class VehicleProtocol:
                 self._mission_ack(link, msg, mav.MAV_MISSION_UNSUPPORTED_FRAME, up.mission_type)
             )
             return
+        for value, error in ((msg.x, mav.MAV_MISSION_INVALID_PARAM5_X),
+                             (msg.y, mav.MAV_MISSION_INVALID_PARAM6_Y)):  # fmt: skip
+            if not math.isfinite(value):  # MISSION_ITEM's float x/y: NaN or inf is no place
+                self._upload = None
+                out.append(self._mission_ack(link, msg, error, up.mission_type))
+                return
         if msg.get_msgId() == mav.MAVLINK_MSG_ID_MISSION_ITEM and msg.frame in POSITION_FRAMES:
             x, y = round(msg.x * 1e7), round(msg.y * 1e7)
         else:
             x, y = int(msg.x), int(msg.y)
         up.items.append(
-            MissionItem(
+            StoredItem(
                 msg.seq,
                 msg.frame,
                 msg.command,

@@ -26,17 +26,20 @@ import contextlib
 import heapq
 import logging
 import math
+import time
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import TracebackType
 
+from mavsign import Rejection, SigningKeyError, SigningSession
 from sitl.core.autopilot import Autopilot, Collision, Mode
 from sitl.core.params import Parameters
 from sitl.core.setup import SimSetup, load_setup
 from sitl.errors import SitlConfigError
 from sitl.protocol.codec import CodecCounters, LinkCodec, Message
 from sitl.protocol.vehicle import Outbound, VehicleProtocol
-from sitl.shell.links import ConnectionSpec, Sender, Transports, parse_connection
+from sitl.shell.links import LinkSpec, Sender, Transports, parse_connection
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,10 @@ class SitlConfig:
     - ``speedup``: simulated seconds per wall second (``math.inf``: as fast as possible).
     - ``params``: initial parameter values by name; ``duration_s``: stop after this much
       simulated time (``run_sitl`` returns); ``physics_hz``: fixed step rate.
+    - ``signing_key``: the 32-byte MAVLink 2 key (``mavsign.load_key_file``); with one, every
+      packet sent is signed and only validly signed ones are obeyed, RADIO_STATUS and RADIO
+      excepted, as ArduPilot does; ``signing_timestamp_file`` persists the timestamp (None:
+      the wall clock alone).
     """
 
     scenario: str | None = None
@@ -75,6 +82,8 @@ class SitlConfig:
     #: Simulated seconds between a packet's arrival and its handling: the command delay of a
     #: ground station on a radio link, in vehicle time (0: handled on arrival).
     uplink_delay_s: float = 0.0
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_timestamp_file: Path | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.outs, str):
@@ -91,13 +100,15 @@ class SitlConfig:
             raise SitlConfigError(f"duration_s: must be >= 0, got {self.duration_s}")
         if not 0.0 <= self.uplink_delay_s <= 10.0:
             raise SitlConfigError(f"uplink_delay_s: must be 0..10 s, got {self.uplink_delay_s}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise SitlConfigError(f"signing_key: must be 32 bytes, got {len(self.signing_key)}")
         self.connection_specs()  # raises on a bad connection string
         try:
             Parameters(self.params)
         except ValueError as err:
             raise SitlConfigError(f"params: {err}") from err
 
-    def connection_specs(self) -> list[ConnectionSpec]:
+    def connection_specs(self) -> list[LinkSpec]:
         """The parsed ``outs`` then ``master``."""
         specs = [parse_connection(text, option="--out") for text in self.outs]
         if self.master is not None:
@@ -121,6 +132,8 @@ class SitlStats:
     paused_dropped: int
     collisions: tuple[Collision, ...]
     links: int
+    #: Packets refused by signing (also in ``bad_data``): unsigned, wrongly signed, replayed.
+    signing_rejected: int = 0
 
     @property
     def dropped(self) -> int:
@@ -135,7 +148,7 @@ class SitlStats:
 
 
 @dataclass(frozen=True)
-class VehicleState:
+class TrueState:
     """True state of the simulated vehicle (a snapshot). NED metres from home, radians, m/s."""
 
     time_s: float
@@ -162,7 +175,7 @@ class VehicleState:
 @dataclass(slots=True)
 class _Link:
     link_id: int
-    spec: ConnectionSpec
+    spec: LinkSpec
     sender: Sender
     codec: LinkCodec
     datagram: bool
@@ -203,6 +216,19 @@ class SitlEndpoint:
         # Packets received but not yet due (uplink delay): (due time, order, link, message).
         self._delayed: list[tuple[float, int, int, Message]] = []
         self._delayed_seq = 0
+        self.signing: SigningSession | None = None
+        self._signing_task: asyncio.Task[None] | None = None
+        self._rejections: list[Rejection] = []
+        if config.signing_key is not None:
+            try:
+                self.signing = SigningSession(
+                    config.signing_key,
+                    now_unix_s=time.time(),
+                    timestamp_file=config.signing_timestamp_file,
+                    on_reject=self._rejections.append,
+                )
+            except SigningKeyError as err:
+                raise SitlConfigError(str(err)) from None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -217,6 +243,8 @@ class SitlEndpoint:
             raise
         self._dispatch(self.protocol.poll(self.autopilot.time_s))
         self._task = asyncio.create_task(self._run(), name="sitl-physics")
+        if self.signing is not None:
+            self._signing_task = asyncio.create_task(self._signing_loop(), name="sitl-signing")
 
     async def stop(self) -> None:
         """Stop the simulation and close every socket."""
@@ -225,7 +253,22 @@ class SitlEndpoint:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+        if self._signing_task is not None:
+            self._signing_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._signing_task
+            self._signing_task = None
         await self._transports.close()
+        if self.signing is not None:
+            self.signing.close()
+
+    async def _signing_loop(self) -> None:
+        """Keep the signing timestamps at the wall clock and persist them (ArduPilot does it
+        on GPS time); wall time, whatever the speedup."""
+        assert self.signing is not None
+        while True:
+            await asyncio.sleep(1.0)
+            self.signing.tick(time.time())
 
     async def __aenter__(self) -> SitlEndpoint:
         await self.start()
@@ -303,14 +346,15 @@ class SitlEndpoint:
             paused_dropped=self._paused_dropped,
             collisions=tuple(self.autopilot.collisions),
             links=sum(1 for link in self._links.values() if link.active),
+            signing_rejected=p.signing_rejected,
         )
 
     @property
-    def vehicle_state(self) -> VehicleState:
+    def vehicle_state(self) -> TrueState:
         ap = self.autopilot
         m = ap.model
         lat, lon, alt = ap.origin.ned_to_geodetic(*m.pos_ned)
-        return VehicleState(
+        return TrueState(
             time_s=ap.time_s,
             pos_ned=m.pos_ned,
             lat_deg=lat,
@@ -369,10 +413,12 @@ class SitlEndpoint:
 
     # -- links -------------------------------------------------------------------------------
 
-    def _open_link(self, sender: Sender, spec: ConnectionSpec) -> int:
+    def _open_link(self, sender: Sender, spec: LinkSpec) -> int:
         link_id = self._next_link
         self._next_link += 1
         codec = LinkCodec(self.config.sysid, self.config.compid, self._counters)
+        if self.signing is not None:
+            self.signing.attach(codec.mav, link_id)
         datagram = spec.kind in ("udpout", "udpin")
         # A listening UDP socket learns a peer from its first packet: stream to it only once
         # that packet turns out to be MAVLink.
@@ -386,6 +432,8 @@ class SitlEndpoint:
     def _close_link(self, link_id: int) -> None:
         link = self._links.pop(link_id, None)
         if link is not None:
+            if self.signing is not None:
+                self.signing.detach(link_id)
             self.protocol.remove_link(link_id)
             log.info("link %d closed: %s", link_id, link.sender.describe)
 
@@ -398,6 +446,10 @@ class SitlEndpoint:
             self._paused_dropped += 1
             return
         msgs = link.codec.parse(data, datagram=link.datagram)
+        if self._rejections:
+            first, n = self._rejections[0], len(self._rejections)
+            self._rejections.clear()
+            self._dispatch(self.protocol.signing_rejected(first.kind, first.msg_name, n))
         if not msgs:
             return
         now = self.autopilot.time_s

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, cast
 
+from mavcommon.connection import ConnectionSpec, ConnectionStringError, LinkKind
 from sitl.errors import SitlConfigError
 
 Kind = Literal["udpout", "udpin", "tcpin", "tcp"]
@@ -27,8 +28,10 @@ Address = tuple[str, int]
 
 
 @dataclass(frozen=True, slots=True)
-class ConnectionSpec:
-    """A parsed connection string; ``text`` is what the user wrote."""
+class LinkSpec:
+    """One of the SITL's socket links, parsed from its connection string (``text``, as the
+    user wrote it); ``mavcommon.connection.ConnectionSpec`` is the full parse, serial
+    included, that both sides share."""
 
     kind: Kind
     host: str
@@ -36,35 +39,27 @@ class ConnectionSpec:
     text: str
 
 
-def parse_connection(text: str, *, option: str = "--out") -> ConnectionSpec:
-    """Parse ``KIND:HOST:PORT``; ``udp`` means udpout for ``--out`` and udpin otherwise.
+def parse_connection(text: str, *, option: str = "--out") -> LinkSpec:
+    """Parse ``KIND:HOST:PORT`` (``mavcommon.connection``, IPv6 as ``[ADDR]:PORT``); ``udp``
+    means udpout for ``--out`` and udpin otherwise. The SITL has no serial links.
 
     Raises SitlConfigError naming ``option`` and the reason.
     """
-    parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in _KINDS:
-        raise SitlConfigError(
-            f"{option} {text!r}: expected udp:HOST:PORT, udpout:, udpin:, tcp: or tcpin:"
-        )
-    kind_text, host, port_text = parts
+    expected = "expected udp:HOST:PORT, udpout:, udpin:, tcp: or tcpin:"
+    if text.split(":", 1)[0].strip().lower() not in _KINDS:
+        raise SitlConfigError(f"{option} {text!r}: {expected}")
+    bare_udp = LinkKind.UDPOUT if option == "--out" else LinkKind.UDPIN
     try:
-        port = int(port_text)
-    except ValueError:
-        raise SitlConfigError(f"{option} {text!r}: port {port_text!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise SitlConfigError(f"{option} {text!r}: port {port} outside 0..65535")
-    if not host:
-        raise SitlConfigError(f"{option} {text!r}: empty host")
-    if kind_text == "udp":
-        kind_text = "udpout" if option == "--out" else "udpin"
-    if kind_text in ("udpout", "tcp") and port == 0:
-        raise SitlConfigError(f"{option} {text!r}: a destination needs a port")
-    kind: Kind = kind_text  # type: ignore[assignment]
-    return ConnectionSpec(kind, host, port, text)
+        spec = ConnectionSpec.parse(text, bare_udp=bare_udp)
+    except ConnectionStringError as err:
+        raise SitlConfigError(f"{option} {text!r}: {err.reason}") from None
+    assert spec.host is not None and spec.port is not None  # a socket kind, by its prefix
+    kind: Kind = spec.kind.value  # type: ignore[assignment]
+    return LinkSpec(kind, spec.host, spec.port, text)
 
 
 # Callbacks into the endpoint: a new link appeared (returns its id), bytes arrived, link gone.
-OpenLink = Callable[["Sender", ConnectionSpec], int]
+OpenLink = Callable[["Sender", LinkSpec], int]
 Receive = Callable[[int, bytes], None]
 CloseLink = Callable[[int], None]
 
@@ -90,7 +85,7 @@ class Sender:
 
 
 class _UdpOut(asyncio.DatagramProtocol):
-    def __init__(self, spec: ConnectionSpec, open_link: OpenLink, receive: Receive) -> None:
+    def __init__(self, spec: LinkSpec, open_link: OpenLink, receive: Receive) -> None:
         self.spec = spec
         self.peer: Address = (spec.host, spec.port)
         self._open_link = open_link
@@ -118,7 +113,7 @@ class _UdpOut(asyncio.DatagramProtocol):
 class _UdpIn(asyncio.DatagramProtocol):
     """Listening UDP socket: one link per peer address, created on its first valid packet."""
 
-    def __init__(self, spec: ConnectionSpec, open_link: OpenLink, receive: Receive) -> None:
+    def __init__(self, spec: LinkSpec, open_link: OpenLink, receive: Receive) -> None:
         self.spec = spec
         self._open_link = open_link
         self._receive = receive
@@ -148,7 +143,7 @@ class _UdpIn(asyncio.DatagramProtocol):
 
 class _TcpLink(asyncio.Protocol):
     def __init__(
-        self, spec: ConnectionSpec, open_link: OpenLink, receive: Receive, close: CloseLink
+        self, spec: LinkSpec, open_link: OpenLink, receive: Receive, close: CloseLink
     ) -> None:
         self.spec = spec
         self._open_link = open_link
@@ -197,7 +192,7 @@ class Transports:
         #: Local (host, port) each spec is bound to, by connection string.
         self.local_addresses: dict[str, Address] = {}
 
-    async def open(self, spec: ConnectionSpec) -> None:
+    async def open(self, spec: LinkSpec) -> None:
         loop = asyncio.get_running_loop()
         try:
             if spec.kind == "udpout":
@@ -221,11 +216,11 @@ class Transports:
         except OSError as err:
             raise SitlConfigError(f"{spec.text!r}: cannot open: {err}") from err
 
-    def _register(self, spec: ConnectionSpec, sockname: Address, close: Callable[[], None]) -> None:
+    def _register(self, spec: LinkSpec, sockname: Address, close: Callable[[], None]) -> None:
         self.local_addresses[spec.text] = (sockname[0], sockname[1])
         self._closers.append(close)
 
-    def _tcp_factory(self, spec: ConnectionSpec) -> Callable[[], _TcpLink]:
+    def _tcp_factory(self, spec: LinkSpec) -> Callable[[], _TcpLink]:
         def make() -> _TcpLink:
             proto = _TcpLink(spec, self._open_link, self._receive, self._close)
             self._tcp.append(proto)
@@ -245,7 +240,7 @@ class Transports:
         """TCP connections open now (servers' clients and our own client links)."""
         return len(self._tcp)
 
-    async def _tcp_client(self, spec: ConnectionSpec) -> None:
+    async def _tcp_client(self, spec: LinkSpec) -> None:
         loop = asyncio.get_running_loop()
         while True:
             try:

@@ -86,7 +86,7 @@ def read_service_log(path: Path) -> ServiceLog:
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     now = 0.0
     # COMMAND_ACK names only the MAV_CMD; the service has at most one command of each in
-    # flight (CommandTracker), so an ACK answers the latest one of its MAV_CMD sent before.
+    # flight (PendingCommands), so an ACK answers the latest one of its MAV_CMD sent before.
     in_flight: dict[int, tuple[float, ...]] = {}
     try:
         while (msg := conn.recv_match()) is not None:

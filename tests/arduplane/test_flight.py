@@ -23,7 +23,16 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from tests.arduplane.harness import MODE_AUTO, MODE_GUIDED, MODE_RTL, ArduPlane, Pacer
+from tests.arduplane.harness import (
+    MODE_AUTO,
+    MODE_FBWA,
+    MODE_GUIDED,
+    MODE_RTL,
+    ArduPlane,
+    Pacer,
+    scenario_params,
+)
+from tests.arduplane.relay import TcpRelay
 from tests.arduplane.service_log import ServiceLog, read_service_log
 from virtual_obstacles.scenario import load_scenario
 
@@ -35,11 +44,12 @@ SPEEDUP = 6.0
 AVOID_SPEEDUP = 2.0
 #: Wall-clock bound of one flight (a hang detector, not a timing window).
 FLIGHT_TIMEOUT_S = 400.0
+
+
 #: ArduPlane flies the scenario at the scenario's airspeed; WP_RADIUS as the stub's, so the
 #: goal is passed close enough for the judge's 30 m acceptance circle.
 def _params(scenario_name: str) -> dict[str, float]:
-    sc = load_scenario(scenario_name)
-    return {"AIRSPEED_CRUISE": sc.vehicle.airspeed_mps, "WP_RADIUS": 15.0}
+    return scenario_params(load_scenario(scenario_name))
 
 
 @pytest.fixture
@@ -47,12 +57,15 @@ def flight_dir(tmp_path: Path) -> Path:
     return tmp_path
 
 
-def start_service(ap: ArduPlane, workdir: Path, command: str) -> subprocess.Popen[bytes]:
+def start_service(
+    ap: ArduPlane, workdir: Path, command: str, port: int | None = None
+) -> subprocess.Popen[bytes]:
+    """``gcs-guidance run`` attached to ArduPlane's SERIAL1 (or to ``port``, a relay)."""
     tlog_dir = workdir / "service-tlog"
     return subprocess.Popen(
         [
             str(BIN / "gcs-guidance"), "run",
-            "--connect", f"tcp:127.0.0.1:{ap.service_port}",
+            "--connect", f"tcp:127.0.0.1:{port or ap.service_port}",
             "--scenario", ap.scenario.name,
             "--command", command,
             "--tlog", str(tlog_dir),
@@ -102,11 +115,14 @@ class Flight:
 
 
 @contextlib.contextmanager
-def guided_flight(ap: ArduPlane, workdir: Path, command: str) -> Iterator[Flight]:
-    """ArduPlane in AUTO with the service attached and paced; the service is stopped
-    (SIGTERM) on leaving unless the body did. Slows ArduPlane once it flies the lead-in."""
+def guided_flight(
+    ap: ArduPlane, workdir: Path, command: str, port: int | None = None
+) -> Iterator[Flight]:
+    """ArduPlane in AUTO with the service attached (to ``port``, a relay, if given) and
+    paced; the service is stopped (SIGTERM) on leaving unless the body did. Slows ArduPlane
+    once it flies the lead-in."""
     ap.fly_mission()
-    svc = start_service(ap, workdir, command)
+    svc = start_service(ap, workdir, command, port)
     try:
         with Pacer(ap, workdir / "status.json", SPEEDUP) as pacer:
             ap.wait_for(
@@ -239,3 +255,78 @@ def test_sigterm_mid_avoidance_leaves_arduplane_in_auto(
     log_text = (flight_dir / "service.log").read_text(errors="replace")
     assert "handing the vehicle back to AUTO" in log_text
     assert "vehicle back in AUTO at item" in log_text
+
+
+#: ArduPlane modes a flight may be in while the service avoids, hands back, or is cut off:
+#: with ArduPlane's default FS_GCS_ENABL 0 a silent ground station triggers no failsafe.
+SERVICE_MODES = {MODE_GUIDED, MODE_AUTO, MODE_RTL}
+
+
+@pytest.mark.parametrize("arduplane", ["flight-test"], indirect=True)
+def test_a_5s_link_cut_mid_avoidance_is_survived(arduplane: ArduPlane, flight_dir: Path) -> None:
+    """The link drops everything both ways for 5 s of ArduPlane's time while the service
+    flies it in GUIDED. ArduPlane's own failsafe parameters decide what it does meanwhile
+    (FS_GCS_ENABL 0, the default: nothing; GUIDED holds the last roll for its 3 s, then
+    loiters); the service declares the link lost, stops commanding, and once the link is
+    back takes up the avoidance again: the goal is reached with no collision."""
+    ap = arduplane
+    with (
+        TcpRelay(ap.service_port) as relay,
+        guided_flight(ap, flight_dir, "roll", port=relay.port) as flight,
+    ):
+        ap.wait_for(lambda v: v.mode == MODE_GUIDED, FLIGHT_TIMEOUT_S, "GUIDED (avoiding)")
+        # At most real time during the cut, so that its 5 vehicle seconds outlast the
+        # service's link timeout (3 wall seconds) on any machine.
+        flight.pacer.cap(1.0)
+        relay.cut(True)
+        cut_at = ap.view.time_boot_s
+        ap.wait_vehicle_s(5.0, FLIGHT_TIMEOUT_S)
+        relay.cut(False)
+        flight.pacer.cap(AVOID_SPEEDUP)
+        assert relay.dropped_bytes > 0
+        _mission_over(ap)
+    verdict = ap.verdict()
+    assert verdict.reached_goal, verdict
+    assert not verdict.collided, verdict
+    assert verdict.min_clearance_m >= 5.0, verdict
+    assert {m for t, m in ap.view.modes if t >= cut_at} <= SERVICE_MODES, ap.view.modes
+    log_text = (flight_dir / "service.log").read_text(errors="replace")
+    assert "link lost" in log_text, log_text[-3000:]
+    assert "link ok" in log_text.split("link lost", 1)[1], log_text[-3000:]
+    print(f"\nlink cut at t={cut_at:.1f} s: {verdict.to_json()}; modes {ap.view.modes}")
+
+
+#: What would take the vehicle from its pilot: mode changes and guidance commands.
+_TAKING_COMMANDS = {mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_DO_REPOSITION,
+                    mav.MAV_CMD_DO_SET_MISSION_CURRENT}  # fmt: skip
+
+
+@pytest.mark.parametrize("arduplane", ["flight-test"], indirect=True)
+def test_a_pilots_fbwa_is_never_overridden(arduplane: ArduPlane, flight_dir: Path) -> None:
+    """Mid-avoidance the pilot (the harness, as a second ground station or an RC switch
+    would) puts ArduPlane in FBWA. The service stops commanding: no mode change, no
+    reposition, no roll command once it has seen FBWA; ArduPlane stays in FBWA for the
+    10 s the pilot keeps it, and a SIGTERM then leaves it there (no hand-back to AUTO of a
+    vehicle the pilot holds)."""
+    ap = arduplane
+    with guided_flight(ap, flight_dir, "roll") as flight:
+        ap.wait_for(lambda v: v.mode == MODE_GUIDED, FLIGHT_TIMEOUT_S, "GUIDED (avoiding)")
+        ap.wait_vehicle_s(1.0, FLIGHT_TIMEOUT_S)
+        assert ap.set_mode(MODE_FBWA) == mav.MAV_RESULT_ACCEPTED
+        ap.wait_for(lambda v: v.mode == MODE_FBWA, 60.0, "FBWA")
+        fbwa_at = ap.view.time_boot_s
+        ap.wait_vehicle_s(10.0, FLIGHT_TIMEOUT_S)
+        assert stop_service(flight.service) == 0
+        ap.wait_vehicle_s(2.0, FLIGHT_TIMEOUT_S)  # whatever the exit might have sent, landed
+        assert ap.view.mode == MODE_FBWA
+    assert [m for t, m in ap.view.modes if t >= fbwa_at] == [MODE_FBWA], ap.view.modes
+    log = service_log(flight_dir)
+    seen = next(t for t, m in log.modes if m == MODE_FBWA)  # the service's own view
+    taking = [(t, c) for t, c, _ in log.commands if t >= seen and c in _TAKING_COMMANDS]
+    assert taking == [], taking
+    # Rolls already on their way when the FBWA heartbeat came in (ArduPlane ignores them
+    # outside GUIDED) are let through for half a second of vehicle time.
+    late_rolls = [t for t, _ in log.roll_targets if t > seen + 0.5]
+    assert late_rolls == [], late_rolls
+    log_text = (flight_dir / "service.log").read_text(errors="replace")
+    assert "handing the vehicle back" not in log_text

@@ -13,6 +13,7 @@ from gcs_guidance.core.engine import (
     Telemetry,
     Waypoint,
 )
+from gcs_guidance.core.uncertainty import sigma_max_m
 
 from .conftest import render_poles
 
@@ -100,12 +101,23 @@ def test_waypoint_behind_with_nothing_in_the_way_is_not_blocked() -> None:
     assert eng.state == "monitor" and res.commands == ()
 
 
-def test_blocked_reason_counts_the_cells_on_the_line() -> None:
+def test_blocked_reason_counts_the_obstacle_points_near_the_line() -> None:
+    """The reason counts the tracked points within their keep-out radius (margin + k-sigma)
+    of AUTO's way, here the straight line ahead along body x: counted by hand."""
     eng = AvoidanceEngine(MISSION)
     res = eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
     (event,) = res.events
-    cells = int(event.reason.split("(")[1].split()[0])
-    assert cells >= 1 and "on it" in event.reason
+    count = int(event.reason.split("(")[1].split()[0])
+    assert "obstacle points within the margin of it" in event.reason
+    pc = eng.config.planner
+    expected = 0
+    for ob in eng.memory.obstacles:
+        rho = pc.safety_margin_m + pc.k_sigma * sigma_max_m(ob.cov_xy)
+        x, y = ob.points_xy[:, 0], ob.points_xy[:, 1]
+        # Distance to the segment from the MAV to the 150 m horizon along x.
+        d = np.where(x < 0.0, np.hypot(x, y), np.where(x > 150.0, np.hypot(x - 150.0, y), abs(y)))
+        expected += int(np.count_nonzero(d < rho))
+    assert count == expected >= 1
 
 
 def test_roll_mode_takes_over_only_within_its_horizon() -> None:
@@ -122,3 +134,80 @@ def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     waypoint = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
     waypoint.on_frame(tel(0.0, 0.0, "AUTO"), far)
     assert waypoint.state == "avoiding"
+
+
+def test_no_take_over_during_the_take_off() -> None:
+    """The leg is blocked while the current item is the NAV_TAKEOFF (seq 1): the engine waits
+    (ArduPlane in GUIDED on the runway never takes off) and takes over once AUTO flies the
+    waypoint's leg itself."""
+    mission = [Waypoint(2, (0.0, 600.0, -40.0)), Waypoint(3, (0.0, 1200.0, -40.0))]
+    eng = AvoidanceEngine(mission)
+    eng.set_mission(mission, items=4, hold_seqs=[1])
+    res = eng.on_frame(tel(0.0, 0.0, "AUTO", seq=1), blocked_view())
+    assert eng.state == "monitor" and not res.commands and not res.leg_clear
+    res = eng.on_frame(tel(0.1, 1.0, "AUTO", seq=2), blocked_view())
+    assert eng.state == "avoiding"
+    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
+
+
+def _heading(t: float, east: float, mode: str, yaw_deg: float) -> Telemetry:
+    yaw = math.radians(yaw_deg)
+    return Telemetry(t, (0.0, east, -40.0), 0.0, 0.0, yaw, yaw, 13.0, mode, 1)
+
+
+def _take_over_hand_back_and_block_again(eng: AvoidanceEngine, reblock_s: float) -> None:
+    """Blocked, then handed back heading 60 deg off the waypoint's bearing (allowed: the
+    first hand-back only needs it within 100 deg), then blocked again at ``reblock_s``."""
+    eng.on_frame(_heading(0.0, 0.0, "AUTO", 90.0), blocked_view())
+    assert eng.state == "avoiding"
+    eng.memory = type(eng.memory)()
+    for k in range(1, 4):
+        eng.on_frame(_heading(0.1 * k, 5.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "rejoining"
+    eng.on_frame(_heading(1.0, 10.0, "AUTO", 30.0), clear_view())
+    assert eng.state == "monitor"
+    eng.on_frame(_heading(reblock_s, 20.0, "AUTO", 90.0), blocked_view())
+    assert eng.state == "avoiding"
+    eng.memory = type(eng.memory)()
+
+
+def test_after_a_bounce_the_hand_back_waits_for_the_waypoint_ahead() -> None:
+    """Issue 10 (forest-s19, waypoint mode): handed back, AUTO's turn showed an obstacle
+    memory had not held, GUIDED again, and so on every 15 s. After such a bounce the next
+    hand-back needs the waypoint within 30 deg of the heading, where the camera sees the line."""
+    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3))
+    _take_over_hand_back_and_block_again(eng, reblock_s=5.0)  # 4 s after the hand-back
+    for k in range(1, 6):
+        eng.on_frame(_heading(5.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "avoiding"  # 60 deg off: not yet
+    for k in range(1, 4):
+        eng.on_frame(_heading(6.0 + 0.1 * k, 30.0, "GUIDED", 70.0), clear_view())
+    assert eng.state == "rejoining"  # 20 deg off: the line is in view
+
+
+def test_a_block_long_after_the_hand_back_is_no_bounce() -> None:
+    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3))
+    _take_over_hand_back_and_block_again(eng, reblock_s=60.0)  # 59 s later: a new obstacle
+    for k in range(1, 4):
+        eng.on_frame(_heading(60.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "rejoining"
+
+
+def test_the_bounce_rule_lapses_near_the_waypoint_and_after_its_hold() -> None:
+    """Within ``bounce_exempt_m`` of the waypoint (a MAV loitering round it has it abeam)
+    and ``bounce_hold_s`` after the bounce, the plain 100 deg rule applies again."""
+    near = [Waypoint(1, (0.0, 130.0, -40.0)), Waypoint(2, (0.0, 1200.0, -40.0))]
+    eng = AvoidanceEngine(near, EngineConfig(clear_frames_to_rejoin=3))
+    _take_over_hand_back_and_block_again(eng, reblock_s=5.0)
+    for k in range(1, 4):  # 105 m from the waypoint, 60 deg off
+        eng.on_frame(_heading(5.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "rejoining"
+
+    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3, bounce_hold_s=20.0))
+    _take_over_hand_back_and_block_again(eng, reblock_s=5.0)
+    for k in range(1, 4):  # 15 s after the bounce: still held
+        eng.on_frame(_heading(20.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "avoiding"
+    for k in range(1, 4):  # 26 s after: lapsed
+        eng.on_frame(_heading(31.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    assert eng.state == "rejoining"

@@ -89,3 +89,21 @@ def test_bad_depth_maps_rejected(kwargs: dict[str, object], match: str) -> None:
     args.update(kwargs)
     with pytest.raises(InvalidInputError, match=match):
         DepthMap(**args)  # type: ignore[arg-type]
+
+
+def test_thin_points_matches_a_voxel_mean_by_rows() -> None:
+    """The packed-key fast path and the far-away fallback give the per-voxel means that
+    ``np.unique(axis=0)`` with ``np.add.at`` gives, bitwise."""
+    import numpy as np
+
+    from gcs_guidance.core.perception import thin_points
+
+    rng = np.random.default_rng(2)
+    for scale in (50.0, 5e6):
+        pts = rng.uniform(-scale, scale, (400, 2))
+        pts = np.concatenate([pts, pts[:100] + 0.01])
+        keys = np.floor(pts).astype(np.int64)
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        sums = np.zeros((counts.size, 2))
+        np.add.at(sums, inverse.ravel(), pts)
+        assert np.array_equal(thin_points(pts, 1.0), sums / counts[:, None])

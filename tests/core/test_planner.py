@@ -1,5 +1,6 @@
 import itertools
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import networkx as nx
@@ -14,6 +15,11 @@ from gcs_guidance.errors import InvalidInputError
 
 GEO = PolarGeometry()
 PLANNER = Planner(GEO)
+# Departure (2) everywhere: every occupied cell, coarse or not, is impassable and judged by
+# any overlap (the default judges the coarse ones by their covered fraction, and may cross
+# them at a price, departure (3)).
+STRICT_CONFIG = PlannerConfig(coarse_block_fraction=0.0, coarse_occupied_cost=math.inf)
+STRICT = Planner(GEO, STRICT_CONFIG)
 SMALL_GRID = Planner(GridGeometry(cell_m=16.0, radius_m=160.0))
 
 
@@ -36,14 +42,26 @@ def inflation(ob: SimpleNamespace, cfg: PlannerConfig | None = None) -> float:
     return cfg.safety_margin_m + cfg.k_sigma * math.sqrt(np.linalg.eigvalsh(ob.cov_xy)[-1])
 
 
-def min_clearance(path: np.ndarray, obstacles: list[SimpleNamespace], radius_m: float) -> float:
-    """Smallest distance from the polyline (inside the map) to any obstacle point."""
+def min_clearance(
+    path: np.ndarray,
+    obstacles: list[SimpleNamespace],
+    radius_m: float,
+    exact_only: Planner | None = None,
+) -> float:
+    """Smallest distance from the polyline (inside the map) to any obstacle point; with
+    ``exact_only``, only where the polyline lies in that planner's exact (not coarse) cells."""
     pts = np.concatenate([ob.points_xy for ob in obstacles])
     best = math.inf
     for a, b in itertools.pairwise(path):
         t = np.linspace(0, 1, 2001)[:, None]
         samples = a + t * (b - a)
         samples = samples[np.hypot(samples[:, 0], samples[:, 1]) < radius_m]
+        if exact_only is not None and samples.size:
+            geo, cfg = exact_only.geometry, exact_only.config
+            cells = geo.locate(samples)
+            keep = cells >= 0
+            keep[keep] = geo.cell_bound_m[cells[keep]] <= cfg.coarse_bound_m
+            samples = samples[keep]
         if samples.size:
             d = np.hypot(
                 samples[:, None, 0] - pts[None, :, 0], samples[:, None, 1] - pts[None, :, 1]
@@ -68,14 +86,48 @@ def test_no_obstacles_heads_straight_at_the_goal() -> None:
         assert math.isclose(res.heading_rad, math.atan2(goal[1], goal[0]), abs_tol=1e-12)
 
 
-@pytest.mark.parametrize("ahead_m", [40.0, 70.0, 150.0])
-def test_obstacle_dead_ahead_is_avoided(ahead_m: float) -> None:
+@pytest.mark.parametrize(
+    ("planner", "ahead_m"), [(PLANNER, 40.0), (PLANNER, 70.0), (STRICT, 150.0)]
+)
+def test_obstacle_dead_ahead_is_avoided(planner: Planner, ahead_m: float) -> None:
     ob = blob(ahead_m, 0.0)
-    res = PLANNER.plan([ob], [500.0, 0.0])
+    res = planner.plan([ob], [500.0, 0.0])
     assert res.status == "ok"
     assert abs(res.heading_rad) > math.radians(3)  # it leaves the straight line
     assert min_clearance(res.smoothed_xy, [ob], GEO.radius_m) > inflation(ob)
     assert min_clearance(res.path_xy, [ob], GEO.radius_m) > inflation(ob)
+
+
+def test_a_small_far_obstacle_waits_for_the_finer_cells() -> None:
+    """A 10 m box 150 m ahead covers a few percent of its 45 deg cell (80 m wide there):
+    the default plan still heads straight on, where the strict one turns at once; 60 m on
+    (90 m from the box, in the 22.5 deg cells, judged exactly) the default turns too."""
+    far = PLANNER.plan([blob(150.0, 0.0)], [500.0, 0.0])
+    assert far.status == "ok" and abs(far.heading_rad) < math.radians(1)
+    assert not far.occupied[GEO.locate(np.array([150.0, 0.0]))]
+    assert abs(STRICT.plan([blob(150.0, 0.0)], [500.0, 0.0]).heading_rad) > math.radians(3)
+    near = PLANNER.plan([blob(90.0, 0.0)], [440.0, 0.0])
+    assert near.status == "ok" and abs(near.heading_rad) > math.radians(3)
+    assert min_clearance(near.smoothed_xy, [blob(90.0, 0.0)], GEO.radius_m, PLANNER) > inflation(
+        blob(90.0, 0.0)
+    )
+
+
+def test_a_ring_of_far_coarse_cells_is_crossed() -> None:
+    """Obstacles every 15 deg all round, 140 m out, hold every 45 deg cell between 128 and
+    160 m: with departure (2) alone there is no path at all (the vehicle would circle), with
+    (3) the plan goes ahead toward the goal through the cheapest of them."""
+    ring = [
+        blob(140.0 * math.cos(b), 140.0 * math.sin(b), 8.0)
+        for b in np.radians(np.arange(-180, 180, 15))
+    ]
+    cfg = PlannerConfig(coarse_block_fraction=0.0)
+    through = Planner(GEO, cfg).plan(ring, [600.0, 0.0], turn_radius_m=39.0)
+    assert through.status == "ok"
+    assert through.soft is not None and through.soft.any()
+    assert abs(through.heading_rad) < math.radians(30)
+    assert not through.impassable[through.cells].any()
+    assert STRICT.plan(ring, [600.0, 0.0], turn_radius_m=39.0).status == "no_path"
 
 
 def test_obstacle_off_to_the_side_leaves_the_straight_path() -> None:
@@ -113,13 +165,17 @@ goals = st.tuples(st.floats(-700, 700), st.floats(-700, 700)).filter(lambda g: m
 def test_paths_never_enter_occupied_cells(
     obs: list[tuple[float, float, float, float]], goal: tuple[float, float]
 ) -> None:
+    """No path enters an impassable cell; within the exact cells (all of them for the strict
+    planner and the grid) it keeps every obstacle's inflation radius."""
     obstacles = [blob(x, y, h, s) for x, y, h, s in obs if math.hypot(x, y) > h + 20]
-    for planner in (PLANNER, SMALL_GRID):
+    for planner in (PLANNER, STRICT, SMALL_GRID):
         res = planner.plan(obstacles, goal)
         if res.status != "ok":
             continue
         geo = planner.geometry
-        occ = res.occupied
+        occ = res.impassable
+        if planner is not PLANNER:
+            assert res.soft is None or not res.soft.any()
         assert not occ[res.cells].any()
         for path in (res.path_xy, res.smoothed_xy):
             # From just past the MAV's own position: on a grid it sits on a cell corner.
@@ -129,7 +185,8 @@ def test_paths_never_enter_occupied_cells(
                 assert not occ[cells[cells >= 0]].any()
         if obstacles:
             need = min(inflation(ob) for ob in obstacles)
-            assert min_clearance(res.smoothed_xy, obstacles, geo.radius_m) > need - 1e-6
+            exact = PLANNER if planner is PLANNER else None
+            assert min_clearance(res.smoothed_xy, obstacles, geo.radius_m, exact) > need - 1e-6
 
 
 @settings(max_examples=40, deadline=None)
@@ -160,6 +217,9 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
     cfg = PLANNER.config
     res = PLANNER.plan_on(occ, np.array(goal))
     c = GEO.centres_xy
+    # Departure (3): occupied coarse cells are passable at a price, the others are not.
+    soft = occ & (GEO.cell_bound_m > cfg.coarse_bound_m)
+    hard = occ & ~soft
     # Risk by brute force.
     if occ.any():
         dmin = np.min(np.hypot(c[:, None, 0] - c[None, occ, 0], c[:, None, 1] - c[None, occ, 1]), 1)
@@ -170,10 +230,11 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
     graph = nx.DiGraph()
     for u, v, length in zip(GEO.edge_u, GEO.edge_v, GEO.edge_len_m, strict=True):
         crossed = GEO.segments_cells(c[u], c[v]).indices
-        if not occ[crossed].any():
-            graph.add_edge(int(u), int(v), weight=rm[v] + cfg.w * length)
+        if not hard[crossed].any():
+            price = cfg.coarse_occupied_cost if soft[crossed].any() else 0.0
+            graph.add_edge(int(u), int(v), weight=rm[v] + cfg.w * length + price)
     for v in GEO.start_cells:
-        if not occ[v]:
+        if not hard[v]:
             graph.add_edge("S", int(v), weight=rm[v] + cfg.w * math.hypot(*c[v]))
     g = np.array(goal)
     gc = int(GEO.locate(g)) if math.hypot(*g) < GEO.radius_m else -1
@@ -187,7 +248,7 @@ def test_dijkstra_cost_equals_networkx_oracle(seed: int, goal: tuple[float, floa
         gb = math.atan2(g[1], g[0])
         for v in GEO.outer_cells:
             off = abs((math.atan2(c[v, 1], c[v, 0]) - gb + math.pi) % (2 * math.pi) - math.pi)
-            if not occ[v] and off <= cfg.goal_exit_half_angle_rad + 1e-9:
+            if not hard[v] and off <= cfg.goal_exit_half_angle_rad + 1e-9:
                 graph.add_edge(int(v), "G", weight=cfg.w * math.hypot(*(g - c[v])))
     try:
         expected = nx.dijkstra_path_length(graph, "S", "G")
@@ -261,10 +322,30 @@ def test_goal_in_an_occupied_coarse_cell_still_draws_the_plan_toward_it() -> Non
     bearing = math.radians(-15.0)
     obs = [blob(150.0 * math.cos(bearing), 150.0 * math.sin(bearing))]
     goal = np.array([150.0, 0.0])
-    plain = Planner(GEO, PlannerConfig(goal_pull=1.0)).plan(obs, goal, turn_radius_m=39.0)
-    pulled = PLANNER.plan(obs, goal, turn_radius_m=39.0)
+    # Every cell judged by any overlap, so the goal's own cell counts as occupied.
+    plain = Planner(GEO, replace(STRICT_CONFIG, goal_pull=1.0)).plan(obs, goal, turn_radius_m=39.0)
+    pulled = STRICT.plan(obs, goal, turn_radius_m=39.0)
     assert plain.occupied[GEO.locate(goal)] and pulled.occupied[GEO.locate(goal)]
     assert plain.status == pulled.status == "ok"
     assert np.hypot(*(plain.smoothed_xy[-1] - goal)) > 140.0
     assert np.hypot(*(pulled.smoothed_xy[-1] - goal)) < 70.0
     assert min_clearance(pulled.smoothed_xy, obs, GEO.radius_m) >= inflation(obs[0])
+
+
+def test_row_flags_match_the_sparse_products() -> None:
+    """The gathered OR per edge (``Planner._row_flags``) flags exactly the edges and first
+    steps whose crossed cells a sparse product over the incidence finds occupied."""
+    rng = np.random.default_rng(3)
+    for geo in (PolarGeometry(), GridGeometry(cell_m=16.0, radius_m=160.0)):
+        planner = Planner(geo)
+        assert planner._crossed_reduce
+        for _ in range(20):
+            hard = rng.random(geo.n_cells) < 0.1
+            soft = rng.random(geo.n_cells) < 0.1
+            fast = planner._row_flags(hard, soft)
+            planner._crossed_reduce = False
+            slow = planner._row_flags(hard, soft)
+            planner._crossed_reduce = True
+            assert np.array_equal(fast, slow)
+            by_matrix = (planner._crossed @ hard.astype(np.float64)) > 0.0
+            assert np.array_equal((fast & 1) > 0, by_matrix)

@@ -6,7 +6,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs_guidance.core.polar_map import GridGeometry, LevelSpec, PolarGeometry, PolarMapConfig
+from gcs_guidance.core.polar_map import (
+    GridGeometry,
+    LevelSpec,
+    MapGeometry,
+    PolarGeometry,
+    PolarMapConfig,
+)
 from gcs_guidance.errors import InvalidInputError
 
 MULTI = PolarGeometry()
@@ -207,3 +213,105 @@ def test_coarse_rule_frees_a_far_cell_a_pole_only_grazes() -> None:
     # Cells near the MAV keep the exact rule whatever the setting.
     near = np.flatnonzero(exact & (geo.cell_bound_m <= 30.0))
     assert np.all(lenient[near])
+
+
+def test_grouped_occupancy_finds_the_same_cells() -> None:
+    """``group_sizes`` (one group per obstacle) is a faster way to the same cells."""
+    rng = np.random.default_rng(7)
+    for geometry in (PolarGeometry(), GridGeometry(cell_m=8.0, radius_m=320.0)):
+        for n_groups in (1, 3, 20):
+            centres = rng.uniform(-330.0, 330.0, (n_groups, 2))
+            sizes = rng.integers(1, 120, n_groups)
+            pts = np.concatenate(
+                [c + rng.normal(0.0, 6.0, (s, 2)) for c, s in zip(centres, sizes, strict=True)]
+            )
+            rho = np.repeat(rng.uniform(2.0, 25.0, n_groups), sizes)
+            plain = geometry.occupancy(pts, rho)
+            assert np.array_equal(geometry.occupancy(pts, rho, sizes), plain)
+
+
+def test_geometries_of_one_layout_share_their_pair_table() -> None:
+    assert PolarGeometry()._pair_table() is PolarGeometry()._pair_table()
+
+
+def test_occupied_cells_crossed_counts_what_the_incidence_counts() -> None:
+    rng = np.random.default_rng(4)
+    for geometry in (PolarGeometry(), GridGeometry(cell_m=8.0, radius_m=320.0)):
+        occ = np.zeros(geometry.n_cells, dtype=bool)
+        occ[rng.choice(geometry.n_cells, geometry.n_cells // 5, replace=False)] = True
+        for n in (0, 1, 7):
+            a, b = rng.uniform(-330.0, 330.0, (n, 2)), rng.uniform(-330.0, 330.0, (n, 2))
+            crossed = np.asarray(geometry.segments_cells(a, b).sum(axis=0)).ravel()
+            want = int(np.count_nonzero((crossed > 0) & occ))
+            assert geometry.occupied_cells_crossed(a, b, occ) == want
+
+
+def test_covered_fraction_matches_the_ball_query_exactly() -> None:
+    """The lattice runs of ``covered_fraction`` cover exactly the samples a k-d tree's ball
+    query returns (the test the planner made before), including samples at distance r
+    exactly, points far outside the lattice and radii of zero."""
+    from scipy.spatial import cKDTree
+
+    geo = PolarGeometry()
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        p = int(rng.integers(1, 50))
+        if trial % 2:
+            # Lattice-aligned points and radii: many samples at distance r exactly.
+            pts = rng.integers(-100, 100, (p, 2)) * 4.0 - 2.0
+            rho = rng.integers(0, 10, p) * 4.0
+        else:
+            pts = rng.uniform(-450.0, 450.0, (p, 2))
+            rho = rng.uniform(0.0, 40.0, p)
+        cells = rng.choice(geo.n_cells, int(rng.integers(1, 40)), replace=False)
+        samples, owner = geo.coarse_samples(30.0, 4.0)
+        sel = np.isin(owner, cells)
+        expected = np.ones(cells.size)
+        if np.any(sel):
+            covered = np.zeros(int(sel.sum()), dtype=bool)
+            for hit in cKDTree(samples[sel]).query_ball_point(pts, r=rho):
+                covered[np.asarray(hit, dtype=np.int64)] = True
+            total = np.bincount(owner[sel], minlength=geo.n_cells)[cells]
+            cov = np.bincount(owner[sel][covered], minlength=geo.n_cells)[cells]
+            has = total > 0
+            expected[has] = cov[has] / total[has]
+        got = geo.covered_fraction(pts, rho, 30.0, 4.0, cells)
+        assert np.array_equal(got, expected), trial
+
+
+@pytest.mark.parametrize(
+    "geo",
+    [PolarGeometry(), GridGeometry(cell_m=16.0, radius_m=160.0)],
+    ids=["multires", "grid"],
+)
+def test_segments_clear_without_the_filter_is_the_same(geo: MapGeometry) -> None:
+    """Few segments skip the bounding-circle filter of ``segments_clear``: the filter only
+    clears segments the exact test clears, so both give the same answers, including for
+    segments between cell centres, cell corners and the MAV."""
+    rng = np.random.default_rng(11)
+    pool = [np.zeros((1, 2)), geo.centres_xy, rng.uniform(-400.0, 400.0, (200, 2))]
+    if isinstance(geo, PolarGeometry):
+        pool.append(
+            np.stack([geo.cell_r0 * np.cos(geo.cell_b0), geo.cell_r0 * np.sin(geo.cell_b0)], 1)
+        )
+    pts = np.concatenate(pool)
+    for _ in range(60):
+        occupied = rng.random(geo.n_cells) < rng.choice([0.02, 0.1, 0.3])
+        a = pts[rng.integers(0, pts.shape[0], 100)]
+        b = pts[rng.integers(0, pts.shape[0], 100)]
+        filtered = geo.segments_clear(a, b, occupied)
+        few = np.concatenate(
+            [geo.segments_clear(a[k : k + 10], b[k : k + 10], occupied) for k in range(0, 100, 10)]
+        )
+        assert np.array_equal(filtered, few)
+
+
+def test_covered_fraction_of_infinite_and_nan_radii() -> None:
+    """As with the ball query: an infinite radius covers every sample, a NaN one none."""
+    geo = PolarGeometry()
+    cells = np.flatnonzero(geo.cell_bound_m > 30.0)
+    at = np.array([[150.0, 0.0]])
+    assert np.all(geo.covered_fraction(at, np.array([np.inf]), 30.0, 4.0, cells) == 1.0)
+    with np.errstate(over="ignore"):  # 1e200 squared is inf, as in the ball query
+        assert np.all(geo.covered_fraction(at, np.array([1e200]), 30.0, 4.0, cells) == 1.0)
+    assert np.all(geo.covered_fraction(at, np.array([np.nan]), 30.0, 4.0, cells) == 0.0)

@@ -20,3 +20,38 @@ def test_core_imports_no_clock_and_no_io() -> None:
                 names = [node.module]
             found += [f"{path.name}: {n}" for n in names if n.split(".")[0] in FORBIDDEN]
     assert found == []
+
+
+def _modules_after_import(code: str) -> list[str]:
+    """The top-level packages of this project loaded after running ``code`` in a fresh
+    interpreter (a subprocess: this one has imported everything already)."""
+    import json
+    import subprocess
+    import sys
+
+    probe = (
+        f"{code}\nimport json, sys\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], check=True, capture_output=True, text=True, timeout=120
+    ).stdout
+    mine = {"gcs_guidance", "sitl", "virtual_obstacles", "mavsign", "mavcommon"}
+    return [m for m in json.loads(out) if m in mine]
+
+
+def test_sitl_never_imports_gcs_guidance() -> None:
+    """The vehicle knows nothing of its ground station, not even through virtual_obstacles
+    (docs/design.md)."""
+    loaded = _modules_after_import(
+        "import sitl.cli, sitl.bench, sitl.shell.endpoint, sitl.protocol.vehicle"
+    )
+    assert "gcs_guidance" not in loaded, loaded
+
+
+def test_neutral_packages_import_neither_side() -> None:
+    """mavcommon and mavsign serve both ends, like h11: they import neither."""
+    for package in ("mavcommon", "mavsign"):
+        root = Path(__import__(package).__file__).parent
+        code = "\n".join(f"import {package}.{p.stem}" for p in sorted(root.glob("*.py")))
+        assert set(_modules_after_import(code)) <= {"mavcommon", "mavsign"}, package

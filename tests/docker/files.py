@@ -37,6 +37,10 @@ DOCKERIGNORE = REPO / ".dockerignore"
 COMPOSE = REPO / "compose.yaml"
 MOSQUITTO_CONF = REPO / "docker" / "mosquitto" / "mosquitto.conf"
 MOSQUITTO_PASSWD = REPO / "docker" / "mosquitto" / "passwd"
+MOSQUITTO_ACL = REPO / "docker" / "mosquitto" / "acl"
+#: The demo logins of docker/mosquitto/passwd besides the guidance service's (which compose
+#: gives it in MQTT_USERNAME / MQTT_PASSWORD), as docs/docker.md documents them.
+DEMO_LOGINS = {"operator": "operator-demo", "viewer": "viewer-demo"}
 SCHEMA = Path(__file__).resolve().parent / "data" / "compose-spec.json"
 
 

@@ -16,6 +16,7 @@ import pytest
 
 from tests.docker.files import (
     DOCKERFILE,
+    MOSQUITTO_ACL,
     MOSQUITTO_CONF,
     REPO,
     SCHEMA,
@@ -137,6 +138,10 @@ def test_mosquitto_gets_its_config_and_password_file_from_the_repository() -> No
     (target,) = password_file
     assert mounts[target].is_file(), f"{target}: its repository file is missing"
     assert ["allow_anonymous", "false"] in _conf_lines(conf)
+    acl_file = {w[1] for w in _conf_lines(conf) if w[0] == "acl_file"}
+    assert len(acl_file) == 1, "one acl_file in mosquitto.conf"
+    (acl_target,) = acl_file
+    assert mounts[acl_target] == MOSQUITTO_ACL.resolve()
 
 
 def test_mosquitto_is_reachable_from_the_host_and_checks_its_health() -> None:

@@ -28,7 +28,7 @@ from typing import Any, NoReturn
 import pytest
 
 from gcs_guidance._version import __version__
-from tests.docker.files import REPO, compose, service_environment
+from tests.docker.files import DEMO_LOGINS, REPO, compose
 
 pytestmark = [pytest.mark.docker, pytest.mark.timeout(1800)]
 
@@ -226,16 +226,16 @@ def test_services_become_healthy(stack: Stack) -> None:
 
 
 class _Subscriber:
-    """paho-mqtt on the broker's published host port, with the compose file's demo login."""
+    """paho-mqtt on the broker's published host port, with the demo viewer's login (the ACL
+    lets the guidance service's own login publish its state, not read it)."""
 
     def __init__(self, port: int, topic: str) -> None:
         import paho.mqtt.client as mqtt
 
-        env = service_environment(compose()["services"]["guidance"])
         self.messages: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
-        self.client.username_pw_set(env["MQTT_USERNAME"], env["MQTT_PASSWORD"])
+        self.client.username_pw_set("viewer", DEMO_LOGINS["viewer"])
         self.client.on_connect = lambda c, *_: c.subscribe(topic, qos=0)
         self.client.on_message = self._on_message
         self.client.connect("127.0.0.1", port, keepalive=30)
@@ -288,8 +288,11 @@ def test_injected_obstacle_is_applied(stack: Stack) -> None:
     # 300 m north of the mission line (north = -100), so never on top of the vehicle.
     obstacle = {"id": "T1", "kind": "box", "center_ne": [300, 0], "size_m": [20, 20],
                 "height_m": 100}  # fmt: skip
+    # As the operator: the ACL refuses injections from the guidance service's own login.
     proc = stack.compose(
-        "exec", "-T", "guidance", "gcs-obstacles", "inject", "--mqtt", "mqtt://mosquitto:1883",
+        "exec", "-T", "-e", "MQTT_USERNAME=operator", "-e",
+        f"MQTT_PASSWORD={DEMO_LOGINS['operator']}",
+        "guidance", "gcs-obstacles", "inject", "--mqtt", "mqtt://mosquitto:1883",
         "--vehicle", "sys1", "--timeout", "60", "--add", json.dumps(obstacle),
         timeout=300, check=False,
     )  # fmt: skip

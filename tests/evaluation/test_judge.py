@@ -19,6 +19,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_guidance.evaluation.judge import (
     FlightVerdict,
     VehicleTrack,
+    WaypointSequencer,
+    _sequence_waypoints,
     count_loops,
     footprint_distance_m,
     judge_flight,
@@ -704,3 +706,46 @@ class TestVerdictData:
         assert s["runs"] == 0
         assert s["min_clearance_min_m"] is None
         assert s["length_ratio_max"] is None
+
+
+def test_the_sequencer_passes_a_waypoint_by_its_circle_or_its_finish_line() -> None:
+    # Start (0, 0), WP1 (100, 0), goal (100, 100). The finish line of WP1 is north = 100.
+    seq = WaypointSequencer([[100.0, 0.0], [100.0, 100.0]], [0.0, 0.0], 30.0)
+    assert not seq.update(60.0, 0.0) and seq.passed == 0  # 40 m short of WP1
+    assert not seq.update(75.0, 0.0) and seq.passed == 1  # within 30 m
+    # Inside the goal's circle from here on, but the goal counts only by its circle.
+    seq2 = WaypointSequencer([[100.0, 0.0], [100.0, 100.0]], [0.0, 0.0], 30.0)
+    assert not seq2.update(50.0, 80.0) and seq2.passed == 0  # near the goal, WP1 not passed
+    assert seq2.update(101.0, 80.0) and seq2.passed == 2  # past WP1's line, in the goal circle
+    assert seq2.goal_reached
+
+
+def test_the_sequencer_never_ends_at_the_goal_with_a_waypoint_unpassed() -> None:
+    """Issue 10 (dogleg-s10, roll): sim stopped when the MAV came near the last waypoint, the
+    judge then failed the run for the waypoint it had skipped; the flight could have gone on."""
+    seq = WaypointSequencer([[0.0, 200.0], [200.0, 0.0], [200.0, 200.0]], [0.0, 0.0], 30.0)
+    for east in np.linspace(0.0, 200.0, 21):
+        seq.update(0.0, float(east))
+    assert seq.passed == 1
+    assert not seq.update(200.0, 200.0)  # at the goal, WP2 (200, 0) never passed
+    assert seq.passed == 1
+    with pytest.raises(ValueError):
+        WaypointSequencer(np.zeros((0, 2)), [0.0, 0.0], 30.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(-300, 300), st.floats(-300, 300)), min_size=2, max_size=4),
+    st.lists(st.tuples(st.floats(-300, 300), st.floats(-300, 300)), min_size=1, max_size=60),
+)
+def test_the_sequencer_agrees_with_the_judge_point_by_point(
+    waypoints: list[tuple[float, float]], track: list[tuple[float, float]]
+) -> None:
+    wps = np.array(waypoints)
+    pts = np.array(track)
+    start = np.zeros(2)
+    passed, _ = _sequence_waypoints(pts, wps, start, 30.0)
+    seq = WaypointSequencer(wps, start, 30.0)
+    for n, e in pts:
+        seq.update(float(n), float(e))
+    assert seq.passed == passed

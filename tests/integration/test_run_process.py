@@ -97,7 +97,9 @@ def test_sigterm_mid_avoidance_hands_the_vehicle_back(tmp_path: Path) -> None:
         guidance.send_signal(signal.SIGTERM)
         assert guidance.wait(timeout=20) == 0
         # Handed back: AUTO, with the mission's current item still the leg's waypoint.
-        assert wait_mode(watch, 10, 10.0), "vehicle not back in AUTO after SIGTERM"
+        # A generous wait, not a window: on a loaded machine the watcher may first have to
+        # read the backlog its socket gathered while the service shut down.
+        assert wait_mode(watch, 10, 60.0), "vehicle not back in AUTO after SIGTERM"
         cur = watch.recv_match(type="MISSION_CURRENT", blocking=True, timeout=5)
         assert cur is not None and cur.seq >= 1
         # And it stays there: nothing takes it back to GUIDED once the service has exited

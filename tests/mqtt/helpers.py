@@ -140,3 +140,33 @@ def stop_process(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM) -> in
             proc.kill()
             proc.wait(timeout=10)
     return int(proc.returncode)
+
+
+class Gate:
+    """A lockstep ``SimOptions.pace``: at most ``speedup`` simulated seconds per wall second
+    (``max_speed_pace``, so bus work spans the flight), and held at the first settled step
+    where ``when(t)`` is true until ``release()``. A test injects at a chosen moment of the
+    flight's own time this way, on a loaded machine as on a quiet one: the flight is the
+    same, only slower."""
+
+    def __init__(self, speedup: float) -> None:
+        from gcs_guidance.shell.sim import max_speed_pace
+
+        self._pace = max_speed_pace(speedup)
+        self.when: Callable[[float], bool] | None = None
+        self.held = asyncio.Event()
+        self._open = asyncio.Event()
+        self._open.set()
+        self.held_at_s: float | None = None
+
+    async def __call__(self, time_s: float) -> None:
+        if self.when is not None and self.when(time_s):
+            self.when = None
+            self.held_at_s = time_s
+            self._open.clear()
+            self.held.set()
+        await self._open.wait()
+        await self._pace(time_s)
+
+    def release(self) -> None:
+        self._open.set()

@@ -16,10 +16,10 @@ import pytest
 
 from gcs_guidance.shell.mqtt import MqttSettings
 from gcs_guidance.shell.service import GuidanceService, payload_digest
-from gcs_guidance.shell.sim import SimOptions, run_sim
+from gcs_guidance.shell.sim import SimOptions, max_speed_pace, run_sim
 from sitl.shell.endpoint import SitlEndpoint
 from tests.mqtt.broker import Broker
-from tests.mqtt.helpers import Recorder, publish
+from tests.mqtt.helpers import Gate, Recorder, publish
 from virtual_obstacles.solids import obstacle_from_fields
 from virtual_obstacles.world import World
 
@@ -64,9 +64,14 @@ def online(rec: Recorder, session: int = 1) -> bool:
 async def test_mid_flight_box_injection_is_avoided(broker: Broker) -> None:
     sent: dict[str, Any] = {}
 
+    gate = Gate(speedup=10.0)
+
     async def inject_ahead(sitl: SitlEndpoint, service: GuidanceService) -> None:
         await rec.wait_for(lambda: online(rec), what="status online")
-        await sitl.wait_for(lambda: service.mission_ready and sitl.sim_time_s > 4.0, 30.0)
+        # The flight holds while the box goes over the bus (lockstep): it is then 200 m
+        # ahead when the service gets it, however slow the machine.
+        gate.when = lambda t: service.mission_ready and t > 4.0
+        await asyncio.wait_for(gate.held.wait(), 60.0)
         tel = service.telemetry()
         assert tel is not None
         n, e, _ = tel.pos_ned
@@ -83,17 +88,18 @@ async def test_mid_flight_box_injection_is_avoided(broker: Broker) -> None:
         }
         sent.update(msg=msg, vehicle_ne=(n, e))
         await publish(broker, PREFIX + "obstacles/add", json.dumps(msg))
-        await rec.wait_for(lambda: rec.events("injection_applied"), 10.0, "injection_applied")
+        await rec.wait_for(lambda: rec.events("injection_applied"), 30.0, "injection_applied")
+        gate.release()
 
     script = Script(inject_ahead)
     async with Recorder(broker) as rec:
         res = await run_sim(
             SimOptions(
                 scenario="empty",
-                speedup=10.0,
                 mqtt=settings(broker),
                 on_started=script,
-                pacing="realtime",
+                pacing="lockstep",
+                pace=gate,
             )
         )
         await rec.wait_for(lambda: rec.on("status") and rec.on("status")[-1].text == "offline")
@@ -192,10 +198,10 @@ async def test_invalid_messages_rejected_with_reasons(broker: Broker) -> None:
         await run_sim(
             SimOptions(
                 scenario="flight-test",
-                speedup=5.0,
                 mqtt=settings(broker),
                 on_started=script,
-                pacing="realtime",
+                pacing="lockstep",
+                pace=max_speed_pace(5.0),  # the flight spans the bus exchanges
                 time_limit_s=90.0,
             )
         )
@@ -280,10 +286,12 @@ async def test_broker_restart_mid_flight(broker: Broker) -> None:
         res = await run_sim(
             SimOptions(
                 scenario="flight-test",
-                speedup=5.0,
                 mqtt=settings(broker),
                 on_started=script,
-                pacing="realtime",
+                # Lockstep, at most 5x: the broker is away mid-flight, and the flight is the
+                # same however loaded the machine (realtime at 5x collided under load).
+                pacing="lockstep",
+                pace=max_speed_pace(5.0),
             )
         )
     script.check()

@@ -112,12 +112,14 @@ async def test_compose_stack_without_docker(broker: Broker, tmp_path: Path) -> N
                 env={"MQTT_USERNAME": broker.user, "MQTT_PASSWORD": broker.password},
             )
             await rec.wait_for(lambda: last_status(rec) == "online", 30.0, "online")
-            sitl = spawn(sitl_cmd(port, 5.0), sitl_log)
+            # 2x, not more: two real-time processes must keep up on a loaded 2-core machine
+            # (at 5x the service fell behind there and the flight went wrong).
+            sitl = spawn(sitl_cmd(port, 2.0), sitl_log)
 
             def guided() -> bool:
                 return any(e.get("new") == "GUIDED" for e in rec.events("mode"))
 
-            await rec.wait_for(guided, 30.0, "the GUIDED transition")
+            await rec.wait_for(guided, 60.0, "the GUIDED transition")
 
             # gcs-obstacles inject against the live service: applied, rejected, no answer.
             far = {"id": "FAR", "kind": "cylinder", "center_ne": [300, 300], "radius_m": 5,
@@ -145,10 +147,10 @@ async def test_compose_stack_without_docker(broker: Broker, tmp_path: Path) -> N
                 east = [s.json().get("pos_ned_m", [0, -1e9])[1] for s in rec.on("state")]
                 return max(east, default=-1e9)
 
-            await rec.wait_for(lambda: east_m() > 150.0, 60.0, "the vehicle past the obstacles")
+            await rec.wait_for(lambda: east_m() > 150.0, 180.0, "the vehicle past the obstacles")
             assert rec.on("plan"), "no plan published"
             plan = rec.on("plan")[-1].json()
-            assert {"path_ned_m", "path_geo", "occupied_cells", "planning_ms"} <= set(plan)
+            assert {"path_ned_m", "path_geo", "occupied_cells", "engine_ms"} <= set(plan)
             retained = rec.on("obstacles")[-1].json()
             assert [o["id"] for o in retained["obstacles"]] == ["A", "B", "C"]
 

@@ -7,13 +7,12 @@ import contextlib
 import logging
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
 from gcs_guidance.shell.mqtt import MqttBridge, MqttSettings
-from gcs_guidance.shell.sim import SimOptions, run_sim
+from gcs_guidance.shell.sim import SimOptions, max_speed_pace, run_sim
 from tests.mqtt.broker import Broker, free_tcp_port, make_broker
 from tests.mqtt.helpers import Recorder
 
@@ -25,8 +24,8 @@ class FakeService:
 
     def __init__(self) -> None:
         self.listeners: list[Any] = []
-        self.config = SimpleNamespace(target_system=None)
-        self.tracker = SimpleNamespace(sysid=None)
+        self.target_system: int | None = None
+        self.vehicle_sysid: int | None = None
         self.received: list[tuple[str, Any]] = []
 
     def state_snapshot(self) -> dict[str, Any]:
@@ -59,7 +58,7 @@ def tls_broker(tmp_path: Path) -> Any:
 
 async def run_bridge(settings: MqttSettings, until: Any, timeout_s: float = 10.0) -> MqttBridge:
     """Run a bridge on a fake service until ``until(bridge)`` holds, then stop it cleanly."""
-    bridge = MqttBridge(settings, FakeService())  # type: ignore[arg-type]
+    bridge = MqttBridge(settings, FakeService())
     stop = asyncio.Event()
     task = asyncio.create_task(bridge.run(stop))
     try:
@@ -135,14 +134,17 @@ async def test_guidance_never_waits_on_the_broker(
         else:
             port = free_tcp_port()
         settings = MqttSettings.from_url(f"mqtt://u:p@127.0.0.1:{port}", env={})
-        # Lockstep where it can: the flight is then the same however loaded the machine, and
-        # a guidance loop that waited on the broker would stall the barrier. The silent
-        # broker's CONNACK timeout is 5 s of wall time, longer than a lockstep flight: that
-        # case flies in real time, at 2x so a loaded machine keeps up with ease (the service
-        # takes under 10 % of a core at 1x).
+        # Lockstep: the flight is then the same however loaded the machine, and a guidance
+        # loop that waited on the broker would stall the barrier. The silent broker's
+        # CONNACK timeout is 5 s of wall time, longer than an unpaced lockstep flight: that
+        # case is paced to at most 2x, so the timeout falls mid-flight (realtime at 2x
+        # collided on a loaded machine).
         if broker_kind == "silent listener":
             options = SimOptions(
-                scenario="flight-test", speedup=2.0, mqtt=settings, pacing="realtime"
+                scenario="flight-test",
+                mqtt=settings,
+                pacing="lockstep",
+                pace=max_speed_pace(2.0),
             )
         else:
             options = SimOptions(scenario="flight-test", mqtt=settings, pacing="lockstep")

@@ -145,7 +145,8 @@ def test_gcs_guidance_rejects_bad_mqtt_url(capsys: pytest.CaptureFixture[str]) -
 class _FakeService:
     def __init__(self, target_system: int | None = None) -> None:
         self.listeners: list[Any] = []
-        self.config = type("Cfg", (), {"target_system": target_system})()
+        self.target_system = target_system
+        self.vehicle_sysid: int | None = None
 
 
 @pytest.mark.parametrize(

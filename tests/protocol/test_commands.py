@@ -7,7 +7,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_guidance.protocol import commands as cmd
 from gcs_guidance.protocol.codec import MavCodec
-from gcs_guidance.protocol.commands import CommandOutcome, CommandProgress, CommandTracker
+from gcs_guidance.protocol.commands import CommandOutcome, CommandProgress, PendingCommands
 from gcs_guidance.protocol.errors import InvalidCommandError, UnknownModeError
 from tests.protocol.helpers import through_wire, wire_roundtrip
 
@@ -152,11 +152,11 @@ def test_telemetry_requests_and_rejoin() -> None:
         cmd.rejoin_mission(1, 1, 0)
 
 
-# -- CommandTracker -----------------------------------------------------------------------------
+# -- PendingCommands -----------------------------------------------------------------------------
 
 
 def test_tracker_accepts() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     step = tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0, tag="avoid")
     assert len(step.send) == 1 and step.events == ()
     assert tr.next_deadline_s == 1.0
@@ -181,7 +181,7 @@ def test_tracker_accepts() -> None:
 
 
 def test_tracker_refused_names_result() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0, change_mode=False), 0.0)
     (res,) = tr.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1).events
     assert res.outcome is CommandOutcome.REFUSED and res.result_name == "MAV_RESULT_FAILED"
@@ -189,7 +189,7 @@ def test_tracker_refused_names_result() -> None:
 
 
 def test_tracker_retries_with_confirmation_then_times_out() -> None:
-    tr = CommandTracker(timeout_s=1.0, retries=3)
+    tr = PendingCommands(timeout_s=1.0, retries=3)
     sent = list(tr.submit(cmd.set_mission_current(1, 1, 3), 0.0).send)
     assert tr.poll(0.99).send == ()
     t = 1.0
@@ -209,7 +209,7 @@ def test_tracker_retries_with_confirmation_then_times_out() -> None:
 
 
 def test_tracker_retry_then_ack() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0)
     assert len(tr.poll(1.0).send) == 1
     (res,) = tr.on_message(ack(176, 0), 1.5).events
@@ -217,14 +217,14 @@ def test_tracker_retry_then_ack() -> None:
 
 
 def test_tracker_command_int_retry_is_identical() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     first = tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0), 0.0).send[0]
     (again,) = tr.poll(1.0).send
     assert MavCodec().encode(first)[10:] == MavCodec().encode(again)[10:]
 
 
 def test_tracker_in_progress_stops_retries_until_final_ack() -> None:
-    tr = CommandTracker(timeout_s=1.0, in_progress_timeout_s=5.0)
+    tr = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
     tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
     (prog,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=40), 0.5).events
     assert isinstance(prog, CommandProgress) and prog.progress_pct == 40
@@ -234,7 +234,7 @@ def test_tracker_in_progress_stops_retries_until_final_ack() -> None:
 
 
 def test_tracker_in_progress_then_silence_times_out() -> None:
-    tr = CommandTracker(timeout_s=1.0, in_progress_timeout_s=5.0)
+    tr = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
     tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
     tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=255), 0.5)
     assert tr.poll(5.4).events == ()
@@ -243,7 +243,7 @@ def test_tracker_in_progress_then_silence_times_out() -> None:
 
 
 def test_tracker_supersedes_same_command() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
     tr.submit(cmd.set_mode(1, 1, "LOITER"), 0.1)  # queued behind GUIDED
     step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5, supersede=True)
@@ -253,7 +253,7 @@ def test_tracker_supersedes_same_command() -> None:
 
 
 def test_tracker_queues_same_command_until_previous_finishes() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     first = tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0, tag="gpi")
     assert len(first.send) == 1
     assert tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0, tag="att").send == ()
@@ -278,7 +278,7 @@ def test_tracker_queues_same_command_until_previous_finishes() -> None:
 
 
 def test_tracker_cancel_all() -> None:
-    tr = CommandTracker()
+    tr = PendingCommands()
     tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0)
     tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0)
     step = tr.cancel_all(1.0)
@@ -288,7 +288,7 @@ def test_tracker_cancel_all() -> None:
 
 
 def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:
-    tr = CommandTracker(src_system=255)
+    tr = PendingCommands(src_system=255)
     tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
     assert tr.on_message(ack(176, 0, target_system=254), 0.1).events == ()
     assert tr.on_message(ack(400, 0), 0.1).events == ()
@@ -297,7 +297,7 @@ def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:
 
 def test_tracker_rejects_non_commands() -> None:
     with pytest.raises(InvalidCommandError, match="SET_ATTITUDE_TARGET"):
-        CommandTracker().submit(cmd.roll_target(1, 1, 0.1), 0.0)
+        PendingCommands().submit(cmd.roll_target(1, 1, 0.1), 0.0)
 
 
 def test_statustext_is_prefixed_and_cut_to_one_message() -> None:

@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_guidance.protocol import commands as cmd
-from gcs_guidance.protocol.commands import CommandOutcome, CommandResult, CommandTracker
+from gcs_guidance.protocol.commands import CommandOutcome, CommandResult, PendingCommands
 from gcs_guidance.protocol.streams import (
     LoopRateLearned,
     StreamGranted,
@@ -46,7 +46,7 @@ def ardupilot_answer(interval_us: float, loop_rate_hz: int) -> int:
 def result(
     msg: Any, outcome: CommandOutcome, mav_result: int | None = None, *, target: int = 1
 ) -> CommandResult:
-    """A CommandResult for the SET_MESSAGE_INTERVAL ``msg`` (as the tracker reports it)."""
+    """A CommandResult for the SET_MESSAGE_INTERVAL ``msg`` (as the pending reports it)."""
     params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
     return CommandResult(
         command=int(msg.command),
@@ -252,20 +252,20 @@ def test_foreign_and_stale_results_are_ignored() -> None:
 
 
 @pytest.mark.parametrize(("answers_param", "expected_requests"), [(True, 5), (False, 7)])
-def test_with_the_command_tracker_against_an_ardupilot_oracle(
+def test_with_the_pending_commands_against_an_ardupilot_oracle(
     answers_param: bool, expected_requests: int
 ) -> None:
-    """Every request through the real tracker, answered over the wire by the C rule; with
+    """Every request through the real pending, answered over the wire by the C rule; with
     SCHED_LOOP_RATE answered nothing is refused, without it one refusal per fast stream."""
     neg = StreamRateNegotiator(1, 1)  # the service's default streams
-    tracker = CommandTracker()
+    pending = PendingCommands()
     granted: dict[int, float] = {}
     requests = 0
 
     def feed(step: StreamStep, now_s: float) -> list[Any]:
         sent = []
         for m in step.submit:
-            sent += tracker.submit(m, now_s, tag="stream rate").send
+            sent += pending.submit(m, now_s, tag="stream rate").send
         for ev in step.events:
             if isinstance(ev, StreamGranted):
                 granted[ev.msg_id] = ev.rate_hz
@@ -285,26 +285,26 @@ def test_with_the_command_tracker_against_an_ardupilot_oracle(
         ack = through_wire(
             mavlink2.MAVLink_command_ack_message(req.command, answer, 0, 0, 255, 190)
         )
-        step = tracker.on_message(ack, now)
+        step = pending.on_message(ack, now)
         wire += step.send
         for ev in step.events:
             assert isinstance(ev, CommandResult)
             wire += feed(neg.on_command_result(ev, now), now)
     assert granted == {GPI: 40.0, ATT: 40.0, 74: 10.0, 42: 2.0, 1: 1.0}
     assert requests == expected_requests
-    assert neg.done and tracker.pending_count == 0
+    assert neg.done and pending.pending_count == 0
 
 
 def test_command_result_carries_the_params_sent() -> None:
-    tracker = CommandTracker()
-    tracker.submit(cmd.set_message_interval(1, 1, 33, 25_000), 0.0)
+    pending = PendingCommands()
+    pending.submit(cmd.set_message_interval(1, 1, 33, 25_000), 0.0)
     ack = through_wire(mavlink2.MAVLink_command_ack_message(511, 0, 0, 0, 255, 190))
-    (res,) = tracker.on_message(ack, 0.1).events
+    (res,) = pending.on_message(ack, 0.1).events
     assert isinstance(res, CommandResult)
     assert res.params == (33.0, 25_000.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    tracker.submit(cmd.reposition(1, 1, -35.0, 149.0, 100.0), 0.0)
+    pending.submit(cmd.reposition(1, 1, -35.0, 149.0, 100.0), 0.0)
     ack = through_wire(mavlink2.MAVLink_command_ack_message(192, 0, 0, 0, 255, 190))
-    (res,) = tracker.on_message(ack, 0.1).events
+    (res,) = pending.on_message(ack, 0.1).events
     assert isinstance(res, CommandResult)
     assert res.params[4:] == (-350_000_000.0, 1_490_000_000.0, 100.0)
 

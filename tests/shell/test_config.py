@@ -31,6 +31,9 @@ risk_cap_m = "inf"
 [guidance]
 roll_limit_deg = 25
 clear_frames_to_rejoin = 4
+rejoin_max_bearing_deg = 60
+bounce_window_s = 12
+rejoin_bounce_bearing_deg = 20
 """,
         ),
         EngineConfig(),
@@ -39,6 +42,9 @@ clear_frames_to_rejoin = 4
     assert cfg.engine.planner.w == 0.01 and math.isinf(cfg.engine.planner.risk_cap_m)
     assert math.isclose(cfg.engine.follower.roll_limit_rad, math.radians(25))
     assert cfg.engine.clear_frames_to_rejoin == 4
+    assert math.isclose(cfg.engine.rejoin_max_bearing_rad, math.radians(60))
+    assert cfg.engine.bounce_window_s == 12.0
+    assert math.isclose(cfg.engine.rejoin_bounce_bearing_rad, math.radians(20))
 
 
 @pytest.mark.parametrize(
@@ -49,6 +55,10 @@ clear_frames_to_rejoin = 4
         ('[service]\nlink_timeout_s = "inf"\n', "service.link_timeout_s: expected a number"),
         ("[guidance]\nacceptance_radius_m = inf\n", "guidance.acceptance_radius_m: must be finite"),
         ("[planner]\nw = true\n", "planner.w: expected a number"),
+        (
+            "[guidance]\nrejoin_max_bearing_deg = 190\n",
+            "guidance.rejoin_max_bearing_deg: must be > 0 and <= 180",
+        ),
         ("[planner]\nspeed = 3\n", "planner.speed: unknown key"),
         ("[engine]\nx = 1\n", "engine: unknown section"),
         ("[service\n", "not valid TOML"),

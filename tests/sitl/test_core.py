@@ -17,7 +17,7 @@ from sitl.core.autopilot import (
     line_course,
     orbit_course,
 )
-from sitl.core.mission import CMD_NAV_LOITER_TIME, CMD_NAV_WAYPOINT, MissionItem, home_item
+from sitl.core.mission import CMD_NAV_LOITER_TIME, CMD_NAV_WAYPOINT, StoredItem, home_item
 from sitl.core.model import GRAVITY_MPS2, FlightModel, ModelCommand, wrap_pi
 from sitl.core.params import (
     Parameters,
@@ -220,10 +220,10 @@ def test_set_mission_current_and_loiter_time_item() -> None:
     lat2, lon2, _ = ap.origin.ned_to_geodetic(300.0, 300.0, 0.0)
     items = [
         home_item(ap.origin),
-        MissionItem(
+        StoredItem(
             1, 3, CMD_NAV_LOITER_TIME, param1=20.0, x=round(lat * 1e7), y=round(lon * 1e7), z=100.0
         ),
-        MissionItem(2, 3, CMD_NAV_WAYPOINT, x=round(lat2 * 1e7), y=round(lon2 * 1e7), z=100.0),
+        StoredItem(2, 3, CMD_NAV_WAYPOINT, x=round(lat2 * 1e7), y=round(lon2 * 1e7), z=100.0),
     ]
     ap.set_mission(items)
     assert not ap.set_mission_current(5)

@@ -172,3 +172,51 @@ def test_deeply_nested_json_is_rejected_not_raised() -> None:
     deep = b'{"op": "add", "id": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"
     with pytest.raises(InjectionError, match="nested too deeply"):
         parse_injection(deep)
+
+
+class TestPhysicalBounds:
+    """Issue 13: centres at 1e308 or sizes of 5e-324 were accepted (and overflowed in the
+    world's distance); a set of 2,500 obstacles was accepted."""
+
+    @pytest.mark.parametrize(
+        ("field", "value", "reason"),
+        [
+            ("center_ne", [1e308, 0], "center_ne[0]: must be within [-100000, 100000] m"),
+            ("center_ne", [0, -100_001], "center_ne[1]: must be within [-100000, 100000] m"),
+            ("size_m", [5e-324, 4], "size_m[0]: must be within [0.1, 10000] m, got 4.94066e-324"),
+            ("size_m", [10, 1e6], "size_m[1]: must be within [0.1, 10000] m"),
+            ("height_m", 20_000, "height_m: must be within [0.1, 10000] m"),
+            ("yaw_deg", 1e300, "yaw_deg: must be within [-360, 360] deg"),
+        ],
+    )
+    def test_absurd_values_rejected_with_the_bound(
+        self, field: str, value: object, reason: str
+    ) -> None:
+        with pytest.raises(InjectionError) as exc:
+            parse_injection(json.dumps({**ADD_BOX, field: value}))
+        assert exc.value.obstacle_id == "X" and reason in exc.value.reason
+
+    def test_bounds_are_inclusive(self) -> None:
+        edge = {**ADD_BOX, "center_ne": [100_000, -100_000], "size_m": [0.1, 10_000]}
+        inj = parse_injection(json.dumps({**edge, "height_m": 10_000, "yaw_deg": -360}))
+        assert isinstance(inj, AddObstacle)
+        cyl = {"op": "add", "id": "C", "kind": "cylinder", "center_ne": [0, 0], "height_m": 1}
+        with pytest.raises(InjectionError, match=r"radius_m: must be within \[0.1, 10000\] m"):
+            parse_injection(json.dumps({**cyl, "radius_m": 0.01}))
+
+    def test_more_than_max_obstacles_rejected(self) -> None:
+        from virtual_obstacles.solids import MAX_OBSTACLES
+
+        def box(i: int) -> dict[str, object]:
+            return {"id": f"b{i}", "kind": "box", "center_ne": [i, 0], "size_m": [1, 1],
+                    "height_m": 10}  # fmt: skip
+
+        ok = parse_injection(msg(op="set", obstacles=[box(i) for i in range(MAX_OBSTACLES)]))
+        assert isinstance(ok, SetObstacles) and len(ok.obstacles) == MAX_OBSTACLES
+        with pytest.raises(InjectionError, match="201 obstacles, at most 200 allowed"):
+            parse_injection(msg(op="set", obstacles=[box(i) for i in range(MAX_OBSTACLES + 1)]))
+        # adding one more to a full world is rejected too, and changes nothing
+        full = ok.obstacles
+        add = parse_injection(msg(op="add", **box(MAX_OBSTACLES)))
+        with pytest.raises(InjectionError, match="already has 200 obstacles"):
+            apply_injection(full, add)

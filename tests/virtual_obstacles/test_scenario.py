@@ -268,3 +268,23 @@ def test_written_toml_reads_back_equal(name: str) -> None:
             assert ob.yaw_rad == pytest.approx(oa.yaw_rad, abs=1e-12)
         else:
             assert ob == oa
+
+
+def test_obstacle_bounds_and_count_apply_to_scenario_files() -> None:
+    from virtual_obstacles.solids import MAX_SCENARIO_OBSTACLES
+
+    base = load_scenario("flight-test")
+    text = scenario_to_toml(base)
+    bad = text + (
+        '\n[[obstacles]]\nid = "far"\nkind = "cylinder"\ncenter_ne = [1e308, 0.0]\n'
+        "radius_m = 5.0\nheight_m = 50.0\n"
+    )
+    with pytest.raises(ScenarioError, match=r"center_ne\[0\]: must be within"):
+        parse_scenario(bad, "bad.toml")
+    many = text + "".join(
+        f'\n[[obstacles]]\nid = "p{i}"\nkind = "cylinder"\ncenter_ne = [{-3000 - 20 * i}, 900.0]\n'
+        "radius_m = 1.0\nheight_m = 50.0\n"
+        for i in range(MAX_SCENARIO_OBSTACLES)
+    )
+    with pytest.raises(ScenarioError, match="1003 obstacles, at most 1000 allowed"):
+        parse_scenario(many, "many.toml")

@@ -1,0 +1,165 @@
+"""The whole service flown against the SITL's protocol object, bytes passed by hand.
+
+No sockets, no event loop and no clock but a ``VirtualClock`` the test moves: each 20 ms
+physics step of the ``Autopilot``, the SITL's ``VehicleProtocol`` packs what is due, the
+service parses those bytes and answers, and its answers reach the vehicle one step later
+(the uplink delay). The service's timers run the way its asyncio adapter runs them: a
+timer pass at each of the service's deadlines (``next_deadline_s``) and a GCS heartbeat
+every second.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from gcs_guidance.protocol import commands as cmds
+from gcs_guidance.protocol.codec import mavlink
+from gcs_guidance.shell.clock import VirtualClock
+from gcs_guidance.shell.service import GuidanceService, ServiceConfig
+from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
+from sitl.core.autopilot import Autopilot
+from sitl.core.setup import load_setup
+from sitl.protocol.codec import LinkCodec
+from sitl.protocol.vehicle import VehicleProtocol
+from virtual_obstacles.scenario import load_scenario
+
+SCENARIO = "single-on-path"  # one tower of radius 15 m at north 300 m, on the 600 m leg
+PHYSICS_DT_S = 0.02
+HEARTBEAT_PERIOD_S = 1.0  # GuidanceService._heartbeat_loop's period
+ACCEPTANCE_RADIUS_M = 30.0
+
+
+class _Wire:
+    """Stands in for the service's link: what it sends waits for the next physics step."""
+
+    def __init__(self) -> None:
+        self.pending: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.pending.append(data)
+
+
+class Flight:
+    def __init__(self) -> None:
+        self.clock = VirtualClock(start_s=0.0)
+        self.service = GuidanceService(
+            ServiceConfig(connect="udpin:127.0.0.1:14550", scenario=load_scenario(SCENARIO)),
+            clock=self.clock,
+        )
+        self.wire = _Wire()
+        self.service._link = self.wire  # type: ignore[assignment]
+        self.autopilot = Autopilot(load_setup(SCENARIO), dt_s=PHYSICS_DT_S)
+        self.vehicle = VehicleProtocol(self.autopilot)
+        self.vehicle_codec = LinkCodec(1, 1)
+        self.vehicle.add_link(0, 0.0)
+        self.next_heartbeat_s = 0.0
+        self.next_status_s = 0.0
+        # Every message each way, in order: ("up" | "down", vehicle time s, message).
+        self.log: list[tuple[str, float, Any]] = []
+        self.min_clearance_m = math.inf
+        self.reached = False
+
+    def _to_service(self, out: list[tuple[int | None, Any]]) -> None:
+        svc = self.service
+        for _link, msg in out:
+            for parsed in svc.codec.feed(self.vehicle_codec.pack(msg)):
+                self.log.append(("down", self.autopilot.time_s, parsed))
+                svc._on_message(parsed)  # not _on_data: its catch-all would hide a crash
+
+    def _to_vehicle(self) -> None:
+        data, self.wire.pending = b"".join(self.wire.pending), []
+        now = self.autopilot.time_s
+        for msg in self.vehicle_codec.parse(data):
+            self.log.append(("up", now, msg))
+            self._to_service(self.vehicle.handle(0, msg, now))
+
+    def step(self) -> None:
+        self._to_vehicle()  # what the service sent during the last step
+        self.autopilot.step()
+        now = self.autopilot.time_s
+        self.clock.advance_to(now)
+        self._to_service(self.vehicle.poll(now))
+        if now >= self.next_heartbeat_s - 1e-9:
+            self.next_heartbeat_s += HEARTBEAT_PERIOD_S
+            self.service._send(cmds.gcs_heartbeat())
+        if now >= self.service.next_deadline_s():
+            self.next_status_s = self.service._poll_once(self.next_status_s)
+        world = self.service.world
+        self.min_clearance_m = min(
+            self.min_clearance_m, world.distance_m(self.autopilot.model.pos_ned)
+        )
+
+    def fly_to_goal(self, limit_s: float) -> bool:
+        goal = load_setup(SCENARIO).waypoints_ned[-1]
+        while self.autopilot.time_s < limit_s:
+            self.step()
+            n, e, _ = self.autopilot.model.pos_ned
+            if math.hypot(n - goal[0], e - goal[1]) <= ACCEPTANCE_RADIUS_M:
+                return True
+        return False
+
+
+@pytest.fixture(scope="module")
+def flight() -> Flight:
+    f = Flight()
+    # 600 m at 13 m/s is 46 s; a detour round the tower adds a few seconds.
+    f.reached = f.fly_to_goal(limit_s=120.0)
+    return f
+
+
+def _kind(msg: Any) -> tuple[str, int | None]:
+    kind = msg.get_type()
+    return (
+        kind,
+        int(msg.command) if kind in ("COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK") else None,
+    )
+
+
+def test_the_mission_arrives_in_the_scenarios_frame(flight: Flight) -> None:
+    """The SITL sends its waypoints above home; the service's engine has them in NED from
+    the scenario origin (home is the origin here: the same numbers)."""
+    expected = load_setup(SCENARIO).waypoints_ned
+    got = [wp.pos_ned for wp in flight.service.engine.mission]
+    assert len(got) == len(expected)
+    for (n, e, d), (xn, xe, xd) in zip(got, expected, strict=True):
+        # MISSION_ITEM_INT carries lat/lon in 1e-7 degrees (about 1 cm) and alt in float32.
+        assert (n, e, d) == pytest.approx((xn, xe, xd), abs=0.05)
+
+
+def test_it_avoids_the_tower_and_reaches_the_goal(flight: Flight) -> None:
+    assert flight.reached
+    assert flight.autopilot.collisions == []
+    # The tower is 15 m in radius; the engine keeps a margin around it.
+    assert flight.min_clearance_m > 5.0
+    new_states = [t.new for t in flight.service.stats.transitions]
+    assert "avoiding" in new_states and "rejoining" in new_states
+    modes = [m for _, m in flight.service.stats.mode_changes]
+    assert "GUIDED" in modes and modes[-1] == "AUTO"
+
+
+def test_every_hand_back_sends_auto_only_after_the_items_ack(flight: Flight) -> None:
+    """On the wire: each DO_SET_MODE(AUTO) is preceded by a DO_SET_MISSION_CURRENT and, in
+    between, the vehicle's ACK of that item (and AUTO resumes at the item)."""
+    auto = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    hand_backs = 0
+    item_sent = item_acked = False
+    for direction, _t, msg in flight.log:
+        kind = _kind(msg)
+        if direction == "up" and kind == ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT):
+            item_sent, item_acked = True, False
+        elif direction == "down" and kind == (
+            "COMMAND_ACK",
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT,
+        ):
+            item_acked = item_sent
+        elif direction == "up" and kind == ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MODE):
+            assert msg.param1 == auto
+            if int(msg.param2) == ARDUPLANE_MODE_NUMBERS["AUTO"]:
+                assert item_sent and item_acked, "AUTO requested before its item's ACK"
+                hand_backs += 1
+                item_sent = item_acked = False
+    assert hand_backs >= 1
+    assert flight.autopilot.mode.name == "AUTO"
