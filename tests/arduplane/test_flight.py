@@ -183,6 +183,7 @@ def test_flight_reaches_the_goal_with_every_command_accepted(
         _mission_over(ap)
     pacer = flight.pacer
     verdict = ap.verdict()
+    print(verdict)  # shown with -s: the clearance of a flight that passed
     assert verdict.reached_goal, verdict
     assert not verdict.collided, verdict
     assert verdict.min_clearance_m >= 5.0, verdict
