@@ -33,7 +33,7 @@ from gcs_guidance.core.engine import EngineConfig, FrameResult
 from gcs_guidance.errors import ConfigError, GuidanceError
 from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.mqtt import MqttSettings, run_with_bridge
-from gcs_guidance.shell.service import GuidanceService, ServiceConfig, summarize_ms
+from gcs_guidance.shell.service import GuidanceService, ServiceConfig, Track, summarize_ms
 from gcs_guidance.shell.signing import SigningOptions
 from sitl.shell.endpoint import SitlConfig, SitlEndpoint
 from virtual_obstacles.scenario import Scenario, load_scenario
@@ -297,7 +297,10 @@ async def run_sim(options: SimOptions) -> SimResult:
     )
     frames.service = service
     relay: Any = None
-    true_track: list[tuple[float, float, float, float]] = []
+    # 10 Hz of the 50 Hz physics, bounded by decimation as the service's own track is (a
+    # list of tuples grew by 87,000 rows, 20 MiB, in a two-hour soak). The period is a hair
+    # under 0.1 s so that every fifth step, offered below, is taken despite rounding.
+    true_track = Track(period_s=0.1 - 1e-6)
     stop = asyncio.Event()
     wall0 = time.perf_counter()
     pause_info: dict[str, Any] | None = None
@@ -340,8 +343,8 @@ async def run_sim(options: SimOptions) -> SimResult:
             step[0] += 1
             t = sitl.autopilot.time_s
             pos = sitl.autopilot.model.pos_ned
-            if step[0] % 5 == 0:  # 10 Hz of the 50 Hz physics
-                true_track.append((t, *pos))
+            if step[0] % 5 == 0:
+                true_track.offer(t, (float(pos[0]), float(pos[1]), float(pos[2])))
             if outcome["end_s"] is not None:
                 # A second's run-out past the goal, so the telemetry in the tlog (what the
                 # eval judges) crosses the acceptance circle too, not only the true track.
@@ -395,7 +398,7 @@ async def run_sim(options: SimOptions) -> SimResult:
         _close_relay(relay)
     wall = time.perf_counter() - wall0
     reached = bool(outcome["reached"])
-    track = np.array(true_track) if true_track else np.zeros((0, 4))
+    track = np.array(true_track) if len(true_track) else np.zeros((0, 4))
     clear = scenario.world.horizontal_clearances_m(track[:, 1:3]) if track.size else np.array([])
     min_clear = float(clear.min()) if clear.size else math.inf
     report = _report(
