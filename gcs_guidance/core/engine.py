@@ -252,9 +252,6 @@ class AvoidanceEngine:
         self._occupied: NDArray[np.bool_] | None = None
         # The path being flown (NED north/east, (K, 2)) and the waypoint it leads to.
         self._committed: tuple[int, FloatArray] | None = None
-        # The NED heading of the last no-path escape, kept while no path is found, so the
-        # next frame keeps turning the same way (``PlannerConfig.no_path_hysteresis_m``).
-        self._escape_heading_rad: float | None = None
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -361,12 +358,8 @@ class AvoidanceEngine:
             goal_xy = ned_to_unrolled_xy(
                 np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), tel.yaw_rad
             )
-            escape = self._escape_heading_rad
             plan = self.planner.plan(
-                self.memory.obstacles,
-                goal_xy,
-                turn_radius_m=self._turn_radius_m(tel),
-                prefer_heading_rad=None if escape is None else escape - tel.yaw_rad,
+                self.memory.obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
             )
             # Blocked means an obstacle point within its inflation radius of what AUTO flies
             # from here (the turn toward the waypoint, then the line), nothing else: a plan
@@ -383,7 +376,6 @@ class AvoidanceEngine:
             elif plan.status == "no_path":
                 # Fly the least-risk heading for a stretch; the next frame replans.
                 head = tel.yaw_rad + plan.heading_rad
-                self._escape_heading_rad = head
                 p0 = np.array(tel.pos_ned[:2])
                 p1 = p0 + 100.0 * np.array([math.cos(head), math.sin(head)])
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
@@ -391,8 +383,6 @@ class AvoidanceEngine:
         self._occupied = plan.occupied if plan is not None else None
         if plan is None or plan.status != "ok" or self.state == "monitor":
             self._committed = None
-        if plan is None or plan.status != "no_path":
-            self._escape_heading_rad = None
 
         taken_over = tel.mode not in ("AUTO", "GUIDED")
         if self.state != "monitor" and taken_over:

@@ -109,15 +109,9 @@ class PlannerConfig:
     # An occupied coarse cell may be entered at this cost on top of its risk of 1 (inf: never,
     # departure (2) everywhere). See the module docstring, departure (3).
     coarse_occupied_cost: float = 1.0
-    # No path: forward cells whose clearance is within this many metres of the best count as
-    # equally good, and the one nearest the heading preferred by the caller (the last
-    # frame's escape) wins. Without it two escapes either side of an obstacle trade places
-    # from frame to frame, and the MAV rolls hard left and right and flies straight at it.
-    no_path_hysteresis_m: float = 3.0
 
     def __post_init__(self) -> None:
         for name in (
-            "no_path_hysteresis_m",
             "w",
             "k_sigma",
             "coarse_bound_m",
@@ -309,7 +303,6 @@ class Planner:
         goal_xy: ArrayLike,
         turn_radius_m: float | None = None,
         mark: Callable[[str], None] | None = None,
-        prefer_heading_rad: float | None = None,
     ) -> PlanResult:
         """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres).
 
@@ -321,9 +314,6 @@ class Planner:
 
         ``mark``: called with a stage's name as each stage ends ("occupancy", "risk",
         "dijkstra", "smoothing"), so a caller can time the stages; the core reads no clock.
-
-        ``prefer_heading_rad``: for ``no_path``, the body-frame heading to keep among
-        near-equal escapes (``PlannerConfig.no_path_hysteresis_m``); None: the best alone.
         """
         goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
@@ -334,7 +324,7 @@ class Planner:
             keepout = self.turn_keepout(turn_radius_m, goal)
         if mark is not None:
             mark("occupancy")
-        return self.plan_on(occupied, goal, obstacles, keepout, mark, prefer_heading_rad)
+        return self.plan_on(occupied, goal, obstacles, keepout, mark)
 
     def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
         """Cells inside either turn circle (see ``plan``); a circle holding the goal is left
@@ -363,11 +353,9 @@ class Planner:
         obstacles: Sequence[Footprint] = (),
         keepout: BoolArray | None = None,
         mark: Callable[[str], None] | None = None,
-        prefer_heading_rad: float | None = None,
     ) -> PlanResult:
         """Plan on a given occupancy (N,) bool array; see ``plan``. ``keepout``: more cells
-        the path may not enter, reported as free. ``mark``, ``prefer_heading_rad``: see
-        ``plan``."""
+        the path may not enter, reported as free. ``mark``: see ``plan``."""
         g, cfg = self.geometry, self.config
         obstacle_occupied = occupied
         if keepout is not None:
@@ -441,7 +429,7 @@ class Planner:
         if not math.isfinite(cost):
             if mark is not None:
                 mark("dijkstra")
-            heading = self._least_risk_heading(obstacles, obstacle_occupied, prefer_heading_rad)
+            heading = self._least_risk_heading(obstacles, obstacle_occupied)
             if mark is not None:
                 mark("smoothing")
             return PlanResult(
@@ -520,12 +508,7 @@ class Planner:
             out |= ((self._crossed @ soft.astype(np.float64)) > 0.0).astype(np.uint8) << 1
         return out
 
-    def _least_risk_heading(
-        self,
-        obstacles: Sequence[Footprint],
-        occupied: BoolArray,
-        prefer_heading_rad: float | None = None,
-    ) -> float:
+    def _least_risk_heading(self, obstacles: Sequence[Footprint], occupied: BoolArray) -> float:
         cand = self._inner_cells
         centres = self.geometry.centres_xy[cand]
         if obstacles:
@@ -534,13 +517,8 @@ class Planner:
             clearance = np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d), axis=1))
         else:
             clearance = np.where(occupied[cand], 0.0, 1.0)
-        bearing = np.arctan2(centres[:, 1], centres[:, 0])
         best = int(np.argmax(clearance))
-        if prefer_heading_rad is not None and math.isfinite(prefer_heading_rad):
-            near_best = clearance >= clearance[best] - self.config.no_path_hysteresis_m
-            off = np.abs(np.mod(bearing - prefer_heading_rad + math.pi, 2 * math.pi) - math.pi)
-            best = int(np.argmin(np.where(near_best, off, np.inf)))
-        return float(bearing[best])
+        return float(np.arctan2(centres[best, 1], centres[best, 0]))
 
 
 def smooth_path(

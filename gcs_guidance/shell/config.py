@@ -45,7 +45,6 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "goal_pull": (float, 0.0, 1e6, True),
         "coarse_block_fraction": (float, 0.0, 1.0, True),
         "coarse_occupied_cost": (float, 0.0, math.inf, True),
-        "no_path_hysteresis_m": (float, 0.0, 1000.0, True),
     },
     "guidance": {
         "acceptance_radius_m": (float, 0.0, 10000.0, False),

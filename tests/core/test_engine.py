@@ -13,11 +13,9 @@ from gcs_guidance.core.engine import (
     Telemetry,
     Waypoint,
 )
-from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
 from gcs_guidance.core.uncertainty import sigma_max_m
 
 from .conftest import render_poles
-from .test_planner import blob
 
 MISSION = [Waypoint(1, (0.0, 600.0, -40.0)), Waypoint(2, (0.0, 1200.0, -40.0))]
 
@@ -213,43 +211,3 @@ def test_the_bounce_rule_lapses_near_the_waypoint_and_after_its_hold() -> None:
     for k in range(1, 4):  # 26 s after: lapsed
         eng.on_frame(_heading(31.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
     assert eng.state == "rejoining"
-
-
-def _boxed_in(post_east_m: float) -> tuple[TrackedObstacle, ...]:
-    """Body-frame obstacles round the MAV leaving no path: a ring, a post ahead, and a post
-    behind on one side, which tips the clearest forward cell to the other side."""
-    ring = [
-        blob(14 * math.cos(a), 14 * math.sin(a), 2.0)
-        for a in np.linspace(0, 2 * math.pi, 12, endpoint=False)
-    ]
-    ring += [blob(8.0, 0.0, 0.5), blob(-4.0, post_east_m, 0.5)]
-    return tuple(
-        TrackedObstacle(i, b.points_xy, b.points_xy.mean(axis=0), b.cov_xy, 0.0, 0.0)
-        for i, b in enumerate(ring)
-    )
-
-
-def test_no_path_keeps_turning_the_way_it_first_turned() -> None:
-    # The clearest escape swaps sides from one frame to the next (a post 10 m right, then
-    # left); on its own each frame would roll the other way. The engine keeps the side it
-    # took while the two stay within the planner's hysteresis.
-    eng = AvoidanceEngine(MISSION)
-    eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
-    assert eng.state == "avoiding"
-    headings, alone = [], []
-    for k, post in enumerate([10.0, -10.0, 10.0]):
-        t = tel(0.1 * (k + 1), 0.0, "GUIDED")
-        eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, t.yaw_rad, t.time_s), _boxed_in(post))
-        res = eng.on_frame(t, clear_view())
-        assert res.plan is not None and res.plan.status == "no_path"
-        headings.append(res.plan.heading_rad)
-        alone.append(eng.planner.plan(eng.memory.obstacles, [500.0, 0.0]).heading_rad)
-    assert alone[0] < 0.0 < alone[1]  # the tie does swap sides
-    assert all(h == headings[0] < 0.0 for h in headings)
-    # A plan found clears the escape: the next no-path frame starts afresh.
-    eng.memory = ObstacleMemory()
-    eng.on_frame(tel(0.5, 0.0, "GUIDED"), clear_view())
-    t = tel(0.6, 0.0, "GUIDED")
-    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, t.yaw_rad, t.time_s), _boxed_in(-10.0))
-    res = eng.on_frame(t, clear_view())
-    assert res.plan is not None and res.plan.heading_rad > 0.0

@@ -152,38 +152,6 @@ def test_surrounded_gives_no_path_with_a_heading() -> None:
     assert abs(res.heading_rad) <= math.pi / 2
 
 
-def test_no_path_keeps_the_escape_it_took_among_near_equal_ones() -> None:
-    # Boxed in by a ring symmetric about the x axis: the forward cells left and right are
-    # equally clear, so the escape is a tie only the preferred heading (the last frame's) breaks.
-    ring = [
-        blob(14 * math.cos(a), 14 * math.sin(a), 2.0)
-        for a in np.linspace(0, 2 * math.pi, 12, endpoint=False)
-    ]
-    left = PLANNER.plan(ring, [500.0, 0.0], prefer_heading_rad=-math.pi / 2)
-    right = PLANNER.plan(ring, [500.0, 0.0], prefer_heading_rad=math.pi / 2)
-    assert left.status == right.status == "no_path"
-    assert left.heading_rad == pytest.approx(-math.radians(78.75))
-    assert right.heading_rad == pytest.approx(math.radians(78.75))
-    # No preference: the clearest cell alone, as before (straight ahead here).
-    assert PLANNER.plan(ring, [500.0, 0.0]).heading_rad == pytest.approx(0.0, abs=1e-9)
-
-
-def test_no_path_leaves_a_preferred_escape_that_is_clearly_worse() -> None:
-    # A post 4 m off the right of the MAV: every right-hand forward cell is more than the
-    # hysteresis closer to an obstacle than the best cell, so the preference gives way.
-    ring = [
-        blob(14 * math.cos(a), 14 * math.sin(a), 2.0)
-        for a in np.linspace(0, 2 * math.pi, 12, endpoint=False)
-    ]
-    ring.append(blob(1.0, 4.5, 0.5))
-    tight = Planner(GEO, PlannerConfig(no_path_hysteresis_m=1.0))
-    res = tight.plan(ring, [500.0, 0.0], prefer_heading_rad=math.pi / 2)
-    assert res.status == "no_path"
-    assert res.heading_rad <= 0.0
-    loose = Planner(GEO, PlannerConfig(no_path_hysteresis_m=20.0))
-    assert loose.plan(ring, [500.0, 0.0], prefer_heading_rad=math.pi / 2).heading_rad > 0.0
-
-
 obstacle_sets = st.lists(
     st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(1.0, 15.0), st.floats(0.2, 6)),
     min_size=1,
