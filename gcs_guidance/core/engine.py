@@ -36,6 +36,7 @@ from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
 from gcs_guidance.core.guidance import (
     FollowerConfig,
+    TurnEstimate,
     auto_rejoin_path_xy,
     follow_line_roll,
     turn_radius_m,
@@ -252,6 +253,8 @@ class AvoidanceEngine:
         self._occupied: NDArray[np.bool_] | None = None
         # The path being flown (NED north/east, (K, 2)) and the waypoint it leads to.
         self._committed: tuple[int, FloatArray] | None = None
+        # The vehicle's own turns, measured every frame (``_turn_radius_m``).
+        self.turns = TurnEstimate()
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -336,6 +339,7 @@ class AvoidanceEngine:
         """Perception, memory, map, plan and the avoidance decision for one camera frame."""
         cfg = self.config
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
+        self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
         self.memory = update_memory(self.memory, pose, detections, cfg.tracker, self.fov)
         events: list[Transition] = []
@@ -626,8 +630,15 @@ class AvoidanceEngine:
         return chosen
 
     def _turn_radius_m(self, tel: Telemetry) -> float:
+        """The radius of the vehicle's turns over the ground, where the obstacles are: the
+        coordinated turn at its airspeed and ``auto_bank_rad``, widened by
+        ``auto_turn_slack`` or by what its own turns showed (``turns``), whichever is more.
+        ArduPlane's SITL turns about 1.6 times as wide as the model (50 m, where the model
+        with slack says 40); escapes planned for 40 m ran it into the box they were meant
+        to miss (paper-sim, roll mode)."""
         cfg = self.config
-        return cfg.auto_turn_slack * turn_radius_m(max(tel.airspeed_mps, 5.0), cfg.auto_bank_rad)
+        model_m = turn_radius_m(max(tel.airspeed_mps, 5.0), cfg.auto_bank_rad)
+        return max(cfg.auto_turn_slack, self.turns.ratio) * model_m
 
     def _flights_clear(self, tel: Telemetry, targets_ne: FloatArray) -> NDArray[np.bool_]:
         """For each target (K, 2) NED north/east: whether the autopilot's own way to it from

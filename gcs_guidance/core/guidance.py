@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -130,3 +130,58 @@ def _arc_table(step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for a in table:
         a.flags.writeable = False
     return table
+
+
+@dataclass
+class TurnEstimate:
+    """How much wider the vehicle turns than a coordinated turn at its airspeed and bank
+    (``ratio``; 1: as the model says), learnt from its own turns.
+
+    A vehicle can turn wider than ``turn_radius_m`` says: its turns may not be coordinated,
+    or the airspeed it reports may be an equivalent airspeed below its true one. ArduPlane's
+    SITL turns its heading at 16 deg/s at 30 deg of bank and 13 m/s where the model says
+    25 deg/s. Each ``update`` takes a pose; over a window of at least ``window_s`` in which
+    the bank stayed beyond ``min_bank_rad`` on one side and the heading turned that way, it
+    compares the radius the heading rate gives (airspeed over heading rate) with the
+    model's and folds the ratio into ``ratio`` (a running mean with weight ``gain``),
+    clipped to [``ratio_min``, ``ratio_max``]. The heading, not the course: wind bends the
+    ground track of every turn, a matter for the planner's slack, not for this estimate.
+    Time going back (a reboot) resets it.
+    """
+
+    window_s: float = 0.5
+    min_bank_rad: float = math.radians(15.0)
+    gain: float = 0.05
+    ratio_min: float = 0.5
+    ratio_max: float = 3.0
+    ratio: float = 1.0
+    _samples: list[tuple[float, float, float, float]] = field(default_factory=list, repr=False)
+
+    def update(self, time_s: float, yaw_rad: float, roll_rad: float, airspeed_mps: float) -> None:
+        samples = self._samples
+        if samples and time_s <= samples[-1][0]:
+            samples.clear()
+            self.ratio = 1.0
+        samples.append((time_s, yaw_rad, roll_rad, airspeed_mps))
+        # Keep the newest sample at least ``window_s`` old and everything after it.
+        while len(samples) > 2 and time_s - samples[1][0] >= self.window_s:
+            samples.pop(0)
+        t0, yaw0 = samples[0][0], samples[0][1]
+        dt = time_s - t0
+        if dt < self.window_s:
+            return
+        side = math.copysign(1.0, roll_rad)
+        if min(side * s[2] for s in samples) < self.min_bank_rad:
+            return
+        turned = side * ((yaw_rad - yaw0 + math.pi) % (2.0 * math.pi) - math.pi)
+        if turned <= 0.0:
+            return
+        n = len(samples)
+        air = sum(s[3] for s in samples) / n
+        bank = sum(abs(s[2]) for s in samples) / n
+        if air <= 1.0:
+            return
+        observed_m = air * dt / turned
+        sample = observed_m / turn_radius_m(air, bank)
+        sample = min(max(sample, self.ratio_min), self.ratio_max)
+        self.ratio += self.gain * (sample - self.ratio)

@@ -69,6 +69,7 @@ def test_mavproxy_signing_key_commands_a_keyed_sitl(tmp_path: Path, with_key: bo
         text=True,
     )
     mavproxy = None
+    reader: threading.Thread | None = None
     try:
         wait_listening(port, sitl)
         cmds = (f"signing key {PASSPHRASE};" if with_key else "") + "mode GUIDED"
@@ -94,7 +95,8 @@ def test_mavproxy_signing_key_commands_a_keyed_sitl(tmp_path: Path, with_key: bo
             for line in stdout:
                 lines.put(line)
 
-        threading.Thread(target=read, daemon=True).start()
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
         want = (
             ("Detected vehicle 1:1", "DO_SET_MODE: ACCEPTED")
             if with_key
@@ -119,7 +121,13 @@ def test_mavproxy_signing_key_commands_a_keyed_sitl(tmp_path: Path, with_key: bo
     finally:
         if mavproxy is not None:
             mavproxy.kill()
-            mavproxy.communicate()
+            # The reader owns the pipe: it ends at EOF once MAVProxy is gone; closing the
+            # pipe under it (communicate()) raised "I/O operation on closed file" in it.
+            if reader is not None:
+                reader.join(timeout=30.0)
+            else:
+                mavproxy.communicate()
+            mavproxy.wait()
         sitl.send_signal(signal.SIGINT)
         try:
             _, err = sitl.communicate(timeout=15)
