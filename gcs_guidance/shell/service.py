@@ -359,6 +359,8 @@ class GuidanceService:
         self._timer_pass_s = -math.inf
         self._timer_due_s = math.inf
         self._timer_wake: asyncio.Event | None = None
+        # Set by every datagram or stream chunk while the exit hand-back waits for AUTO.
+        self._data_seen: asyncio.Event | None = None
         # The bus port (``shell/bus.py``): adapters such as the MQTT bridge add themselves.
         self.listeners: list[BusListener] = []
         self._last_plan_key: tuple[object, ...] | None = None
@@ -694,6 +696,8 @@ class GuidanceService:
             except Exception:  # the loop must survive anything a vehicle sends
                 log.exception("error handling %s", msg.get_type())
         self._rearm_timers()
+        if self._data_seen is not None:
+            self._data_seen.set()
 
     def _on_message(self, msg: Any) -> None:
         if self.tlog is not None:
@@ -1017,20 +1021,23 @@ class GuidanceService:
                 log.exception("error in the timer loop")
             self._timer_due_s = self.next_deadline_s()
             wake.clear()
-            delay_s = max(self._timer_due_s - self.clock.now(), self.MIN_TIMER_SLEEP_S)
-            waiter = asyncio.ensure_future(wake.wait())
-            sleeper = (
-                None if math.isinf(delay_s) else asyncio.ensure_future(self.clock.sleep(delay_s))
+            await self._sleep_or_wake(wake, self._timer_due_s)
+
+    async def _sleep_or_wake(self, wake: asyncio.Event, due_s: float) -> None:
+        """Until ``due_s`` on the service's clock (inf: no deadline) or ``wake`` is set,
+        whichever comes first."""
+        delay_s = max(due_s - self.clock.now(), self.MIN_TIMER_SLEEP_S)
+        waiter = asyncio.ensure_future(wake.wait())
+        sleeper = None if math.isinf(delay_s) else asyncio.ensure_future(self.clock.sleep(delay_s))
+        try:
+            await asyncio.wait(
+                [f for f in (waiter, sleeper) if f is not None],
+                return_when=asyncio.FIRST_COMPLETED,
             )
-            try:
-                await asyncio.wait(
-                    [f for f in (waiter, sleeper) if f is not None],
-                    return_when=asyncio.FIRST_COMPLETED,
-                )
-            finally:
-                waiter.cancel()
-                if sleeper is not None:
-                    sleeper.cancel()
+        finally:
+            waiter.cancel()
+            if sleeper is not None:
+                sleeper.cancel()
 
     def _rearm_timers(self) -> None:
         """Wake the timer loop when what was just handled brought a deadline forward."""
@@ -1141,18 +1148,27 @@ class GuidanceService:
         self._apply(self.commander.hand_back_on_exit(target, seq))
         deadline = self.clock.now() + 5.0
         next_hb = self.clock.now() + 1.0
-        while self.clock.now() < deadline:
-            self._handle_command_step(self.commands.poll(self.clock.now()))
-            st = self.vehicle_view.state
-            if st is not None and back_in_auto(st.mode_name, st.mission_seq, seq):
-                log.info("vehicle back in AUTO at item %d", seq)
-                break
-            if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the GCS
-                next_hb += 1.0  # visible while the vehicle is still in GUIDED
-                self._send(cmds.gcs_heartbeat())
-            await self.clock.sleep(0.05)
-        else:
-            log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
+        # Woken by what the vehicle sends (its HEARTBEAT in AUTO, an ACK) or by the next
+        # command retry or heartbeat, not on a fixed tick.
+        seen = self._data_seen = asyncio.Event()
+        try:
+            while self.clock.now() < deadline:
+                self._handle_command_step(self.commands.poll(self.clock.now()))
+                st = self.vehicle_view.state
+                if st is not None and back_in_auto(st.mode_name, st.mission_seq, seq):
+                    log.info("vehicle back in AUTO at item %d", seq)
+                    break
+                if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the
+                    next_hb += 1.0  # GCS visible while the vehicle is still in GUIDED
+                    self._send(cmds.gcs_heartbeat())
+                seen.clear()
+                retry_s = self.commands.next_deadline_s
+                due_s = min(deadline, next_hb, math.inf if retry_s is None else retry_s)
+                await self._sleep_or_wake(seen, due_s)
+            else:
+                log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
+        finally:
+            self._data_seen = None
 
 
 def transition_text(
