@@ -169,6 +169,17 @@ def mission_current(ap: Autopilot, now: float) -> Message:
     )
 
 
+#: The largest float32: MAVLink's float fields cannot carry more.
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+def _f32(value: float) -> float:
+    """``value`` clamped to what a MAVLink float field can carry. A target a client placed
+    near float32's limit (an altitude of 3.4e38 m, which MISSION_ITEM_INT's float z can
+    hold) leaves an error just beyond it, and packing it raised OverflowError (fuzzing)."""
+    return min(max(value, -FLOAT32_MAX), FLOAT32_MAX)
+
+
 def nav_controller_output(ap: Autopilot, now: float) -> Message:
     n = ap.nav_info
     return mav.MAVLink_nav_controller_output_message(
@@ -177,9 +188,9 @@ def nav_controller_output(ap: Autopilot, now: float) -> Message:
         round(math.degrees(ap.model.course_rad)),
         round(math.degrees(n.target_bearing_rad)),
         min(65535, round(n.wp_dist_m)),
-        n.alt_error_m,
+        _f32(n.alt_error_m),
         0.0,
-        n.xtrack_error_m,
+        _f32(n.xtrack_error_m),
     )
 
 

@@ -118,3 +118,28 @@ def test_scenario_with_a_del_character_writes_back() -> None:
     scenario = parse_scenario(text, "del.toml")
     assert scenario.name == "a\x7fb"
     assert parse_scenario(scenario_to_toml(scenario), "again.toml").name == "a\x7fb"
+
+
+CRASHES = Path(__file__).parent / "data"
+
+
+@pytest.mark.parametrize(
+    "path", sorted((CRASHES / "sitl_mavlink").glob("crash-*")), ids=lambda p: p.name
+)
+def test_sitl_targets_near_float32s_limit_still_pack(path: Path) -> None:
+    # Found by `scripts/fuzz.py --targets sitl_mavlink` (5 of 824,665 inputs): a target
+    # that far away left NAV_CONTROLLER_OUTPUT an error beyond float32, and packing it
+    # raised OverflowError in the SITL's telemetry.
+    from tests.fuzz.targets import TARGETS
+
+    TARGETS["sitl_mavlink"](path.read_bytes())
+
+
+def test_nav_controller_output_clamps_to_float32() -> None:
+    from sitl.protocol.telemetry import FLOAT32_MAX, _f32
+
+    assert _f32(1e39) == FLOAT32_MAX and _f32(-1e39) == -FLOAT32_MAX
+    assert _f32(12.5) == 12.5
+    mav.MAVLink_nav_controller_output_message(0, 0, 0, 0, 0, _f32(3.5e38), 0, 0).pack(
+        mav.MAVLink(None, 1, 1)
+    )
