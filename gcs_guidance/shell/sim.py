@@ -275,6 +275,25 @@ def _sitl_signing(signing: SigningOptions | None) -> dict[str, Any]:
     return {"signing_key": signing.key, "signing_timestamp_file": ts_file}
 
 
+async def _stop_tasks(
+    side_task: asyncio.Task[Any] | None, stop: asyncio.Event, svc_task: asyncio.Task[None]
+) -> None:
+    """End a flight: cancel the test's side task, then stop the service and wait for it.
+
+    A failed side task (a test script) must not keep the service running, so its error is
+    swallowed here; the service's own error propagates.
+    """
+    if side_task is not None:
+        side_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await side_task
+    stop.set()
+    if not svc_task.done():
+        svc_task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await svc_task
+
+
 async def run_sim(options: SimOptions) -> SimResult:
     if options.autopilot == "arduplane":
         return await run_arduplane_sim(options)
@@ -385,16 +404,7 @@ async def run_sim(options: SimOptions) -> SimResult:
         if pause is not None:
             pause_info = pause.info
     finally:
-        if side_task is not None:
-            side_task.cancel()
-            # A failed test script must not keep the service running: swallow it here.
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await side_task
-        stop.set()
-        if not svc_task.done():
-            svc_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await svc_task
+        await _stop_tasks(side_task, stop, svc_task)
         _close_relay(relay)
     wall = time.perf_counter() - wall0
     reached = bool(outcome["reached"])
@@ -552,15 +562,7 @@ async def _fly_arduplane(
                 stop.set()  # the service hands back and closes while ArduPlane flies on
         svc_task.result()
     finally:
-        if side_task is not None:
-            side_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await side_task
-        stop.set()
-        if not svc_task.done():
-            svc_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await svc_task
+        await _stop_tasks(side_task, stop, svc_task)
     wall = time.perf_counter() - wall0
     since_s = start_s if start_s is not None else attach_s
     track = ap.track(since_s)
