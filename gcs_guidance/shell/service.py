@@ -822,6 +822,11 @@ class GuidanceService:
         if change.new is LinkState.LINK_LOST:
             log.warning("link lost: %s; commanding stopped", change.reason)
             self._handle_command_step(self.commands.cancel_all(self.clock.now()))
+            # The operator must learn that nobody commands the vehicle now, and --gcs-out
+            # does not depend on the vehicle link. On the vehicle link it costs one packet
+            # and may get through: a loss may be one-way, and ArduPilot forwards it to its
+            # other links.
+            self._send_operator(cmds.statustext(LINK_LOST_TEXT, mavlink.MAV_SEVERITY_WARNING))
         elif change.new is LinkState.OK:
             log.info("link ok: %s", change.reason)
 
@@ -1171,6 +1176,10 @@ class GuidanceService:
             self._data_seen = None
 
 
+#: The operator's line (after ``gcs-guidance: ``) when the vehicle's heartbeat stops.
+LINK_LOST_TEXT = "link lost: not commanding"
+
+
 def transition_text(
     ev: Transition, target: Waypoint | None, handback_seq: int | None, mode: str
 ) -> str | None:
@@ -1183,8 +1192,9 @@ def transition_text(
     if ev.new == "rejoining":
         at = f" at item {handback_seq}" if handback_seq is not None else ""
         return f"handing back -> AUTO{at}"
-    if ev.new == "monitor" and ev.old == "avoiding":
-        return f"{mode} active: not commanding"  # the pilot or a failsafe chose a mode
+    if ev.new == "monitor" and mode != "AUTO":
+        # The pilot or a failsafe chose a mode, while avoiding or while rejoining.
+        return f"{mode} active: not commanding"
     if ev.new == "monitor":
         return "AUTO confirmed: monitoring"
     return None

@@ -107,6 +107,59 @@ async def test_the_operators_ground_station_sees_the_vehicle_and_the_service(
     assert res.report["transitions"] == plain.report["transitions"]
 
 
+async def test_the_operators_ground_station_hears_that_the_link_is_lost() -> None:
+    """The vehicle falls silent mid-avoidance (5 s, against the service's 3 s heartbeat
+    timeout): the service stops commanding and says so on --gcs-out, which does not go
+    through the vehicle link, as a WARNING from the vehicle's system id, while the vehicle
+    is still silent."""
+    gcs = UdpGcs()
+    try:
+        res = await run_sim(
+            SimOptions(
+                scenario="flight-test",
+                link_pause_s=5.0,
+                link_timeout_s=3.0,
+                # Longer than the outage: the vehicle's own GCS failsafe would switch to RTL.
+                sitl_params={"FS_LONG_TIMEOUT": 10.0},
+                gcs_out=f"udp:127.0.0.1:{gcs.port}",
+            )
+        )
+        # One text per transition and the link loss; the last datagrams may be in flight.
+        want = len(res.report["transitions"]) + 1
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            if sum(m.get_type() == "STATUSTEXT" for m in gcs.messages) >= want:
+                break
+            time.sleep(0.1)
+    finally:
+        gcs.close()
+    assert res.link_pause is not None and res.link_pause["saw_link_lost"]
+    msgs = gcs.messages
+    texts = [
+        (i, m)
+        for i, m in enumerate(msgs)
+        if m.get_type() == "STATUSTEXT" and (m.get_srcSystem(), m.get_srcComponent()) == (1, 196)
+    ]
+    assert len(texts) == want
+    lost = [(i, m) for i, m in texts if m.text == "gcs-guidance: link lost: not commanding"]
+    assert len(lost) == 1
+    at, text = lost[0]
+    assert text.severity == mavlink.MAV_SEVERITY_WARNING
+    # Between the takeover and the hand-back after the outage.
+    order = [m.text for _, m in texts]
+    k = order.index(text.text)
+    assert order[k - 1].endswith("blocked -> GUIDED")
+    assert order[k + 1].startswith("gcs-guidance: handing back -> AUTO at item")
+    # Sent while the vehicle was silent: its positions just before and after the text are
+    # (vehicle time) more than the heartbeat timeout apart.
+    positions = [
+        (i, m.time_boot_ms) for i, m in enumerate(msgs) if m.get_type() == "GLOBAL_POSITION_INT"
+    ]
+    before_ms = max(t for i, t in positions if i < at)
+    after_ms = min(t for i, t in positions if i > at)
+    assert after_ms - before_ms >= 3000
+
+
 def _mavproxy() -> str | None:
     return shutil.which("mavproxy.py", path=os.path.dirname(sys.executable))
 

@@ -4,15 +4,43 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_guidance.core.engine import EngineConfig
+from gcs_guidance.protocol.oa_db import OaDbPublisher
 from gcs_guidance.shell.cli import main
-from gcs_guidance.shell.sim import WALL_CLOCK_KEYS, SimOptions, run_sim
+from gcs_guidance.shell.sim import RUN_OUT_S, WALL_CLOCK_KEYS, SimOptions, run_sim
 from gcs_guidance.testing import FlightFactory
+from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
+from sitl.core.autopilot import Mode
+
+#: The service's own system id (its packets in the tlog; the vehicle is 1).
+SERVICE_SYSID = 255
+
+
+def tlog_messages(path: str | Path, kinds: list[str]) -> list[Any]:
+    """The tlog's messages of these types, in the order the service logged them, decoded by
+    pymavlink from the file's bytes."""
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (msg := log.recv_match(type=kinds)) is not None:
+        out.append(msg)
+    return out
+
+
+def service_texts(path: str | Path) -> list[tuple[int, str]]:
+    """(severity, text) of every STATUSTEXT the service sent, in order."""
+    return [
+        (int(m.severity), m.text)
+        for m in tlog_messages(path, ["STATUSTEXT"])
+        if m.get_srcSystem() == SERVICE_SYSID
+    ]
 
 
 def assert_safe_arrival(report: dict) -> None:
@@ -74,6 +102,13 @@ async def test_link_loss_mid_avoidance(tmp_path: Path) -> None:
     states = [s for _, s in res.report["link_events"]]
     assert "link_lost" in states and states[-1] == "ok"
     assert_safe_arrival(res.report)
+    # The operator is told, on the vehicle link too (a one-way loss may still carry it),
+    # once, between the takeover and the hand-back that follows the outage.
+    texts = [t for _, t in service_texts(res.report["tlog"])]
+    lost = texts.index("gcs-guidance: link lost: not commanding")
+    assert texts.count(texts[lost]) == states.count("link_lost") == 1
+    assert texts[lost - 1].endswith("blocked -> GUIDED")
+    assert texts[lost + 1].startswith("gcs-guidance: handing back -> AUTO at item")
 
 
 async def test_tlog_reads_back_with_the_commands(tmp_path: Path) -> None:
@@ -210,7 +245,147 @@ async def test_decisions_and_obstacles_reach_the_operators_ground_station(tmp_pa
     # Every virtual obstacle is on the map as ArduPilot's object database draws its own.
     assert len(oa_db) == len(res.scenario.world.obstacles)
     assert all(m.squawk > 0 and m.lat != 0 for m in oa_db.values())
-    assert len(texts) == len(res.report["transitions"]) >= 2
+    assert len(texts) == len(res.report["transitions"]) >= 3
     assert all(t.startswith("gcs-guidance: ") and len(t.encode()) <= 50 for t in texts)
     assert texts[0].endswith("blocked -> GUIDED")
     assert any(t.startswith("gcs-guidance: handing back -> AUTO at item") for t in texts[1:])
+    # One text per transition, saying what it was, at its severity; the flight ends with the
+    # vehicle back on its mission and the service watching.
+    sent = service_texts(res.report["tlog"])
+    for (_t, new, _reason), (severity, text) in zip(res.report["transitions"], sent, strict=True):
+        if new == "avoiding":
+            assert text.endswith(("blocked -> GUIDED", "blocked again -> GUIDED")), text
+            assert severity == mavlink.MAV_SEVERITY_WARNING
+        elif new == "rejoining":
+            assert text.startswith("gcs-guidance: handing back -> AUTO at item"), text
+            assert severity == mavlink.MAV_SEVERITY_NOTICE
+        else:
+            assert (severity, text) == (
+                mavlink.MAV_SEVERITY_NOTICE,
+                "gcs-guidance: AUTO confirmed: monitoring",
+            )
+    assert sent[-1][1] == "gcs-guidance: AUTO confirmed: monitoring"
+
+
+async def test_a_pilots_mode_mid_avoidance_is_told_and_never_fought(
+    gcs_flight: FlightFactory, tmp_path: Path
+) -> None:
+    """The pilot (or a failsafe) picks FBWA while the service flies the vehicle in GUIDED:
+    the operator reads that the service lets go, and it sends no mode or roll command for
+    the rest of the flight."""
+    flight = await gcs_flight("flight-test", tlog_dir=tmp_path)
+    service = flight.service
+    await flight.wait_for(
+        lambda: service.engine.state == "avoiding" and flight.mode == "GUIDED",
+        "the service flying the vehicle",
+    )
+    # Held at this step (lockstep): the switch happens on the vehicle itself, as an RC mode
+    # switch would make it, not as a command on the link.
+    assert flight.sitl.autopilot.set_mode(Mode.FBWA, "pilot's mode switch")
+    await flight.wait_for(lambda: service.engine.state == "monitor", "the service letting go")
+    report = await flight.finish()
+    assert report["mode_changes"][-1][1] == "FBWA"
+    assert [new for _, new, _ in report["transitions"]] == ["avoiding", "monitor"]
+    messages = tlog_messages(report["tlog"], ["STATUSTEXT", "COMMAND_LONG", "SET_ATTITUDE_TARGET"])
+    ours = [m for m in messages if m.get_srcSystem() == SERVICE_SYSID]
+    texts = [
+        (i, int(m.severity), m.text) for i, m in enumerate(ours) if m.get_type() == "STATUSTEXT"
+    ]
+    assert texts[0][2].endswith("blocked -> GUIDED")
+    let_go, severity, text = texts[1]
+    assert (severity, text) == (
+        mavlink.MAV_SEVERITY_NOTICE,
+        "gcs-guidance: FBWA active: not commanding",
+    )
+    assert len(texts) == 2
+    commands = [m for m in ours[let_go + 1 :] if m.get_type() != "STATUSTEXT"]
+    assert not [m for m in commands if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert not [m for m in commands if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    # Before it, the service did fly the vehicle: the check above is not vacuous.
+    assert any(m.get_type() == "SET_ATTITUDE_TARGET" for m in ours[:let_go])
+
+
+async def test_stopping_mid_avoidance_hands_back_and_says_so(tmp_path: Path) -> None:
+    """The service is stopped while it flies the vehicle: the operator reads at which item
+    the vehicle goes back to AUTO, and it does."""
+    # Lockstep flies the same flight whatever its time limit: stop it halfway through the
+    # avoidance that the whole flight shows.
+    whole = (await run_sim(SimOptions(scenario="flight-test"))).report["transitions"]
+    t_avoid_s = next(t for t, new, _ in whole if new == "avoiding")
+    t_monitor_s = next(t for t, new, _ in whole if new == "monitor" and t > t_avoid_s)
+    # The service stops RUN_OUT_S after the time limit (the run-out past a goal).
+    limit_s = (t_avoid_s + t_monitor_s) / 2 - RUN_OUT_S
+    assert limit_s > t_avoid_s
+    res = await run_sim(SimOptions(scenario="flight-test", time_limit_s=limit_s, tlog_dir=tmp_path))
+    assert not res.report["reached_goal"]
+    messages = tlog_messages(
+        res.report["tlog"], ["STATUSTEXT", "COMMAND_LONG", "HEARTBEAT", "MISSION_CURRENT"]
+    )
+    ours = [m for m in messages if m.get_srcSystem() == SERVICE_SYSID]
+    texts = [(i, m) for i, m in enumerate(ours) if m.get_type() == "STATUSTEXT"]
+    assert texts[0][1].text.endswith("blocked -> GUIDED")
+    said_at, last = texts[-1]
+    assert last.text.startswith("gcs-guidance: stopping -> AUTO at item ")
+    assert last.severity == mavlink.MAV_SEVERITY_NOTICE
+    item = int(last.text.rsplit(" ", 1)[1])
+    # After it, as in flight: the item first, then AUTO.
+    after = [m for m in ours[said_at + 1 :] if m.get_type() == "COMMAND_LONG"]
+    item_sent = next(
+        i
+        for i, m in enumerate(after)
+        if m.command == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT and m.param1 == item
+    )
+    auto_sent = next(
+        i
+        for i, m in enumerate(after)
+        if m.command == mavlink.MAV_CMD_DO_SET_MODE and m.param2 == ARDUPLANE_MODE_NUMBERS["AUTO"]
+    )
+    assert item_sent < auto_sent
+    # The vehicle's own last word before the service closed: AUTO, at that item.
+    vehicle = [m for m in messages if m.get_srcSystem() == 1]
+    last_heartbeat = [m for m in vehicle if m.get_type() == "HEARTBEAT"][-1]
+    last_current = [m for m in vehicle if m.get_type() == "MISSION_CURRENT"][-1]
+    assert last_heartbeat.custom_mode == ARDUPLANE_MODE_NUMBERS["AUTO"]
+    assert last_current.seq == item
+
+
+async def test_a_removed_obstacle_is_cleared_from_the_operators_map(
+    gcs_flight: FlightFactory, tmp_path: Path
+) -> None:
+    """An obstacle removed mid-flight goes off the ground station's map: its OA_DB item is
+    sent once more with everything 0 (as ArduPilot clears one) and never again, while the
+    others are still re-sent."""
+    flight = await gcs_flight("flight-test", tlog_dir=tmp_path)
+    service = flight.service
+    await flight.wait_for(lambda: service.stats.frames >= 1, "the first camera frame")
+    removed = flight.scenario.world.get("B")
+    assert removed is not None
+    assert service.apply_injection_payload(json.dumps({"op": "remove", "id": "B"}))
+    # Two re-send periods: every remaining item goes out again meanwhile.
+    await flight.fly_for(2 * OaDbPublisher().period_s)
+    report = await flight.finish()
+    oa_db = [
+        m
+        for m in tlog_messages(report["tlog"], ["ADSB_VEHICLE"])
+        if m.get_srcSystem() == SERVICE_SYSID and m.callsign == "OA_DB"
+    ]
+    # Which item is B: the one drawn at its centre (degE7; 1e-7 deg is about 1 cm).
+    lat_deg, lon_deg, _ = flight.scenario.origin.ned_to_geodetic(*removed.center_ne, 0.0)
+    at_b = {
+        m.ICAO_address
+        for m in oa_db
+        if m.lat != 0 and math.hypot(m.lat - lat_deg * 1e7, m.lon - lon_deg * 1e7) < 10
+    }
+    assert len(at_b) == 1
+    (icao,) = at_b
+    zeroed = [
+        i
+        for i, m in enumerate(oa_db)
+        if m.ICAO_address == icao and (m.lat, m.lon, m.altitude, m.squawk) == (0, 0, 0, 0)
+    ]
+    assert len(zeroed) == 1
+    later = oa_db[zeroed[0] + 1 :]
+    assert all(m.ICAO_address != icao for m in later)
+    others = {m.ICAO_address for m in oa_db} - {icao}
+    assert len(others) == len(flight.scenario.world.obstacles) - 1
+    assert {m.ICAO_address for m in later if m.squawk > 0} == others

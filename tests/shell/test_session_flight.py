@@ -20,7 +20,7 @@ from gcs_guidance.protocol.codec import mavlink
 from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.service import GuidanceService, ServiceConfig
 from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
-from sitl.core.autopilot import Autopilot
+from sitl.core.autopilot import Autopilot, Mode
 from sitl.core.setup import load_setup
 from sitl.protocol.codec import LinkCodec
 from sitl.protocol.vehicle import VehicleProtocol
@@ -163,3 +163,33 @@ def test_every_hand_back_sends_auto_only_after_the_items_ack(flight: Flight) -> 
                 item_sent = item_acked = False
     assert hand_backs >= 1
     assert flight.autopilot.mode.name == "AUTO"
+
+
+def _texts_sent(flight: Flight) -> list[str]:
+    """The STATUSTEXTs the service sent, as the vehicle decoded them from the wire."""
+    return [m.text for d, _t, m in flight.log if d == "up" and m.get_type() == "STATUSTEXT"]
+
+
+def test_the_operator_reads_every_decision_of_the_flight(flight: Flight) -> None:
+    texts = _texts_sent(flight)
+    assert texts[0] == "gcs-guidance: avoiding: item 1 blocked -> GUIDED"
+    assert "gcs-guidance: handing back -> AUTO at item 1" in texts
+    assert texts[-1] == "gcs-guidance: AUTO confirmed: monitoring"
+
+
+def test_a_pilots_mode_while_rejoining_is_reported_as_such() -> None:
+    """FBWA selected once the vehicle is back in AUTO but before the service has confirmed
+    it: the service lets go and says so, and does not report "AUTO confirmed"."""
+    f = Flight()
+    while not (f.service.engine.state == "rejoining" and f.autopilot.mode is Mode.AUTO):
+        assert f.autopilot.time_s < 120.0, "the service never handed back"
+        f.step()
+    assert f.autopilot.set_mode(Mode.FBWA, "pilot's mode switch")
+    while f.service.engine.state != "monitor":
+        assert f.autopilot.time_s < 130.0, "the service never let go"
+        f.step()
+    f.step()  # what the service sent reaches the vehicle one step later
+    texts = _texts_sent(f)
+    assert texts[-1] == "gcs-guidance: FBWA active: not commanding"
+    assert "gcs-guidance: AUTO confirmed: monitoring" not in texts
+    assert f.autopilot.mode is Mode.FBWA
