@@ -171,9 +171,16 @@ async def test_live_page_during_a_lockstep_sim(browser: Any, artifacts: Path) ->
     report = result.report
     assert report["reached_goal"], report["transitions"]
     # The SITL's own world has no W1 (it was added on the ground station only): judge the
-    # vehicle's true track against it.
+    # vehicle's true track against it here.
     clearance = World([added]).horizontal_clearances_m(result.true_track_ned[:, 1:3])
     assert float(np.min(clearance)) > 5.0
+    # And from telemetry, as the operator sees it: the service's own track (the positions
+    # it flew on, ``trajectory`` [t_s, north_m, east_m, down_m]) clears the box too, and
+    # went past it.
+    telemetry_track_ned = np.array(report["trajectory"], dtype=np.float64).reshape(-1, 4)
+    assert float(np.max(telemetry_track_ned[:, 1])) > added.center_ne[0] + 60.0
+    telemetry_clearance_m = World([added]).horizontal_clearances_m(telemetry_track_ned[:, 1:3])
+    assert float(np.min(telemetry_clearance_m)) > 5.0
     # Avoidance came from it: the only obstacle, and the service took the vehicle.
     assert [m for _, m in report["mode_changes"]].count("GUIDED") >= 1
     assert any(new == "avoiding" for _, new, _ in report["transitions"])

@@ -16,7 +16,8 @@ import aiohttp
 import pytest
 
 from gcs_guidance.shell.cli import main
-from tests.web.helpers import WAIT_S, next_message
+from tests.web.helpers import WAIT_S, event, next_message
+from tests.web.helpers import command as send_command
 
 BIN = Path(sys.executable).parent
 
@@ -65,6 +66,45 @@ async def test_run_serves_the_page_until_stopped(token: str | None) -> None:
         _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 0, err.decode()
     assert f"live page on http://127.0.0.1:{http_port}/" in err.decode()
+
+
+async def test_run_with_http_token_gives_the_controls_to_that_token_only() -> None:
+    """``--http-token`` on the command line: a page without it, or with another (even the
+    one in $GCS_HTTP_TOKEN, which the option overrides), may watch but not control; the
+    page opened with it controls the service."""
+    http_port = free_port(socket.SOCK_STREAM)
+    env = {**os.environ, "GCS_HTTP_TOKEN": "env-token"}
+    proc = subprocess.Popen(
+        [str(BIN / "gcs-guidance"), "run", "--scenario", "empty",
+         "--connect", f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+         "--http", f"127.0.0.1:{http_port}", "--http-token", "cli-token"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+    )  # fmt: skip
+    url = f"ws://127.0.0.1:{http_port}/ws"
+    try:
+        hello = await _hello(url, proc)  # waits for the process to serve
+        assert hello["controls"]["token_required"] is True
+        async with aiohttp.ClientSession() as http:
+            for query in ("", "?token=wrong", "?token=env-token"):
+                async with http.ws_connect(url + query) as ws:
+                    hello_msg = await next_message(ws, lambda m: m["topic"] == "hello")
+                    assert hello_msg["payload"]["controls"]["allowed"] is False, query
+                    await send_command(ws, "control", {"avoidance": "off"})
+                    refused = await next_message(ws, event("command_rejected"))
+                    assert "token" in refused["payload"]["reason"], query
+            async with http.ws_connect(url + "?token=cli-token") as ws:
+                hello_msg = await next_message(ws, lambda m: m["topic"] == "hello")
+                assert hello_msg["payload"]["controls"]["allowed"] is True
+                # Nothing refused has changed anything: avoidance is still on.
+                assert hello_msg["payload"]["avoidance_enabled"] is True
+                await send_command(ws, "control", {"avoidance": "off"})
+                applied = await next_message(ws, event("control_applied"))
+                assert applied["payload"]["avoidance"] == "off"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 0, err.decode()
+    assert "cli-token" not in err.decode()  # a secret is never logged
 
 
 @pytest.mark.parametrize("command", [["sim"], ["run", "--connect", "udpin:0.0.0.0:14550",
