@@ -17,6 +17,10 @@ topic              direction  QoS  retained  payload (JSON unless noted)
 ``control``        in         1    -         ``{"avoidance": "on" | "off"}``
 =================  =========  ===  ========  ===========================================
 
+The payloads' fields are listed once, in docs/live-view.md (the live page carries the same
+payloads); tests/package/test_docs.py holds ``state`` and ``plan`` there to what the service
+builds.
+
 Guidance never waits on the broker: the service's listener callback only appends to a
 bounded queue (the oldest message is dropped when it is full, and counted); one publisher
 task drains it while connected. When the broker is down, refuses us or restarts, the bridge
