@@ -557,7 +557,9 @@ class GuidanceService:
                     log.warning("command %s", ev.describe())
                 if is_item_result(ev):
                     self._apply(
-                        self.commander.hand_back.on_item_result(ev, self._target(), self.link_ok)
+                        self.commander.hand_back.on_item_result(
+                            ev, self._target(), self.link_ok, self._vehicle_mode()
+                        )
                     )
 
     def _handle_stream_step(self, step: StreamStep) -> None:
@@ -939,8 +941,12 @@ class GuidanceService:
         self._send_operator(obstacle_distance(pts, int(tel.time_s * 1e6), max_distance_m=radius_m))
 
     def _mode(self) -> str:
+        return self._vehicle_mode() or "?"
+
+    def _vehicle_mode(self) -> str | None:
+        """The vehicle's mode as last heard (None before any heartbeat)."""
         st = self.vehicle_view.state
-        return st.mode_name if st is not None else "?"
+        return st.mode_name if st is not None else None
 
     def _publish_plan(self, result: FrameResult, engine_ms: float) -> None:
         if not self.listeners or result.plan is None:

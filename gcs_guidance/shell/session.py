@@ -139,6 +139,9 @@ class AwaitingItem:
 
 HandBackState = HandBackIdle | AwaitingItem
 
+#: Modes a hand-back's AUTO may follow: the one the service set (GUIDED) and AUTO itself.
+HAND_BACK_FROM_MODES = frozenset({"GUIDED", "AUTO"})
+
 
 class HandBack:
     """The two steps of ``commands.rejoin_mission`` with the wait between them.
@@ -162,12 +165,22 @@ class HandBack:
         return [Submit(item_request, f"mission current {seq}")]
 
     def on_item_result(
-        self, result: cmds.CommandResult, target: tuple[int, int] | None, link_ok: bool
+        self,
+        result: cmds.CommandResult,
+        target: tuple[int, int] | None,
+        link_ok: bool,
+        vehicle_mode: str | None = None,
     ) -> list[Action]:
         """Step two, after the final result of a DO_SET_MISSION_CURRENT; ``target`` None
-        (no vehicle) or a lost link abandons the hand-back."""
+        (no vehicle) or a lost link abandons the hand-back, and so does a ``vehicle_mode``
+        the service did not set (anything but GUIDED or AUTO; None: not known)."""
         state, self.state = self.state, HandBackIdle()
         if not isinstance(state, AwaitingItem) or target is None or not link_ok:
+            return []
+        if vehicle_mode is not None and vehicle_mode not in HAND_BACK_FROM_MODES:
+            # The pilot (or a failsafe) chose this mode between the item request and its
+            # ACK: AUTO now would override them.
+            log.info("not requesting AUTO at item %d: %s is active", state.seq, vehicle_mode)
             return []
         out: list[Action] = []
         if not result.accepted and result.outcome is not cmds.CommandOutcome.SUPERSEDED:

@@ -89,6 +89,8 @@ class Wire:
         self.downlink: list[bytes] = []  # sent by the vehicle, not yet delivered
         self.sent: list[Any] = []  # every message the ground station sent, in order
         self.results: list[cmds.CommandResult] = []
+        # The vehicle's mode as the ground station last heard it (its HEARTBEAT), or None.
+        self.heard_mode: str | None = None
 
     # -- the ground station (what GuidanceService does with the session's actions) ----------
     def execute(self, commands: Sequence[Command], now_s: float) -> None:
@@ -116,7 +118,10 @@ class Wire:
             if isinstance(ev, cmds.CommandResult):
                 self.results.append(ev)
                 if is_item_result(ev):
-                    self.apply(self.commander.hand_back.on_item_result(ev, VEHICLE, True), now_s)
+                    actions = self.commander.hand_back.on_item_result(
+                        ev, VEHICLE, True, self.heard_mode
+                    )
+                    self.apply(actions, now_s)
 
     def send(self, msg: Any) -> None:
         self.sent.append(msg)
@@ -195,6 +200,27 @@ def test_hand_back_sends_auto_only_after_the_item_is_acknowledged() -> None:
         (DO_SET_MISSION_CURRENT, cmds.CommandOutcome.ACCEPTED),
         (DO_SET_MODE, cmds.CommandOutcome.ACCEPTED),
     ]
+
+
+def test_a_pilots_mode_before_the_items_ack_ends_the_hand_back_without_auto() -> None:
+    wire = Wire(ModeRequestLimiter(repeat_s=0.0))
+    guided(wire)
+    wire.execute([SetMissionCurrent(3), AUTO], now_s=5.0)
+    wire.deliver(5.1)
+    # The pilot takes over between the item request and its ACK.
+    assert wire.autopilot.set_mode(int(ARDUPLANE_MODE_NUMBERS["FBWA"]), "RC")
+    wire.heard_mode = "FBWA"
+    wire.receive(5.2)  # the ACK
+    assert wire.in_flight() == []
+    assert wire.commander.hand_back.state == HandBackIdle()
+    wire.round_trip(5.3)
+    assert wire.autopilot.mode == Mode.FBWA
+    # In GUIDED (the mode the service set), the same ACK is followed by AUTO.
+    wire.autopilot.set_mode(int(ARDUPLANE_MODE_NUMBERS["GUIDED"]), "GCS command")
+    wire.heard_mode = "GUIDED"
+    wire.execute([SetMissionCurrent(3), AUTO], now_s=6.0)
+    wire.round_trip(6.1)
+    assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MODE, AUTO_NUMBER)]
 
 
 def test_a_refused_item_falls_back_to_mission_set_current_then_auto() -> None:
