@@ -100,6 +100,12 @@ class EngineConfig:
     reposition_min_m: float = 45.0
     reposition_period_s: float = 1.0
     reposition_max_m: float = 200.0
+    # Roll mode: steer for the farthest point along the plan, at least this far away and at
+    # most ``reposition_max_m``, that a turn then a straight line from here reaches clear of
+    # every keep-out radius, as waypoint mode's DO_REPOSITION does (0: follow the plan's own
+    # segments). Dijkstra's path bends round risk, cell by cell; flying its segments one
+    # after another took roll mode on detours that waypoint mode, cutting across, did not.
+    roll_pursuit_min_m: float = 45.0
     # Plan commitment (``AvoidanceEngine._commit``): the path in force is kept while clear
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
@@ -242,6 +248,9 @@ class AvoidanceEngine:
         self._bounce_s = -math.inf
         self._handback_wp_seq: int | None = None
         self._path_ned: FloatArray = np.zeros((0, 3))
+        # Roll mode: the point (NED north/east) the roll commands steer for, from the latest
+        # frame (``roll_pursuit_min_m``); None: follow the plan's segments.
+        self._pursuit: FloatArray | None = None
         self._last_reposition: tuple[float, float] | None = None
         self._last_reposition_s = -math.inf
         self._mission_done = False
@@ -448,6 +457,17 @@ class AvoidanceEngine:
                 commands.append(SetMode("GUIDED", why))
             elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
                 commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
+        self._pursuit = None
+        if (
+            self.state == "avoiding"
+            and cfg.command == "roll"
+            and cfg.roll_pursuit_min_m > 0
+            and plan is not None
+            and plan.status == "ok"
+        ):
+            point = self._farthest_clear_point(tel, cfg.roll_pursuit_min_m)
+            if point is not None:
+                self._pursuit = point[:2]
         return FrameResult(
             tuple(commands),
             tuple(events),
@@ -658,12 +678,10 @@ class AvoidanceEngine:
             ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
         return ok
 
-    def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
-        """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies
-        straight at it from wherever it is, not along our plan, so the target is the farthest
-        point along the smoothed plan (at least ``reposition_min_m`` away, every 10 m up to
-        ``reposition_max_m``) whose turn-then-line from here is clear; else the plan's first
-        corner, which the plan's own first segment reaches clear."""
+    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
+        """The farthest point along the smoothed plan (every 10 m and at its corners, up to
+        ``reposition_max_m`` along it, at least ``min_m`` from the vehicle) whose turn then
+        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -671,20 +689,32 @@ class AvoidanceEngine:
         seg = np.diff(path[:, :2], axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])
         cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-        cfg = self.config
-        stations = np.arange(cfg.reposition_min_m, min(cum[-1], cfg.reposition_max_m) + 1e-9, 10.0)
-        stations = np.unique(np.concatenate([stations, cum[1:][cum[1:] <= cfg.reposition_max_m]]))
+        max_m = self.config.reposition_max_m
+        stations = np.arange(min_m, min(cum[-1], max_m) + 1e-9, 10.0)
+        stations = np.unique(np.concatenate([stations, cum[1:][cum[1:] <= max_m]]))
         k = np.minimum(np.searchsorted(cum, stations, side="right") - 1, seg.shape[0] - 1)
         frac = np.where(seg_len[k] > 0, (stations - cum[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
         cands = path[k, :2] + frac[:, None] * seg[k]
-        far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= cfg.reposition_min_m
+        far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
         cands, k = cands[far], k[far]
         if cands.shape[0]:
             ok = np.flatnonzero(self._flights_clear(tel, cands))
             if ok.size:
                 best = int(ok.max())  # the farthest along the plan
                 return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
-        return np.asarray(path[1], dtype=np.float64)
+        return None
+
+    def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
+        """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies
+        straight at it from wherever it is, not along our plan, so the target is the farthest
+        clear point along the plan (``_farthest_clear_point``, at least ``reposition_min_m``
+        away); else the plan's first corner, which the plan's own first segment reaches
+        clear."""
+        path = self._path_ned
+        if path.shape[0] < 2:
+            return None
+        point = self._farthest_clear_point(tel, self.config.reposition_min_m)
+        return point if point is not None else np.asarray(path[1], dtype=np.float64)
 
     def _reposition(self, tel: Telemetry) -> list[Command]:
         target = self._reposition_target(tel)
@@ -710,6 +740,20 @@ class AvoidanceEngine:
         while avoiding in roll mode; None otherwise."""
         if self.state != "avoiding" or self.config.command != "roll" or tel.mode != "GUIDED":
             return None
+        if self._pursuit is not None:
+            # Pure pursuit: the course straight at the point from wherever the MAV is now,
+            # which makes the turn-then-line that ``_flights_clear`` found clear; a line
+            # from where it was would be rejoined from outside the turn instead.
+            target = self._pursuit
+            roll = follow_line_roll(
+                tel.pos_ned[:2],
+                target,
+                tel.pos_ned[:2],
+                tel.course_rad,
+                tel.airspeed_mps,
+                self.config.follower,
+            )
+            return RollCommand(roll)
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -730,6 +774,12 @@ class AvoidanceEngine:
     @property
     def path_ned(self) -> FloatArray:
         return self._path_ned
+
+    @property
+    def pursuit_ne(self) -> FloatArray | None:
+        """Roll mode: the point (NED north, east; m) the roll commands steer for, or None
+        while they follow the plan's segments (``EngineConfig.roll_pursuit_min_m``)."""
+        return self._pursuit
 
 
 def _length_m(path_ne: FloatArray) -> float:

@@ -211,3 +211,45 @@ def test_the_bounce_rule_lapses_near_the_waypoint_and_after_its_hold() -> None:
     for k in range(1, 4):  # 26 s after: lapsed
         eng.on_frame(_heading(31.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
     assert eng.state == "rejoining"
+
+
+def _segment_point_distance_m(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    d = b - a
+    t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
+    return float(np.hypot(*(a + t * d - p)))
+
+
+def test_roll_mode_steers_for_a_far_clear_point_on_the_plan() -> None:
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll"))
+    now = tel(0.0, 0.0, "AUTO")
+    eng.on_frame(now, blocked_view())
+    eng.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view())
+    now = tel(0.1, 1.3, "GUIDED")
+    assert eng.state == "avoiding"
+    target = eng.pursuit_ne
+    assert target is not None
+    pos = np.array(now.pos_ned[:2])
+    # On the plan, at least roll_pursuit_min_m ahead, and the straight way there passes the
+    # pole (80 m ahead, radius 8) outside the 8 m margin: it cuts the plan's corners only
+    # where that is clear.
+    path = eng.path_ned[:, :2]
+    on_plan = min(_segment_point_distance_m(a, b, target) for a, b in zip(path[:-1], path[1:]))
+    assert on_plan < 1e-6
+    assert float(np.hypot(*(target - pos))) >= eng.config.roll_pursuit_min_m
+    assert _segment_point_distance_m(pos, target, np.array([0.0, 80.0])) > 16.0
+    # The roll command turns towards it (positive roll: to the right, east-bound: south).
+    cmd = eng.on_telemetry(now)
+    assert cmd is not None
+    bearing = math.atan2(target[1] - pos[1], target[0] - pos[0]) - now.yaw_rad
+    bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+    assert abs(bearing) > math.radians(5)
+    assert math.copysign(1.0, cmd.roll_rad) == math.copysign(1.0, bearing)
+
+
+def test_roll_pursuit_off_follows_the_plans_segments() -> None:
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", roll_pursuit_min_m=0.0))
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+    eng.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view())
+    assert eng.state == "avoiding"
+    assert eng.pursuit_ne is None
+    assert eng.on_telemetry(tel(0.1, 1.3, "GUIDED")) is not None
