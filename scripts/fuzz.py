@@ -3,6 +3,7 @@
 
     .venv/bin/python scripts/fuzz.py [--targets all|a,b] [--runs 1000000] [--timeout-s 1]
                                      [--rss-limit-mb 2048] [--out DIR] [--engine atheris|random]
+                                     [--seed N]
 
 Each target runs in its own process under atheris (libFuzzer, coverage-guided over the
 instrumented ``gcs_guidance``, ``sitl``, ``virtual_obstacles`` and ``mavsign``)
@@ -12,8 +13,9 @@ for ``--runs`` inputs. An input taking over ``--timeout-s`` is a failure (libFuz
 are written to ``DIR/TARGET/`` (replay one: ``scripts/fuzz.py --replay TARGET FILE``), the
 corpus is kept in ``DIR/TARGET/corpus`` so a later run continues the search.
 
-``--engine random`` (no atheris) feeds seeded random and mutated byte strings instead, timing
-every input and sampling VmRSS itself.
+``--engine random`` (no atheris) feeds seeded random and mutated byte strings instead
+(``--seed N``: another seed, other inputs), timing every input in CPU seconds (a busy
+neighbour must not make an input look slow) and sampling VmRSS itself.
 
 Prints, per target: inputs run, crashes, slowest input (s), peak RSS (MiB), wall time.
 Exit 0 only when every target ran its budget with no crash, timeout or memory overrun.
@@ -77,11 +79,11 @@ def _timed(target: Any, stats_path: Path) -> Any:
         stats_path.write_text(json.dumps(state))
 
     def run(data: bytes) -> None:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             target(data)
         finally:
-            dt = time.perf_counter() - t0
+            dt = time.process_time() - t0
             state["n"] += 1
             if dt > state["slowest"]:
                 state["slowest"] = dt
@@ -118,11 +120,13 @@ def worker_atheris(
 
 
 def worker_random(
-    name: str, runs: int, timeout_s: float, rss_mb: int, out: Path, max_time_s: int
+    name: str, runs: int, timeout_s: float, rss_mb: int, out: Path, max_time_s: int, seed: int = 0
 ) -> None:
-    """Seeded random and mutated inputs; prints libFuzzer-style final stats."""
+    """Seeded random and mutated inputs; prints libFuzzer-style final stats. An input's time
+    is the process's CPU time, not the wall clock: on a shared machine a descheduled worker
+    would otherwise report timeouts that are only the neighbours' load."""
     target = _load_target(name, instrument=False)
-    rng = random.Random(0)
+    rng = random.Random(seed)
     pool: list[bytes] = [b""]
     slowest = 0.0
     peak = _rss_mib()
@@ -141,7 +145,7 @@ def worker_random(
             data = bytes(base[:2048])
         else:
             data = rng.randbytes(rng.randint(0, 1024))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             target(data)
         except Exception as err:
@@ -150,7 +154,7 @@ def worker_random(
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
             print(f"==CRASH== {path}: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
         slowest = max(slowest, dt)
         if dt > timeout_s:
             print(f"==TIMEOUT== input {i} took {dt:.2f} s", file=sys.stderr, flush=True)
@@ -174,7 +178,7 @@ def run_target(name: str, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--worker", name, "--runs", str(args.runs),
            "--timeout-s", str(args.timeout_s), "--rss-limit-mb", str(args.rss_limit_mb),
            "--out", str(args.out), "--engine", args.engine,
-           "--max-time-s", str(args.max_time_s)]  # fmt: skip
+           "--max-time-s", str(args.max_time_s), "--seed", str(args.seed)]  # fmt: skip
     t0 = time.perf_counter()
     with log_path.open("w") as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
@@ -226,6 +230,12 @@ def main(argv: list[str] | None = None) -> int:
         help="crashes, corpus, logs (default: $TMPDIR/gcs-fuzz)",
     )
     ap.add_argument("--engine", choices=("atheris", "random"), default="atheris")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="--engine random: the generator's seed (another seed, other inputs; default 0)",
+    )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--replay", nargs=2, metavar=("TARGET", "FILE"), help="run one input")
@@ -237,8 +247,20 @@ def main(argv: list[str] | None = None) -> int:
         print("no failure")
         return 0
     if args.worker:
-        worker = worker_atheris if args.engine == "atheris" else worker_random
-        worker(args.worker, args.runs, args.timeout_s, args.rss_limit_mb, args.out, args.max_time_s)
+        if args.engine == "atheris":
+            worker_atheris(
+                args.worker, args.runs, args.timeout_s, args.rss_limit_mb, args.out, args.max_time_s
+            )
+        else:
+            worker_random(
+                args.worker,
+                args.runs,
+                args.timeout_s,
+                args.rss_limit_mb,
+                args.out,
+                args.max_time_s,
+                args.seed,
+            )
         return 0
     names = TARGET_NAMES if args.targets == "all" else tuple(args.targets.split(","))
     unknown = set(names) - set(TARGET_NAMES)
