@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_guidance.core.depth_map import DepthMap
-from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
+from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned, wrap_angle_rad
 from gcs_guidance.core.guidance import (
     FollowerConfig,
     TurnEstimate,
@@ -106,6 +106,10 @@ class EngineConfig:
     # segments). Dijkstra's path bends round risk, cell by cell; flying its segments one
     # after another took roll mode on detours that waypoint mode, cutting across, did not.
     roll_pursuit_min_m: float = 45.0
+    # ... while the MAV crabs (course against heading) by at most this much: in a strong
+    # crosswind the camera, pointing along the nose, barely sees the track, and straight
+    # runs across a forest at 7 m/s of wind drifted into trees beside it.
+    roll_pursuit_max_crab_rad: float = math.radians(15.0)
     # Plan commitment (``AvoidanceEngine._commit``): the path in force is kept while clear
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
@@ -464,6 +468,8 @@ class AvoidanceEngine:
             and cfg.roll_pursuit_min_m > 0
             and plan is not None
             and plan.status == "ok"
+            and abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
+            <= cfg.roll_pursuit_max_crab_rad
         ):
             point = self._farthest_clear_point(tel, cfg.roll_pursuit_min_m)
             if point is not None:

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -109,13 +109,6 @@ class PlannerConfig:
     # An occupied coarse cell may be entered at this cost on top of its risk of 1 (inf: never,
     # departure (2) everywhere). See the module docstring, departure (3).
     coarse_occupied_cost: float = 1.0
-    # When no path exists at ``safety_margin_m``, plan again with each of these margins in
-    # turn (metres, smaller ones only; k-sigma still added) before giving up. Without a
-    # path the MAV flies the least-risk heading, chosen afresh each frame: in a dense
-    # forest that heading swung from side to side and the MAV passed within a metre of a
-    # tree it was trying to keep 8 m from. A path through a gap at a smaller margin holds
-    # from frame to frame.
-    fallback_margins_m: tuple[float, ...] = (4.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in (
@@ -134,11 +127,6 @@ class PlannerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0) and name != "risk_cap_m":
                 raise InvalidInputError(f"PlannerConfig.{name} must be finite and >= 0, got {v}")
-        if not all(math.isfinite(m) and m >= 0.0 for m in self.fallback_margins_m):
-            raise InvalidInputError(
-                f"PlannerConfig.fallback_margins_m must be finite and >= 0, got"
-                f" {self.fallback_margins_m}"
-            )
         if not self.coarse_occupied_cost >= 0.0:
             raise InvalidInputError(
                 f"PlannerConfig.coarse_occupied_cost must be >= 0 (inf: never entered), got"
@@ -168,9 +156,6 @@ class PlanResult:
     risk: FloatArray = field(repr=False)
     # The occupied coarse cells the path may cross (departure (3)); None: none.
     soft: BoolArray | None = field(default=None, repr=False)
-    # The safety margin (m) the cells were grown by: ``PlannerConfig.safety_margin_m`` or,
-    # when no path existed with it, one of its ``fallback_margins_m``.
-    margin_m: float = math.nan
 
     @property
     def impassable(self) -> BoolArray:
@@ -339,20 +324,7 @@ class Planner:
             keepout = self.turn_keepout(turn_radius_m, goal)
         if mark is not None:
             mark("occupancy")
-        cfg = self.config
-        result = replace(
-            self.plan_on(occupied, goal, obstacles, keepout, mark), margin_m=cfg.safety_margin_m
-        )
-        for margin_m in cfg.fallback_margins_m:
-            if result.status != "no_path" or not obstacles:
-                break
-            if margin_m >= cfg.safety_margin_m:
-                continue
-            smaller = self.occupancy(obstacles, extra_margin_m=margin_m - cfg.safety_margin_m)
-            retry = self.plan_on(smaller, goal, obstacles, keepout)
-            if retry.status != "no_path":
-                result = replace(retry, margin_m=margin_m)
-        return result
+        return self.plan_on(occupied, goal, obstacles, keepout, mark)
 
     def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
         """Cells inside either turn circle (see ``plan``); a circle holding the goal is left

@@ -58,6 +58,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "bounce_exempt_m": (float, 0.0, math.inf, True),
         "bounce_hold_s": (float, 0.0, math.inf, True),
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
+        "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
     },
 }
 
@@ -118,7 +119,11 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         follower = engine.follower
         if "roll_limit_deg" in g:
             follower = replace(follower, roll_limit_rad=math.radians(g.pop("roll_limit_deg")))
-        for deg in ("rejoin_max_bearing_deg", "rejoin_bounce_bearing_deg"):
+        for deg in (
+            "rejoin_max_bearing_deg",
+            "rejoin_bounce_bearing_deg",
+            "roll_pursuit_max_crab_deg",
+        ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))
         new_engine = replace(engine, planner=planner, follower=follower, **g)

@@ -253,3 +253,18 @@ def test_roll_pursuit_off_follows_the_plans_segments() -> None:
     assert eng.state == "avoiding"
     assert eng.pursuit_ne is None
     assert eng.on_telemetry(tel(0.1, 1.3, "GUIDED")) is not None
+
+
+def test_roll_pursuit_waits_while_the_mav_crabs_in_a_crosswind() -> None:
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll"))
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+
+    def crabbing(t: float, east: float, crab_deg: float) -> Telemetry:
+        course = math.pi / 2 + math.radians(crab_deg)
+        return Telemetry(t, (0.0, east, -40.0), 0.0, 0.0, math.pi / 2, course, 13.0, "GUIDED", 1)
+
+    eng.on_frame(crabbing(0.1, 1.3, 20.0), blocked_view())
+    assert eng.state == "avoiding"
+    assert eng.pursuit_ne is None  # 20 deg of crab: the plan's segments
+    eng.on_frame(crabbing(0.2, 2.6, 10.0), blocked_view())
+    assert eng.pursuit_ne is not None

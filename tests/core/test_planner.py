@@ -350,20 +350,3 @@ def test_row_flags_match_the_sparse_products() -> None:
             by_matrix = (planner._crossed @ hard.astype(np.float64)) > 0.0
             assert np.array_equal((fast & 1) > 0, by_matrix)
 
-
-def test_no_path_at_the_margin_falls_back_to_smaller_margins() -> None:
-    # A wall 40 m ahead with one gap: 30 m between the blobs' edges. Grown by 8 m + k sigma
-    # the cells round the gap close it; grown by less they leave it open.
-    wall = [blob(40.0, y, 3.0, 0.5) for y in np.arange(-300.0, 301.0, 6.0) if abs(y) >= 16.0]
-    strict = replace(STRICT_CONFIG, fallback_margins_m=())
-    assert Planner(GEO, strict).plan(wall, [200.0, 0.0]).status == "no_path"
-    res = Planner(GEO, replace(STRICT_CONFIG, fallback_margins_m=(4.0, 0.0))).plan(
-        wall, [200.0, 0.0]
-    )
-    assert res.status == "ok"
-    assert res.margin_m in (4.0, 0.0)
-    # Through the gap, never closer to a blob than the margin it was planned with.
-    assert min_clearance(res.smoothed_xy, wall, GEO.radius_m) >= res.margin_m + 1.0
-    assert abs(res.smoothed_xy[:, 1]).max() < 13.0
-    # A path found at the full margin is never replaced.
-    assert PLANNER.plan([blob(80.0, 0.0)], [300.0, 0.0]).margin_m == 8.0
