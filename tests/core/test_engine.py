@@ -1,5 +1,6 @@
 """The avoidance state machine on hand-made telemetry (no sockets)."""
 
+import itertools
 import math
 
 import numpy as np
@@ -233,7 +234,7 @@ def test_roll_mode_steers_for_a_far_clear_point_on_the_plan() -> None:
     # pole (80 m ahead, radius 8) outside the 8 m margin: it cuts the plan's corners only
     # where that is clear.
     path = eng.path_ned[:, :2]
-    on_plan = min(_segment_point_distance_m(a, b, target) for a, b in zip(path[:-1], path[1:]))
+    on_plan = min(_segment_point_distance_m(a, b, target) for a, b in itertools.pairwise(path))
     assert on_plan < 1e-6
     assert float(np.hypot(*(target - pos))) >= eng.config.roll_pursuit_min_m
     assert _segment_point_distance_m(pos, target, np.array([0.0, 80.0])) > 16.0
