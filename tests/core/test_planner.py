@@ -349,4 +349,3 @@ def test_row_flags_match_the_sparse_products() -> None:
             assert np.array_equal(fast, slow)
             by_matrix = (planner._crossed @ hard.astype(np.float64)) > 0.0
             assert np.array_equal((fast & 1) > 0, by_matrix)
-
