@@ -150,7 +150,7 @@ def worker_random(
             target(data)
         except Exception as err:
             crashes += 1
-            path = out / name / f"crash-{i}"
+            path = out / name / f"crash-s{seed}-{i}"  # another seed must not overwrite it
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
             print(f"==CRASH== {path}: {type(err).__name__}: {err}", file=sys.stderr, flush=True)

@@ -742,8 +742,9 @@ class AvoidanceEngine:
         return []
 
     def on_telemetry(self, tel: Telemetry) -> RollCommand | None:
-        """Roll command from the vector-field follower on the current plan's first segment,
-        while avoiding in roll mode; None otherwise."""
+        """Roll command while avoiding in roll mode (None otherwise): towards the pursuit
+        point (``pursuit_ne``) when the last frame found one, else from the vector-field
+        follower on the plan's current segment."""
         if self.state != "avoiding" or self.config.command != "roll" or tel.mode != "GUIDED":
             return None
         if self._pursuit is not None:

@@ -269,3 +269,15 @@ def test_roll_pursuit_waits_while_the_mav_crabs_in_a_crosswind() -> None:
     assert eng.pursuit_ne is None  # 20 deg of crab: the plan's segments
     eng.on_frame(crabbing(0.2, 2.6, 10.0), blocked_view())
     assert eng.pursuit_ne is not None
+    # Crab measured across +-180 deg: flying south, the heading just one side of 180 deg and
+    # the course just the other, 5.7 deg apart (not 354).
+    south = AvoidanceEngine([Waypoint(1, (-600.0, 0.0, -40.0))], EngineConfig(command="roll"))
+
+    def southward(t: float, north: float, mode: str) -> Telemetry:
+        yaw, course = math.pi - 0.05, -math.pi + 0.05
+        return Telemetry(t, (north, 0.0, -40.0), 0.0, 0.0, yaw, course, 13.0, mode, 1)
+
+    south.on_frame(southward(0.0, 0.0, "AUTO"), blocked_view())
+    south.on_frame(southward(0.1, -1.3, "GUIDED"), blocked_view())
+    assert south.state == "avoiding"
+    assert south.pursuit_ne is not None
