@@ -23,6 +23,7 @@ from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
 from sitl.core.autopilot import Autopilot, Mode
 from sitl.core.setup import load_setup
 from sitl.protocol.codec import LinkCodec
+from sitl.protocol.telemetry import heartbeat
 from sitl.protocol.vehicle import VehicleProtocol
 from virtual_obstacles.scenario import load_scenario
 
@@ -192,4 +193,31 @@ def test_a_pilots_mode_while_rejoining_is_reported_as_such() -> None:
     texts = _texts_sent(f)
     assert texts[-1] == "gcs-guidance: FBWA active: not commanding"
     assert "gcs-guidance: AUTO confirmed: monitoring" not in texts
+    assert f.autopilot.mode is Mode.FBWA
+
+
+def _item_request_pending(f: Flight) -> bool:
+    """The service's next bytes to the vehicle hold a DO_SET_MISSION_CURRENT."""
+    data = b"".join(f.wire.pending)
+    return any(
+        _kind(m) == ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT)
+        for m in LinkCodec(1, 1).parse(data)
+    )
+
+
+def test_a_pilots_mode_before_the_items_ack_gets_no_auto() -> None:
+    """FBWA selected while the hand-back's item request is on its way: the vehicle's
+    heartbeat says so before the item's ACK arrives, and the service sends no AUTO."""
+    f = Flight()
+    while not _item_request_pending(f):
+        assert f.autopilot.time_s < 120.0, "the service never handed back"
+        f.step()
+    assert f.autopilot.set_mode(Mode.FBWA, "pilot's mode switch")
+    f._to_service([(0, heartbeat(f.autopilot, f.autopilot.time_s))])
+    sent_before = len(f.log)
+    for _ in range(int(10.0 / PHYSICS_DT_S)):  # 10 s on
+        f.step()
+    ups = [_kind(m) for d, _t, m in f.log[sent_before:] if d == "up"]
+    assert ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT) in ups  # it did arrive
+    assert ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MODE) not in ups
     assert f.autopilot.mode is Mode.FBWA
