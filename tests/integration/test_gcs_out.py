@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_guidance.shell.service import gcs_out_connection
 from gcs_guidance.shell.sim import SimOptions, run_sim
+from tests.integration.link_cut import link_cut_options
 
 BIN = Path(sys.executable).parent
 HERE = Path(__file__).parent
@@ -114,16 +115,7 @@ async def test_the_operators_ground_station_hears_that_the_link_is_lost() -> Non
     is still silent."""
     gcs = UdpGcs()
     try:
-        res = await run_sim(
-            SimOptions(
-                scenario="flight-test",
-                link_pause_s=5.0,
-                link_timeout_s=3.0,
-                # Longer than the outage: the vehicle's own GCS failsafe would switch to RTL.
-                sitl_params={"FS_LONG_TIMEOUT": 10.0},
-                gcs_out=f"udp:127.0.0.1:{gcs.port}",
-            )
-        )
+        res = await run_sim(link_cut_options(gcs_out=f"udp:127.0.0.1:{gcs.port}"))
         # One text per transition and the link loss; the last datagrams may be in flight.
         want = len(res.report["transitions"]) + 1
         deadline = time.monotonic() + 30.0

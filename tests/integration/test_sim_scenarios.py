@@ -19,6 +19,7 @@ from gcs_guidance.shell.sim import RUN_OUT_S, WALL_CLOCK_KEYS, SimOptions, run_s
 from gcs_guidance.testing import FlightFactory
 from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
 from sitl.core.autopilot import Mode
+from tests.integration.link_cut import link_cut_options
 
 #: The service's own system id (its packets in the tlog; the vehicle is 1).
 SERVICE_SYSID = 255
@@ -82,20 +83,7 @@ async def test_empty_scenario_never_leaves_auto(gcs_flight: FlightFactory) -> No
 
 
 async def test_link_loss_mid_avoidance(tmp_path: Path) -> None:
-    # In lockstep the link-health clock is the simulated one: 5 s of silence trips the
-    # service's 3 s heartbeat timeout.
-    res = await run_sim(
-        SimOptions(
-            scenario="flight-test",
-            link_pause_s=5.0,
-            link_timeout_s=3.0,
-            # The vehicle's own GCS failsafe (FS_LONG_TIMEOUT, 5 s by default) is set longer
-            # than the outage: at 5 s it would switch to RTL, which the service rightly never
-            # overrides.
-            sitl_params={"FS_LONG_TIMEOUT": 10.0},
-            tlog_dir=tmp_path,
-        )
-    )
+    res = await run_sim(link_cut_options(tlog_dir=tmp_path))
     pause = res.link_pause
     assert pause is not None and pause["saw_link_lost"]
     assert pause["roll_commands_while_lost"] == 0
