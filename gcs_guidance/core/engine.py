@@ -125,6 +125,31 @@ class EngineConfig:
     roll_rejoin_horizon_m: float = 200.0
     waypoint_block_horizon_m: float = math.inf
     waypoint_rejoin_horizon_m: float = math.inf
+    # No collision-free path at the full margin: the paper's least-risk heading (the start
+    # cell farthest from any obstacle point), flown ``escape_reach_m`` out. With
+    # ``escape_bearings`` > 0 (an experiment, off by default), instead the escape target: a
+    # point ``escape_reach_m`` away on one of that many bearings round the MAV, whose
+    # turn-then-line from here keeps the most margin (an obstacle point's distance less its
+    # keep-out radius), counted up to ``escape_margin_cap_m`` over the whole way and again
+    # over the way beyond its first ``escape_skip_m`` (``_escape_target``). Of the targets
+    # within ``escape_tolerance_m`` of the best: the one nearest the last escape's bearing,
+    # if there was one within ``escape_hold_s`` (a frame with a path may come between two
+    # without), else the one nearest the waypoint. The paper's heading swings between +-79
+    # deg frame by frame in a forest; the escape targets ended that (roll mode: no loop
+    # run left in the eval) but, judged on a memory that forgets what leaves the camera's
+    # view, turned the MAV into obstacles it no longer held: 37 waypoint-mode runs passed
+    # closer than 5 m (11 with the paper's heading). docs/evaluation.md, Session 9.
+    escape_reach_m: float = 100.0
+    escape_bearings: int = 0
+    escape_margin_cap_m: float = 4.0
+    escape_tolerance_m: float = 1.0
+    escape_hold_s: float = 2.0
+    escape_skip_m: float = 25.0
+    # ... and only while the MAV crabs by at most this much, else the paper's heading. The
+    # ways are judged from the nose; in 5-8 m/s of crosswind the MAV tracks 20-30 deg off
+    # it, and escapes so judged took it into trees the chosen way had passed (judging from
+    # the course instead did no better: the camera looks along the nose).
+    escape_max_crab_rad: float = math.radians(15.0)
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -140,6 +165,8 @@ class EngineConfig:
             )
         if self.acceptance_radius_m <= 0 or self.clear_frames_to_rejoin < 1:
             raise InvalidInputError("EngineConfig: acceptance radius > 0, clear frames >= 1")
+        if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
+            raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +295,10 @@ class AvoidanceEngine:
         self._committed: tuple[int, FloatArray] | None = None
         # The vehicle's own turns, measured every frame (``_turn_radius_m``).
         self.turns = TurnEstimate()
+        # NED bearing (rad) of the last escape target and its vehicle time; see
+        # ``EngineConfig.escape_reach_m``.
+        self._escape_bearing: float | None = None
+        self._escape_s = -math.inf
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -306,6 +337,7 @@ class AvoidanceEngine:
         self._bounces = 0
         self._last_reposition_s = -math.inf
         self._last_reposition = None
+        self._escape_s = -math.inf
 
     def _index_of_seq(self, seq: int | None) -> int | None:
         if seq is None:
@@ -391,10 +423,15 @@ class AvoidanceEngine:
                     ne = self._commit(tel, wp, ne, plan)
                 path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
             elif plan.status == "no_path":
-                # Fly the least-risk heading for a stretch; the next frame replans.
-                head = tel.yaw_rad + plan.heading_rad
+                # Fly towards the escape target for a stretch; the next frame replans.
                 p0 = np.array(tel.pos_ned[:2])
-                p1 = p0 + 100.0 * np.array([math.cos(head), math.sin(head)])
+                crab = abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
+                if cfg.escape_bearings > 0 and crab <= cfg.escape_max_crab_rad:
+                    p1 = self._escape_target(tel, goal_xy)
+                else:
+                    # The paper's least-risk heading.
+                    head = tel.yaw_rad + plan.heading_rad
+                    p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
         self._path_ned = path_ned
         self._occupied = plan.occupied if plan is not None else None
@@ -593,6 +630,78 @@ class AvoidanceEngine:
         if pts is None:
             return False
         return self._points_near_path(pts, cfg.rejoin_extra_margin_m) == 0
+
+    def _path_margins_m(
+        self,
+        paths: Sequence[FloatArray],
+        inflated: tuple[FloatArray, FloatArray],
+        skip_m: float = 0.0,
+    ) -> FloatArray:
+        """For each polyline (K_i, 2), body frame: the least distance from it of any obstacle
+        point less that point's keep-out radius (m; negative: inside it), over the part of
+        it beyond ``skip_m`` from its start (along it). inf: no points, or nothing beyond."""
+        p, rho = inflated
+        out = np.full(len(paths), np.inf)
+        if p.shape[0] == 0 or not paths:
+            return out
+        a = np.concatenate([q[:-1] for q in paths])
+        b = np.concatenate([q[1:] for q in paths])
+        owner = np.repeat(np.arange(len(paths)), [max(q.shape[0] - 1, 0) for q in paths])
+        d = b - a
+        ends = np.concatenate(
+            [np.cumsum(np.hypot(*np.diff(q, axis=0).T)) for q in paths if q.shape[0] > 1]
+        )
+        keep = ends > skip_m
+        a, d, owner = a[keep], d[keep], owner[keep]
+        if not a.shape[0]:
+            return out
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+        rel_x = p[None, :, 0] - a[:, None, 0]
+        rel_y = p[None, :, 1] - a[:, None, 1]
+        t = np.clip((rel_x * d[:, None, 0] + rel_y * d[:, None, 1]) / dd[:, None], 0.0, 1.0)
+        gx = rel_x - t * d[:, None, 0]
+        gy = rel_y - t * d[:, None, 1]
+        per_segment = np.min(np.sqrt(gx * gx + gy * gy) - rho[None, :], axis=1)
+        np.minimum.at(out, owner, per_segment)
+        return out
+
+    def _escape_target(self, tel: Telemetry, goal_xy: FloatArray) -> FloatArray:
+        """No path at the full margin: the escape target (NED north, east), see
+        ``EngineConfig.escape_reach_m``. Remembers its bearing for the next frame."""
+        cfg = self.config
+        n = cfg.escape_bearings
+        bearings_body = wrap_angle_rad(np.arange(n) * (2.0 * math.pi / n))
+        reach = min(cfg.escape_reach_m, self._reach_limit_m(None))
+        targets = reach * np.column_stack([np.cos(bearings_body), np.sin(bearings_body)])
+        radius = self._turn_radius_m(tel)
+        paths: list[FloatArray] = []
+        for target in targets:
+            path = auto_rejoin_path_xy(target, radius, step_rad=0.2)
+            # Inside a turn circle AUTO would circle it: judge the straight line, which the
+            # margin then rules out wherever an obstacle is near.
+            paths.append(path if path.shape[0] >= 2 else np.stack([np.zeros(2), target]))
+        inflated = self.planner.inflated_points(self.memory.obstacles)
+        cap = cfg.escape_margin_cap_m
+        # The whole way, and the way beyond its first stretch: near the MAV every way starts
+        # equally close to what it is already near, and only the second tells turning away
+        # from sliding along it.
+        score = np.minimum(self._path_margins_m(paths, inflated), cap) + np.minimum(
+            self._path_margins_m(paths, inflated, cfg.escape_skip_m), cap
+        )
+        near_best = np.flatnonzero(score >= float(np.max(score)) - cfg.escape_tolerance_m)
+        recent = tel.time_s - self._escape_s <= cfg.escape_hold_s
+        if self._escape_bearing is not None and recent:
+            prefer = self._escape_bearing - tel.yaw_rad
+        else:
+            prefer = math.atan2(goal_xy[1], goal_xy[0])
+        off = np.abs(wrap_angle_rad(bearings_body[near_best] - prefer))
+        best = int(near_best[int(np.argmin(off))])
+        self._escape_bearing = float(wrap_angle_rad(tel.yaw_rad + bearings_body[best]))
+        self._escape_s = tel.time_s
+        return np.asarray(
+            unrolled_xy_to_ned(targets[best], tel.yaw_rad) + np.array(tel.pos_ned[:2]),
+            dtype=np.float64,
+        )
 
     def _count_bounce(self, tel: Telemetry, wp: Waypoint) -> None:
         """Taking over again: a bounce if soon after a hand-back to this same waypoint."""

@@ -59,6 +59,11 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "bounce_hold_s": (float, 0.0, math.inf, True),
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
         "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
+        "escape_bearings": (int, 0, 720, True),
+        "escape_reach_m": (float, 0.0, 10000.0, False),
+        "escape_margin_cap_m": (float, 0.0, 1000.0, True),
+        "escape_tolerance_m": (float, 0.0, 1000.0, True),
+        "escape_max_crab_deg": (float, 0.0, 180.0, True),
     },
 }
 
@@ -123,6 +128,7 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             "rejoin_max_bearing_deg",
             "rejoin_bounce_bearing_deg",
             "roll_pursuit_max_crab_deg",
+            "escape_max_crab_deg",
         ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))

@@ -281,3 +281,75 @@ def test_roll_pursuit_waits_while_the_mav_crabs_in_a_crosswind() -> None:
     south.on_frame(southward(0.1, -1.3, "GUIDED"), blocked_view())
     assert south.state == "avoiding"
     assert south.pursuit_ne is not None
+
+
+def _walled_engine(wall_x_m: float) -> AvoidanceEngine:
+    """Waypoint mode with the escape targets on (``escape_bearings``, off by default), heading
+    east at the origin, memory holding one wall of points across
+    the whole way ahead at ``wall_x_m`` (body frame), y from -150 to 150 m, 1 m apart."""
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", escape_bearings=36))
+    ys = np.arange(-150.0, 150.1, 1.0)
+    pts = np.column_stack([np.full(ys.shape, wall_x_m), ys])
+    wall = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
+    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (wall,), 1)
+    return eng
+
+
+def _margin_m(eng: AvoidanceEngine, target_ne: np.ndarray, t: Telemetry) -> float:
+    """Hand check: AUTO's way to the target (turn, then line), sampled every 0.5 m, against
+    every wall point: least distance less the keep-out radius (margin + k sigma)."""
+    from gcs_guidance.core.geometry import ned_to_unrolled_xy
+    from gcs_guidance.core.guidance import auto_rejoin_path_xy
+
+    goal = ned_to_unrolled_xy(np.asarray(target_ne) - np.array(t.pos_ned[:2]), t.yaw_rad)
+    path = auto_rejoin_path_xy(goal, eng._turn_radius_m(t), step_rad=0.01)
+    seg = np.diff(path, axis=0)
+    n = np.maximum((np.hypot(seg[:, 0], seg[:, 1]) / 0.5).astype(int), 1)
+    samples = np.concatenate(
+        [
+            path[k] + np.linspace(0.0, 1.0, n[k], endpoint=False)[:, None] * seg[k]
+            for k in range(len(seg))
+        ]
+    )
+    pts = eng.memory.obstacles[0].points_xy
+    d = np.min(
+        np.hypot(samples[:, None, 0] - pts[None, :, 0], samples[:, None, 1] - pts[None, :, 1])
+    )
+    pc = eng.config.planner
+    return float(d - (pc.safety_margin_m + pc.k_sigma * 0.5))
+
+
+def test_with_no_path_the_escape_turns_away_clear_of_a_wall_across_the_way() -> None:
+    # A wall 60 m ahead from one side of the map to the other: no way through. The escape
+    # target (100 m away) is the one nearest the waypoint whose way, turn then line, keeps
+    # the keep-out radius and (nearly) the whole capped margin beyond it; the next bearing
+    # towards the waypoint (10 deg) does not.
+    eng = _walled_engine(60.0)
+    cfg = eng.config
+    t = tel(0.0, 0.0, "GUIDED")
+    target = eng._escape_target(t, np.array([600.0, 0.0]))
+    bearing = math.atan2(target[1], target[0]) - t.yaw_rad
+    assert abs(math.degrees(bearing)) > 60.0
+    enough = cfg.escape_margin_cap_m - cfg.escape_tolerance_m
+    assert _margin_m(eng, target, t) >= enough
+    nearer = t.yaw_rad + bearing - math.copysign(math.radians(10.0), bearing)
+    assert _margin_m(eng, 100.0 * np.array([math.cos(nearer), math.sin(nearer)]), t) < enough
+
+
+def test_the_escape_keeps_its_side_while_the_waypoint_swaps_sides() -> None:
+    # The same wall, the waypoint just left then just right of the nose, frame by frame:
+    # the escape stays on the side it took (no swing), until it has not escaped for
+    # escape_hold_s, when the waypoint's side decides afresh.
+    eng = _walled_engine(90.0)
+    left, right = np.array([600.0, -5.0]), np.array([600.0, 5.0])
+    first = eng._escape_target(tel(0.0, 0.0, "GUIDED"), left)
+    side = math.copysign(1.0, first[0])  # north (left of an eastbound MAV) or south
+    assert side > 0
+    for k in range(1, 6):
+        goal = right if k % 2 else left
+        again = eng._escape_target(tel(0.1 * k, 0.0, "GUIDED"), goal)
+        assert math.copysign(1.0, again[0]) == side
+    later = eng._escape_target(tel(0.5 + eng.config.escape_hold_s + 0.1, 0.0, "GUIDED"), right)
+    assert later[0] < 0  # south: the waypoint's side
