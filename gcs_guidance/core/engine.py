@@ -100,6 +100,15 @@ class EngineConfig:
     reposition_min_m: float = 45.0
     reposition_period_s: float = 1.0
     reposition_max_m: float = 200.0
+    # The point sent lies on the ray from the vehicle through the target, at least this far
+    # out (0: the target itself). An autopilot flies straight at a guided point only while
+    # far from it: ArduPlane's L1 loiter leaves its capture mode (straight at the centre)
+    # within WP_LOITER_RAD + 3.6 s of ground speed (NAVL1_PERIOD 15: 134 m with the
+    # SITL's 80 m radius) and swings left to join its clockwise circle, and the stub's
+    # orbit field turns 18 deg left of a point 100 m away, 45 deg at 60 m. The turn-then-
+    # line checked clear was not what the vehicle flew, and in the eval 11 waypoint-mode
+    # runs passed closer than 5 m to an obstacle (none with the point moved out).
+    reposition_aim_m: float = 200.0
     # Roll mode: steer for the farthest point along the plan, at least this far away and at
     # most ``reposition_max_m``, that a turn then a straight line from here reaches clear of
     # every keep-out radius, as waypoint mode's DO_REPOSITION does (0: follow the plan's own
@@ -847,8 +856,20 @@ class AvoidanceEngine:
         if moved and due:
             self._last_reposition = (float(target[0]), float(target[1]))
             self._last_reposition_s = tel.time_s
-            return [Reposition((float(target[0]), float(target[1]), float(target[2])))]
+            aim = self._aim_point(tel, target)
+            return [Reposition((float(aim[0]), float(aim[1]), float(target[2])))]
         return []
+
+    def _aim_point(self, tel: Telemetry, target: FloatArray) -> FloatArray:
+        """The point sent with DO_REPOSITION for ``target`` (NED north, east): on the ray
+        from the vehicle through it, at least ``reposition_aim_m`` away (see there)."""
+        pos = np.array(tel.pos_ned[:2])
+        v = np.asarray(target[:2], dtype=np.float64) - pos
+        d = float(np.hypot(v[0], v[1]))
+        aim_m = self.config.reposition_aim_m
+        if d >= aim_m or d < 1e-6:
+            return np.asarray(target[:2], dtype=np.float64)
+        return np.asarray(pos + v * (aim_m / d), dtype=np.float64)
 
     def on_telemetry(self, tel: Telemetry) -> RollCommand | None:
         """Roll command while avoiding in roll mode (None otherwise): towards the pursuit

@@ -4,11 +4,13 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 
 from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.engine import (
     AvoidanceEngine,
     EngineConfig,
+    Reposition,
     SetMissionCurrent,
     SetMode,
     Telemetry,
@@ -353,3 +355,37 @@ def test_the_escape_keeps_its_side_while_the_waypoint_swaps_sides() -> None:
         assert math.copysign(1.0, again[0]) == side
     later = eng._escape_target(tel(0.5 + eng.config.escape_hold_s + 0.1, 0.0, "GUIDED"), right)
     assert later[0] < 0  # south: the waypoint's side
+
+
+def test_the_reposition_point_sent_lies_beyond_the_target_on_its_bearing() -> None:
+    # A pole 80 m ahead: the DO_REPOSITION target (the farthest clear point of the plan,
+    # 45-200 m away) is sent moved out along the ray from the vehicle to 200 m
+    # (reposition_aim_m), where an autopilot still flies straight at it; a target already
+    # beyond goes unchanged.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+    assert eng.state == "avoiding"
+    sent = [
+        c
+        for c in eng.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).commands
+        if isinstance(c, Reposition)
+    ]
+    assert len(sent) == 1
+    target = np.array(eng._last_reposition)
+    pos = np.array([0.0, 1.3])
+    d_target = float(np.hypot(*(target - pos)))
+    assert d_target < eng.config.reposition_aim_m  # so the point is moved out
+    aim = np.array(sent[0].pos_ned[:2])
+    d_aim = float(np.hypot(*(aim - pos)))
+    assert d_aim == pytest.approx(max(d_target, eng.config.reposition_aim_m))
+    # Same bearing: the cross product of the two rays is zero.
+    (tx, ty), (ax, ay) = target - pos, aim - pos
+    assert abs(tx * ay - ty * ax) / (d_target * d_aim) < 1e-9
+    off = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", reposition_aim_m=0.0))
+    off.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+    plain = [
+        c
+        for c in off.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).commands
+        if isinstance(c, Reposition)
+    ]
+    assert np.allclose(plain[0].pos_ned[:2], off._last_reposition)
