@@ -144,10 +144,9 @@ class EngineConfig:
     # within ``escape_tolerance_m`` of the best: the one nearest the last escape's bearing,
     # if there was one within ``escape_hold_s`` (a frame with a path may come between two
     # without), else the one nearest the waypoint. The paper's heading swings between +-79
-    # deg frame by frame in a forest; the escape targets ended that (roll mode: no loop
-    # run left in the eval) but, judged on a memory that forgets what leaves the camera's
-    # view, turned the MAV into obstacles it no longer held: 37 waypoint-mode runs passed
-    # closer than 5 m (11 with the paper's heading). docs/evaluation.md, Session 9.
+    # deg frame by frame in a forest; the escape targets ended that (no loop run left in
+    # the eval, either mode) but collided where the paper's heading did not (2 runs in
+    # each mode). docs/evaluation.md, Session 9.
     escape_reach_m: float = 100.0
     escape_bearings: int = 0
     escape_margin_cap_m: float = 4.0
