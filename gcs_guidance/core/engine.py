@@ -431,13 +431,13 @@ class AvoidanceEngine:
                     ne = self._commit(tel, wp, ne, plan)
                 path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
             elif plan.status == "no_path":
-                # Fly towards the escape target for a stretch; the next frame replans.
+                # Fly away for a stretch (the escape target, or the paper's least-risk
+                # heading); the next frame replans.
                 p0 = np.array(tel.pos_ned[:2])
                 crab = abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
                 if cfg.escape_bearings > 0 and crab <= cfg.escape_max_crab_rad:
                     p1 = self._escape_target(tel, goal_xy)
                 else:
-                    # The paper's least-risk heading.
                     head = tel.yaw_rad + plan.heading_rad
                     p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
