@@ -190,6 +190,9 @@ def check_field(s: Scenario, family: str, seed: int, params: dict[str, float]) -
     check_family_specifics(s, family, params)
 
 
+FAR_GUARD_M = math.hypot(150.0, 15.0) + 0.1
+
+
 def check_family_specifics(s: Scenario, family: str, params: dict[str, float]) -> None:
     pts = mission_points(s)
     if family != "crosswind":
@@ -220,7 +223,10 @@ def check_family_specifics(s: Scenario, family: str, params: dict[str, float]) -
         guards = [
             o
             for o in s.obstacles
-            if 60.0 - 0.1 <= np.hypot(*(np.asarray(o.center_ne) - final)) <= 150.0 + 0.1
+            # guard_distance_m (60-150 m) is along the line and guard_offset_m (0-15 m)
+            # across it, so the centre lies up to hypot(150, 15) m from the waypoint: seed
+            # 423 put it 149.9 m along and 8 m across, 150.11 m away.
+            if 60.0 - 0.1 <= np.hypot(*(np.asarray(o.center_ne) - final)) <= FAR_GUARD_M
             and abs(cross_track_m(s, o.center_ne)[1]) <= 15.0 + 0.1
         ]
         assert guards
