@@ -593,21 +593,8 @@ class AvoidanceEngine:
         p, rho = inflated or self.planner.inflated_points(self.memory.obstacles, extra_margin_m)
         if p.shape[0] == 0 or pts.shape[0] < 2:
             return 0
-        a, b = pts[:-1], pts[1:]
-        d = b - a
-        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-        t = np.clip(
-            (
-                (p[None, :, 0] - a[:, None, 0]) * d[:, None, 0]
-                + (p[None, :, 1] - a[:, None, 1]) * d[:, None, 1]
-            )
-            / dd[:, None],
-            0.0,
-            1.0,
-        )
-        gx = a[:, None, 0] + t * d[:, None, 0] - p[None, :, 0]
-        gy = a[:, None, 1] + t * d[:, None, 1] - p[None, :, 1]
-        near = np.any(gx * gx + gy * gy < (rho * rho)[None, :], axis=0)
+        sq = _segment_sq_distances(pts[:-1], pts[1:] - pts[:-1], p)
+        near = np.any(sq < (rho * rho)[None, :], axis=0)
         return int(np.count_nonzero(near))
 
     def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> int:
@@ -663,13 +650,7 @@ class AvoidanceEngine:
         a, d, owner = a[keep], d[keep], owner[keep]
         if not a.shape[0]:
             return out
-        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-        rel_x = p[None, :, 0] - a[:, None, 0]
-        rel_y = p[None, :, 1] - a[:, None, 1]
-        t = np.clip((rel_x * d[:, None, 0] + rel_y * d[:, None, 1]) / dd[:, None], 0.0, 1.0)
-        gx = rel_x - t * d[:, None, 0]
-        gy = rel_y - t * d[:, None, 1]
-        per_segment = np.min(np.sqrt(gx * gx + gy * gy) - rho[None, :], axis=1)
+        per_segment = np.min(np.sqrt(_segment_sq_distances(a, d, p)) - rho[None, :], axis=1)
         np.minimum.at(out, owner, per_segment)
         return out
 
@@ -916,6 +897,24 @@ class AvoidanceEngine:
         """Roll mode: the point (NED north, east; m) the roll commands steer for, or None
         while they follow the plan's segments (``EngineConfig.roll_pursuit_min_m``)."""
         return self._pursuit
+
+
+def _segment_sq_distances(a: FloatArray, d: FloatArray, p: FloatArray) -> FloatArray:
+    """Squared distances (S, M) from each segment ``a + t d``, t in [0, 1] ((S, 2) each), to
+    each point ``p`` (M, 2)."""
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    t = np.clip(
+        (
+            (p[None, :, 0] - a[:, None, 0]) * d[:, None, 0]
+            + (p[None, :, 1] - a[:, None, 1]) * d[:, None, 1]
+        )
+        / dd[:, None],
+        0.0,
+        1.0,
+    )
+    gx = a[:, None, 0] + t * d[:, None, 0] - p[None, :, 0]
+    gy = a[:, None, 1] + t * d[:, None, 1] - p[None, :, 1]
+    return np.asarray(gx * gx + gy * gy, dtype=np.float64)
 
 
 def _length_m(path_ne: FloatArray) -> float:
