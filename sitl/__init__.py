@@ -12,10 +12,18 @@ Layers: ``sitl.core`` (model, autopilot, parameters, mission; pure), ``sitl.prot
 
 from sitl.core.autopilot import Collision, Mode
 from sitl.errors import ParameterError, SitlConfigError, SitlError
-from sitl.shell.endpoint import SitlConfig, SitlEndpoint, SitlStats, TrueState, run_sitl
+from sitl.shell.endpoint import (
+    FleetVehicle,
+    SitlConfig,
+    SitlEndpoint,
+    SitlStats,
+    TrueState,
+    run_sitl,
+)
 
 __all__ = [
     "Collision",
+    "FleetVehicle",
     "Mode",
     "ParameterError",
     "SitlConfig",

@@ -1,7 +1,8 @@
 """Command line: ``gcs-sitl [run] ...`` runs the vehicle; ``gcs-sitl bench`` measures it.
 
     gcs-sitl --scenario flight-test --out udp:127.0.0.1:14550 [--master tcpin:0.0.0.0:5760]
-             [--speedup 1] [--sysid 1] [--param NAME=VALUE ...] [--duration S]
+             [--speedup 1] [--sysid 1] [--vehicles 1 [--vehicle-spacing 60]]
+             [--param NAME=VALUE ...] [--duration S]
 
 prints a start banner (scenario, endpoints, speedup; a warning when it has nowhere to send),
 runs until interrupted (SIGINT/SIGTERM stop it cleanly) or for ``--duration`` simulated seconds.
@@ -20,6 +21,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from mavsign import SigningKeyError, default_timestamp_file, load_key_file, readable_by_others
+from sitl.core.setup import DEFAULT_VEHICLE_SPACING_M
 from sitl.errors import SitlError
 from sitl.shell.endpoint import SitlConfig, SitlStats, run_sitl
 from sitl.shell.links import parse_connection
@@ -34,6 +36,26 @@ def _speedup(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not value > 0.0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _vehicles(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
+def _spacing_m(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return value
 
 
@@ -114,18 +136,47 @@ def run_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="simulated seconds per wall second, 'max' for no pacing (default 1)",
     )
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument(
+        "--sysid",
+        type=int,
+        default=1,
+        help="MAVLink system id (1..255) of the vehicle, of the first one with --vehicles"
+        " (default 1)",
+    )
+    p.add_argument(
+        "--vehicles",
+        type=_vehicles,
+        default=1,
+        metavar="N",
+        help="fly N vehicles in this process, sysids SYSID..SYSID+N-1, all on the same links"
+        " as behind one router: every vehicle's telemetry on every link, each message to the"
+        " vehicle its target_system names (0: to all) (default 1)",
+    )
+    p.add_argument(
+        "--vehicle-spacing",
+        type=_spacing_m,
+        default=DEFAULT_VEHICLE_SPACING_M,
+        metavar="M",
+        help="with --vehicles: vehicle k starts, and flies its mission, k*M metres to the"
+        " right of the scenario's first leg (east of it when flying north)"
+        f" (default {DEFAULT_VEHICLE_SPACING_M:g})",
+    )
     p.add_argument(
         "--physics-hz", type=float, default=50.0, help="fixed physics rate, Hz (default 50)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the (optional) gust model")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the (optional) gust model; vehicle k of --vehicles uses SEED+k (default 0)",
+    )
     p.add_argument(
         "--param",
         type=_param,
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="initial parameter value (repeatable); default: ArduPlane's defaults",
+        help="initial parameter value (repeatable; every vehicle); default: ArduPlane's defaults",
     )
     p.add_argument(
         "--duration",
@@ -138,8 +189,9 @@ def run_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="F",
         help="MAVLink 2 signing: sign everything and obey only packets signed with this key"
-        " (RADIO_STATUS excepted, as ArduPilot); F holds the passphrase of MAVProxy's"
-        " 'signing setup PASSPHRASE', or hex: and 64 hex digits (default: no signing)",
+        " (RADIO_STATUS excepted, as ArduPilot), every vehicle's packets with --vehicles; F"
+        " holds the passphrase of MAVProxy's 'signing setup PASSPHRASE', or hex: and 64 hex"
+        " digits (default: no signing)",
     )
     p.add_argument(
         "--signing-timestamp-file",
@@ -164,9 +216,15 @@ def _banner(config: SitlConfig) -> list[str]:
     if config.master:
         ends.append(f"listening on {config.master}")
     stop = f", stopping after {config.duration_s:g} s" if config.duration_s is not None else ""
+    ids = f"sysid {config.sysid}"
+    if config.vehicles > 1:
+        ids = (
+            f"{config.vehicles} vehicles, sysids {config.sysid}..{config.sysids[-1]},"
+            f" {config.vehicle_spacing_m:g} m apart"
+        )
     lines = [
-        f"gcs-sitl {_version()}: scenario {config.scenario or '(built-in default)'}, sysid"
-        f" {config.sysid}, speedup {speed}, {'; '.join(ends) or 'no endpoints'}{stop}"
+        f"gcs-sitl {_version()}: scenario {config.scenario or '(built-in default)'}, {ids},"
+        f" speedup {speed}, {'; '.join(ends) or 'no endpoints'}{stop}"
     ]
     if config.signing_key is not None:
         lines[0] += ", MAVLink 2 signing on"
@@ -178,8 +236,12 @@ def _banner(config: SitlConfig) -> list[str]:
     return lines
 
 
-def _summary(stats: SitlStats) -> str:
-    hits = ", ".join(f"{c.obstacle_id}@{c.time_s:.1f}s" for c in stats.collisions) or "none"
+def _summary(stats: SitlStats, vehicles: int = 1) -> str:
+    if vehicles > 1:  # name the vehicle that hit
+        named = [f"{sysid}:{c.obstacle_id}@{c.time_s:.1f}s" for sysid, c in stats.fleet_collisions]
+    else:
+        named = [f"{c.obstacle_id}@{c.time_s:.1f}s" for c in stats.collisions]
+    hits = ", ".join(named) or "none"
     return (
         f"gcs-sitl: packets in {stats.packets_in} out {stats.packets_out}, dropped "
         f"{stats.dropped} (bad {stats.bad_data}, unknown {stats.unknown_messages}, other target "
@@ -210,7 +272,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return bench_main(args_list[1:])
     if args_list and args_list[0] == "run":
         args_list = args_list[1:]
-    args = run_parser().parse_args(args_list)
+    parser = run_parser()
+    args = parser.parse_args(args_list)
+    # A bad --sysid alone is SitlConfig's to report, as it always was.
+    if args.vehicles > 1 and args.sysid + args.vehicles - 1 > 255:
+        parser.error(
+            f"argument --vehicles: {args.vehicles} vehicles from --sysid {args.sysid} need"
+            f" sysids {args.sysid}..{args.sysid + args.vehicles - 1}; MAVLink system ids end"
+            " at 255"
+        )
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
@@ -242,6 +312,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             duration_s=args.duration,
             signing_key=key,
             signing_timestamp_file=ts_file,
+            vehicles=args.vehicles,
+            vehicle_spacing_m=args.vehicle_spacing,
         )
         for line in _banner(config):
             if not args.quiet or "warning" in line:
@@ -252,5 +324,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    print(_summary(stats), file=sys.stderr)
+    print(_summary(stats, config.vehicles), file=sys.stderr)
     return 0

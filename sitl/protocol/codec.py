@@ -3,7 +3,9 @@ same parser, with resync, as the ground station's), plus counters shared by all 
 
 Each link has its own instance, so sequence numbers and parser state are per link (as an
 autopilot keeps them per channel). Bad CRCs, garbage and unknown message ids are counted and
-dropped here; nothing raises.
+dropped here; nothing raises. Several vehicles on one link (``gcs-sitl --vehicles``) share
+its parser and signing; each packs with its own system id and sequence numbers
+(``pack_as``), as through a router in front of several autopilots.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ class LinkCodec(MavCodec):
     def __init__(self, sysid: int, compid: int, counters: CodecCounters | None = None) -> None:
         super().__init__(sysid, compid)
         self.counters = counters if counters is not None else CodecCounters()
+        # Next sequence number of each other system id that sends through this link.
+        self._other_seqs: dict[int, int] = {}
 
     def parse(self, data: bytes, *, datagram: bool = False) -> list[Message]:
         """Messages decoded from ``data``; bad data and unknown ids are counted, not returned.
@@ -59,4 +63,20 @@ class LinkCodec(MavCodec):
         data = self.encode(msg)
         self.counters.messages_out += 1
         self.counters.bytes_out += len(data)
+        return data
+
+    def pack_as(self, msg: Message, src_system: int) -> bytes:
+        """The wire bytes of ``msg`` from system ``src_system`` (another vehicle behind this
+        link): that system's own sequence numbers, this link's component id and signing (a
+        signed link signs every vehicle's packets, its timestamp growing across all)."""
+        if src_system == self.src_system:
+            return self.pack(msg)
+        mav = self.mav
+        own_system, own_seq = mav.srcSystem, mav.seq
+        mav.srcSystem, mav.seq = src_system, self._other_seqs.get(src_system, 0)
+        try:
+            data = self.pack(msg)
+            self._other_seqs[src_system] = mav.seq
+        finally:
+            mav.srcSystem, mav.seq = own_system, own_seq
         return data

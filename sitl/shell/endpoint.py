@@ -17,6 +17,14 @@ awaits ``settle(sim_time_s)`` after every physics step; the next step comes only
 returns. Whoever drives the simulation (``gcs-guidance sim``) makes ``settle`` return when its
 side has handled everything the step sent, so the flight no longer depends on how fast the
 machine is. The vehicle knows nothing of what ``settle`` waits for.
+
+A fleet (``SitlConfig(vehicles=N)``, ``gcs-sitl --vehicles N``): N vehicles in one process,
+sysids ``sysid`` .. ``sysid + N - 1``, each with its own autopilot, mission and
+``VehicleProtocol``, on the same links, as behind a router (MAVProxy, mavlink-router) in front
+of N autopilots: every vehicle's telemetry goes out on every link, with its own system id and
+sequence numbers, and each message received goes to the vehicle its ``target_system`` names
+(0 or no target: every vehicle). All step together on one simulated clock, so lockstep
+(``settle``) and pacing work as for one; ``gcs-guidance sim`` wires one vehicle only.
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ from types import TracebackType
 from mavsign import Rejection, SigningKeyError, SigningSession
 from sitl.core.autopilot import Autopilot, Collision, Mode
 from sitl.core.params import Parameters
-from sitl.core.setup import SimSetup, load_setup
+from sitl.core.setup import DEFAULT_VEHICLE_SPACING_M, SimSetup, fleet_setups, load_setup
 from sitl.errors import SitlConfigError
 from sitl.protocol.codec import CodecCounters, LinkCodec, Message
 from sitl.protocol.vehicle import Outbound, VehicleProtocol
@@ -65,7 +73,10 @@ class SitlConfig:
     - ``signing_key``: the 32-byte MAVLink 2 key (``mavsign.load_key_file``); with one, every
       packet sent is signed and only validly signed ones are obeyed, RADIO_STATUS and RADIO
       excepted, as ArduPilot does; ``signing_timestamp_file`` persists the timestamp (None:
-      the wall clock alone).
+      the wall clock alone). With a fleet, every vehicle's packets are signed.
+    - ``vehicles``: how many vehicles fly (sysids ``sysid`` upwards, all <= 255); vehicle k
+      starts, and flies its mission, ``k * vehicle_spacing_m`` metres to the right of the
+      scenario's first leg (``sitl.core.setup.fleet_setups``); its gust seed is ``seed + k``.
     """
 
     scenario: str | None = None
@@ -84,6 +95,8 @@ class SitlConfig:
     uplink_delay_s: float = 0.0
     signing_key: bytes | None = field(default=None, repr=False)
     signing_timestamp_file: Path | None = None
+    vehicles: int = 1
+    vehicle_spacing_m: float = DEFAULT_VEHICLE_SPACING_M
 
     def __post_init__(self) -> None:
         if isinstance(self.outs, str):
@@ -92,6 +105,17 @@ class SitlConfig:
             raise SitlConfigError(f"speedup: must be > 0, got {self.speedup}")
         if not 1 <= self.sysid <= 255:
             raise SitlConfigError(f"sysid: must be 1..255, got {self.sysid}")
+        if self.vehicles < 1:
+            raise SitlConfigError(f"vehicles: must be at least 1, got {self.vehicles}")
+        if self.sysid + self.vehicles - 1 > 255:
+            raise SitlConfigError(
+                f"vehicles: {self.vehicles} vehicles from sysid {self.sysid} need sysids up to"
+                f" {self.sysid + self.vehicles - 1}; MAVLink system ids end at 255"
+            )
+        if not (math.isfinite(self.vehicle_spacing_m) and self.vehicle_spacing_m >= 0.0):
+            raise SitlConfigError(
+                f"vehicle_spacing_m: must be a finite number >= 0, got {self.vehicle_spacing_m}"
+            )
         if not 1 <= self.compid <= 255:
             raise SitlConfigError(f"compid: must be 1..255, got {self.compid}")
         if not 1.0 <= self.physics_hz <= 1000.0:
@@ -107,6 +131,11 @@ class SitlConfig:
             Parameters(self.params)
         except ValueError as err:
             raise SitlConfigError(f"params: {err}") from err
+
+    @property
+    def sysids(self) -> tuple[int, ...]:
+        """The system id of each vehicle, in order."""
+        return tuple(range(self.sysid, self.sysid + self.vehicles))
 
     def connection_specs(self) -> list[LinkSpec]:
         """The parsed ``outs`` then ``master``."""
@@ -134,6 +163,8 @@ class SitlStats:
     links: int
     #: Packets refused by signing (also in ``bad_data``): unsigned, wrongly signed, replayed.
     signing_rejected: int = 0
+    #: ``collisions`` with the sysid of the vehicle that hit (a fleet's summary names it).
+    fleet_collisions: tuple[tuple[int, Collision], ...] = ()
 
     @property
     def dropped(self) -> int:
@@ -172,6 +203,15 @@ class TrueState:
     failsafe_active: bool
 
 
+@dataclass(frozen=True)
+class FleetVehicle:
+    """One vehicle of the endpoint: its system id, its core and its protocol state."""
+
+    sysid: int
+    autopilot: Autopilot
+    protocol: VehicleProtocol
+
+
 @dataclass(slots=True)
 class _Link:
     link_id: int
@@ -182,12 +222,39 @@ class _Link:
     active: bool
 
 
+def _true_state(ap: Autopilot) -> TrueState:
+    """A snapshot of one vehicle's truth."""
+    m = ap.model
+    lat, lon, alt = ap.origin.ned_to_geodetic(*m.pos_ned)
+    return TrueState(
+        time_s=ap.time_s,
+        pos_ned=m.pos_ned,
+        lat_deg=lat,
+        lon_deg=lon,
+        alt_amsl_m=alt,
+        airspeed_mps=m.airspeed_mps,
+        groundspeed_mps=m.groundspeed_mps,
+        heading_rad=m.heading_rad,
+        course_rad=m.course_rad,
+        roll_rad=m.roll_rad,
+        pitch_rad=m.pitch_rad,
+        climb_mps=m.climb_mps,
+        mode=ap.mode,
+        armed=ap.armed,
+        mission_current=ap.mission_current,
+        mission_count=len(ap.mission),
+        mission_complete=ap.mission_complete,
+        roll_target_active=ap.roll_target_active,
+        failsafe_active=ap.failsafe_active,
+    )
+
+
 class SitlEndpoint:
     """A running SITL vehicle on real sockets; an async context manager.
 
     Test hooks: ``pause_link(seconds)`` simulates link loss (no bytes in or out for that much
     *simulated* time), ``wait_sim_time``/``wait_for`` wait on the simulation, ``autopilot`` and
-    ``protocol`` expose the core.
+    ``protocol`` expose the core (of the first vehicle; ``vehicles`` holds every one).
     """
 
     def __init__(
@@ -198,9 +265,20 @@ class SitlEndpoint:
         self.config = config
         self._settle = settle
         setup = config.setup if config.setup is not None else load_setup(config.scenario)
-        params = Parameters(config.params)
-        self.autopilot = Autopilot(setup, params, dt_s=1.0 / config.physics_hz, seed=config.seed)
-        self.protocol = VehicleProtocol(self.autopilot, config.sysid, config.compid)
+        setups = fleet_setups(setup, config.vehicles, config.vehicle_spacing_m)
+        members = []
+        for k, (sysid, own_setup) in enumerate(zip(config.sysids, setups, strict=True)):
+            ap = Autopilot(
+                own_setup,
+                Parameters(config.params),
+                dt_s=1.0 / config.physics_hz,
+                seed=config.seed + k,
+            )
+            members.append(FleetVehicle(sysid, ap, VehicleProtocol(ap, sysid, config.compid)))
+        self.vehicles: tuple[FleetVehicle, ...] = tuple(members)
+        self._by_sysid = {v.sysid: v for v in self.vehicles}
+        self.autopilot = self.vehicles[0].autopilot
+        self.protocol = self.vehicles[0].protocol
         self._counters = CodecCounters()
         self._links: dict[int, _Link] = {}
         self._next_link = 0
@@ -241,7 +319,8 @@ class SitlEndpoint:
         except BaseException:
             await self._transports.close()
             raise
-        self._dispatch(self.protocol.poll(self.autopilot.time_s))
+        for v in self.vehicles:
+            self._dispatch(v.protocol.poll(v.autopilot.time_s), v.sysid)
         self._task = asyncio.create_task(self._run(), name="sitl-physics")
         if self.signing is not None:
             self._signing_task = asyncio.create_task(self._signing_loop(), name="sitl-signing")
@@ -332,7 +411,14 @@ class SitlEndpoint:
 
     @property
     def stats(self) -> SitlStats:
-        c, p = self._counters, self.protocol.counters
+        """Totals of every vehicle; a refusal by signing, which every vehicle of a fleet
+        hears, is counted once."""
+        c = self._counters
+        counters = [v.protocol.counters for v in self.vehicles]
+        hits = sorted(
+            ((v.sysid, hit) for v in self.vehicles for hit in v.autopilot.collisions),
+            key=lambda pair: pair[1].time_s,
+        )
         return SitlStats(
             packets_in=c.messages_in,
             packets_out=c.messages_out,
@@ -340,41 +426,25 @@ class SitlEndpoint:
             bytes_out=c.bytes_out,
             bad_data=c.bad_data,
             unknown_messages=c.unknown,
-            other_target=p.other_target,
-            from_self=p.from_self,
-            ignored=p.ignored,
+            other_target=sum(p.other_target for p in counters),
+            from_self=sum(p.from_self for p in counters),
+            ignored=sum(p.ignored for p in counters),
             paused_dropped=self._paused_dropped,
-            collisions=tuple(self.autopilot.collisions),
+            collisions=tuple(hit for _, hit in hits),
             links=sum(1 for link in self._links.values() if link.active),
-            signing_rejected=p.signing_rejected,
+            signing_rejected=self.protocol.counters.signing_rejected,
+            fleet_collisions=tuple(hits),
         )
 
     @property
     def vehicle_state(self) -> TrueState:
-        ap = self.autopilot
-        m = ap.model
-        lat, lon, alt = ap.origin.ned_to_geodetic(*m.pos_ned)
-        return TrueState(
-            time_s=ap.time_s,
-            pos_ned=m.pos_ned,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_amsl_m=alt,
-            airspeed_mps=m.airspeed_mps,
-            groundspeed_mps=m.groundspeed_mps,
-            heading_rad=m.heading_rad,
-            course_rad=m.course_rad,
-            roll_rad=m.roll_rad,
-            pitch_rad=m.pitch_rad,
-            climb_mps=m.climb_mps,
-            mode=ap.mode,
-            armed=ap.armed,
-            mission_current=ap.mission_current,
-            mission_count=len(ap.mission),
-            mission_complete=ap.mission_complete,
-            roll_target_active=ap.roll_target_active,
-            failsafe_active=ap.failsafe_active,
-        )
+        """True state of the first vehicle (``vehicle_states``: of each)."""
+        return _true_state(self.autopilot)
+
+    @property
+    def vehicle_states(self) -> dict[int, TrueState]:
+        """True state of every vehicle, by sysid."""
+        return {v.sysid: _true_state(v.autopilot) for v in self.vehicles}
 
     def on_step(self, hook: Callable[[], None]) -> None:
         """Call ``hook()`` after every physics step (e.g. to record the true trajectory)."""
@@ -425,7 +495,8 @@ class SitlEndpoint:
         active = spec.kind != "udpin"
         self._links[link_id] = _Link(link_id, spec, sender, codec, datagram, active)
         if active:
-            self.protocol.add_link(link_id, self.autopilot.time_s)
+            for v in self.vehicles:
+                v.protocol.add_link(link_id, self.autopilot.time_s)
         log.info("link %d open: %s", link_id, sender.describe)
         return link_id
 
@@ -434,7 +505,8 @@ class SitlEndpoint:
         if link is not None:
             if self.signing is not None:
                 self.signing.detach(link_id)
-            self.protocol.remove_link(link_id)
+            for v in self.vehicles:
+                v.protocol.remove_link(link_id)
             log.info("link %d closed: %s", link_id, link.sender.describe)
 
     def _receive(self, link_id: int, data: bytes) -> None:
@@ -449,67 +521,90 @@ class SitlEndpoint:
         if self._rejections:
             first, n = self._rejections[0], len(self._rejections)
             self._rejections.clear()
-            self._dispatch(self.protocol.signing_rejected(first.kind, first.msg_name, n))
+            # Whom a refused packet was for is not known (its bytes are not trusted): every
+            # vehicle on the link announces it, as each autopilot behind a router would.
+            for v in self.vehicles:
+                self._dispatch(v.protocol.signing_rejected(first.kind, first.msg_name, n), v.sysid)
         if not msgs:
             return
         now = self.autopilot.time_s
         if not link.active:
             link.active = True
-            self.protocol.add_link(link_id, now)
+            for v in self.vehicles:
+                v.protocol.add_link(link_id, now)
         delay = self.config.uplink_delay_s
         if delay > 0.0:
             for msg in msgs:
                 self._delayed_seq += 1
                 heapq.heappush(self._delayed, (now + delay, self._delayed_seq, link_id, msg))
             return
-        handle = self.protocol.handle
         for msg in msgs:
-            out = handle(link_id, msg, now)
+            self._deliver(link_id, msg, now)
+
+    def _deliver(self, link_id: int, msg: Message, now: float) -> None:
+        """Hand ``msg`` to the vehicle its ``target_system`` names (0 or none: every one), as a
+        router does; a message for a system not here goes to the first vehicle, which counts
+        it as for another target."""
+        if len(self.vehicles) == 1:
+            recipients: tuple[FleetVehicle, ...] = self.vehicles
+        else:
+            target = getattr(msg, "target_system", 0)
+            if target == 0:
+                recipients = self.vehicles
+            else:
+                one = self._by_sysid.get(target)
+                recipients = (one if one is not None else self.vehicles[0],)
+        for v in recipients:
+            out = v.protocol.handle(link_id, msg, now)
             if out:
-                self._dispatch(out)
+                self._dispatch(out, v.sysid)
 
     def _handle_due(self) -> None:
         """Handle the delayed packets whose time has come, in arrival order."""
         now = self.autopilot.time_s
-        handle = self.protocol.handle
         while self._delayed and self._delayed[0][0] <= now + 1e-9:
             _, _, link_id, msg = heapq.heappop(self._delayed)
             if link_id not in self._links:
                 continue
-            out = handle(link_id, msg, now)
-            if out:
-                self._dispatch(out)
+            self._deliver(link_id, msg, now)
 
-    def _dispatch(self, out: list[Outbound]) -> None:
+    def _dispatch(self, out: list[Outbound], sysid: int) -> None:
+        """Send what vehicle ``sysid`` emitted."""
         links = self._links
+        # The first vehicle sends with ``_send(link, msg)``, the call that tests hook
+        # (tests/integration/hostile.py rewrites what the vehicle sends through it).
+        other: tuple[int, ...] = () if sysid == self.config.sysid else (sysid,)
         for link_id, msg in out:
             if link_id is None:
                 for link in links.values():
                     if link.active:
-                        self._send(link, msg)
+                        self._send(link, msg, *other)
             else:
                 one = links.get(link_id)
                 if one is not None:
-                    self._send(one, msg)
+                    self._send(one, msg, *other)
 
-    def _send(self, link: _Link, msg: Message) -> None:
+    def _send(self, link: _Link, msg: Message, sysid: int | None = None) -> None:
+        """Pack ``msg`` from vehicle ``sysid`` (None: the first) and send it on ``link``."""
         if self._pauses and self._paused(link):
             self._paused_dropped += 1
             return
-        data = link.codec.pack(msg)
+        codec = link.codec
+        data = codec.pack(msg) if sysid is None else codec.pack_as(msg, sysid)
         if link.sender.send(data):
             self._bytes_sent += len(data)
 
     # -- simulation loop ---------------------------------------------------------------------
 
     def _step(self) -> None:
-        ap = self.autopilot
-        ap.step()
+        for v in self.vehicles:
+            v.autopilot.step()
         if self._delayed:
             self._handle_due()
-        out = self.protocol.poll(ap.time_s)
-        if out:
-            self._dispatch(out)
+        for v in self.vehicles:
+            out = v.protocol.poll(v.autopilot.time_s)
+            if out:
+                self._dispatch(out, v.sysid)
         for hook in self._step_hooks:
             hook()
         if self._waiters:
