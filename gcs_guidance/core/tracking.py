@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -159,6 +160,24 @@ def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> Ob
     return ObstacleMemory(pose, moved, memory.next_id)
 
 
+def rotated(obstacles: Sequence[TrackedObstacle], angle_rad: float) -> tuple[TrackedObstacle, ...]:
+    """The obstacles expressed in a frame turned ``-angle_rad`` from theirs (points, centroid
+    and covariance rotated by ``angle_rad``): from the body frame of heading psi into the
+    frame of heading chi, ``angle_rad`` = psi - chi. Ids, times and counts are kept."""
+    if not obstacles or angle_rad == 0.0:
+        return tuple(obstacles)
+    rot = _rot2(angle_rad)
+    return tuple(
+        replace(
+            ob,
+            points_xy=_frozen(ob.points_xy @ rot.T),
+            centroid_xy=_frozen(rot @ ob.centroid_xy),
+            cov_xy=_frozen(rot @ ob.cov_xy @ rot.T),
+        )
+        for ob in obstacles
+    )
+
+
 def _set_distance(a: FloatArray, b: FloatArray) -> float:
     d = a[:, None, :] - b[None, :, :]
     return float(np.sqrt(np.min(np.einsum("ijk,ijk->ij", d, d))))
@@ -219,6 +238,8 @@ def associate(
     threshold, or store it as new. ``memory`` must already be in the current body frame."""
     obstacles = list(memory.obstacles)
     matched = [False] * len(obstacles)
+    # Fused with a detection this frame already: its points in view are this frame's.
+    fused = [False] * len(obstacles)
     next_id = memory.next_id
     # Per obstacle once: centroid, covariance and the reach of its points from the centroid,
     # for a cheap rejection on centroids before any point-set distance.
@@ -250,11 +271,13 @@ def associate(
                 )
             )
             matched.append(True)
+            fused.append(True)
             reach.append(det_reach)
             terms.append(det_terms)
             next_id += 1
             continue
-        obstacles[best] = _fuse(obstacles[best], det, time_s, config, fov)
+        obstacles[best] = _fuse(obstacles[best], det, time_s, config, fov, fused[best])
+        fused[best] = True
         ob_new = obstacles[best]
         reach[best] = _reach(ob_new.points_xy, ob_new.centroid_xy)
         terms[best] = _gate_terms(ob_new)
@@ -332,13 +355,21 @@ def _fuse(
     time_s: float,
     config: TrackerConfig,
     fov: FieldOfView | None,
+    seen_now: bool = False,
 ) -> TrackedObstacle:
+    """``det`` fused into ``ob``: Kalman update of the centroid, and the points in view
+    replaced by the detection's (points out of view kept). ``seen_now``: ``ob`` took another
+    detection this same frame, so every point it holds is kept: two obstacles side by side
+    in the image (a pole beside a tree) may both fall in one gate, and the second replacing
+    the first's points erased the first from memory until the MAV was within 30 m of it."""
     p, r = ob.cov_xy, det.cov_xy
     gain = p @ np.linalg.inv(p + r)
     centroid = ob.centroid_xy + gain @ (det.centroid_xy - ob.centroid_xy)
     cov = (_EYE2 - gain) @ p
     cov = 0.5 * (cov + cov.T)
-    if fov is not None:
+    if seen_now:
+        keep = ob.points_xy
+    elif fov is not None:
         bearing = np.arctan2(ob.points_xy[:, 1], ob.points_xy[:, 0])
         keep = ob.points_xy[np.abs(bearing) > fov.half_azimuth_rad]
     else:

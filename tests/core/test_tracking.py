@@ -77,6 +77,26 @@ def test_two_obstacles_stay_two() -> None:
     assert all(ob.hits == 2 for ob in mem.obstacles)
 
 
+def test_a_second_obstacle_in_the_same_gate_keeps_both_in_memory() -> None:
+    # Frame 1 sees a pole 100 m ahead. Frame 2 also sees a thinner pole 3 m beyond it and
+    # 14 m to the side: two detections, both in the remembered pole's gate, so both fuse
+    # into it. Each one's points must stay; the second fusion
+    # once replaced the first's points in view, and the pole fused first vanished.
+    near, beside = (100.0, 0.0, 4.0), (103.0, 14.0, 3.0)
+    pose1 = Pose2D(0.0, 0.0, 0.0, 0.0)
+    pose2 = Pose2D(0.0, 0.0, 0.0, 0.1)
+    mem = update_memory(ObstacleMemory(), pose1, detect_obstacles(render_poles([near])), fov=FOV)
+    assert len(mem.obstacles) == 1
+    dets = detect_obstacles(render_poles([near, beside]))
+    assert len(dets) == 2
+    mem = update_memory(mem, pose2, dets, fov=FOV)
+    held = np.concatenate([ob.points_xy for ob in mem.obstacles])
+    for det in dets:
+        gaps = np.hypot(*(det.points_xy[:, None, :] - held[None, :, :]).T).min(axis=0)
+        # Thinned to a 1 m voxel grid: every detected point has a kept one within a voxel.
+        assert float(np.max(gaps)) <= TrackerConfig().voxel_m * math.sqrt(2.0)
+
+
 def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
     pole = (100.0, 0.0)
     pose = Pose2D(0.0, 0.0, 0.0, 0.0)
