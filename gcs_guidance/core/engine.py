@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -48,7 +48,9 @@ from gcs_guidance.core.tracking import (
     FieldOfView,
     ObstacleMemory,
     Pose2D,
+    TrackedObstacle,
     TrackerConfig,
+    rotated,
     update_memory,
 )
 from gcs_guidance.errors import InvalidInputError
@@ -56,6 +58,7 @@ from gcs_guidance.errors import InvalidInputError
 FloatArray = NDArray[np.float64]
 EngineState = Literal["monitor", "avoiding", "rejoining"]
 CommandMode = Literal["roll", "waypoint"]
+PlanFrame = Literal["course", "heading"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +161,14 @@ class EngineConfig:
     # it, and escapes so judged took it into trees the chosen way had passed (judging from
     # the course instead did no better: the camera looks along the nose).
     escape_max_crab_rad: float = math.radians(15.0)
+    # The frame the map is planned in: "course" (x along the track over the ground) or
+    # "heading" (x along the nose, the paper's body frame). Memory stays in the body frame,
+    # where the camera sees; only planning turns. In a crosswind the MAV crabs: at 6.8 m/s
+    # across 13 m/s of airspeed it tracks 30 deg right of its nose, and a plan from the nose
+    # starts in a forward sector and beside turn circles that are not where the MAV goes
+    # (the right-hand circle sits on its track, the left-hand one well off it), so it
+    # turned upwind, away from a waypoint on the downwind side, for 30 s at a time.
+    plan_frame: PlanFrame = "course"
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -167,6 +178,10 @@ class EngineConfig:
         return self.waypoint_block_horizon_m, self.waypoint_rejoin_horizon_m
 
     def __post_init__(self) -> None:
+        if self.plan_frame not in ("course", "heading"):
+            raise InvalidInputError(
+                f"plan_frame must be 'course' or 'heading', got {self.plan_frame!r}"
+            )
         if self.command not in ("roll", "waypoint"):
             raise InvalidInputError(
                 f"EngineConfig.command must be roll or waypoint, not {self.command!r}"
@@ -307,6 +322,8 @@ class AvoidanceEngine:
         # ``EngineConfig.escape_reach_m``.
         self._escape_bearing: float | None = None
         self._escape_s = -math.inf
+        # The latest frame's memory in the planning frame (``EngineConfig.plan_frame``).
+        self._obstacles: tuple[TrackedObstacle, ...] = ()
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -391,10 +408,16 @@ class AvoidanceEngine:
     def on_frame(self, tel: Telemetry, depth: DepthMap) -> FrameResult:
         """Perception, memory, map, plan and the avoidance decision for one camera frame."""
         cfg = self.config
-        pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
+        body = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
-        self.memory = update_memory(self.memory, pose, detections, cfg.tracker, self.fov)
+        self.memory = update_memory(self.memory, body, detections, cfg.tracker, self.fov)
+        # Everything below plans in the planning frame: ``ptel`` is the telemetry with that
+        # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
+        frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad
+        ptel = tel if frame_rad == tel.yaw_rad else replace(tel, yaw_rad=frame_rad)
+        self._obstacles = rotated(self.memory.obstacles, tel.yaw_rad - frame_rad)
+        pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
         commands: list[Command] = []
 
@@ -413,22 +436,22 @@ class AvoidanceEngine:
         goal_xy = np.zeros(2)
         if wp is not None:
             goal_xy = ned_to_unrolled_xy(
-                np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), tel.yaw_rad
+                np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), frame_rad
             )
             plan = self.planner.plan(
-                self.memory.obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
+                self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
             )
             # Blocked means an obstacle point within its inflation radius of what AUTO flies
             # from here (the turn toward the waypoint, then the line), nothing else: a plan
             # that curves for its own reasons is no obstacle on the leg. Right after a
             # hand-back, that turn is the one the rejoin checked with extra margin, so the
             # leg does not block again at once.
-            line_cells = self._points_near_auto_path(tel, goal_xy)
+            line_cells = self._points_near_auto_path(ptel, goal_xy)
             leg_clear = plan.status == "at_goal" or line_cells == 0
             if plan.status == "ok":
-                ne = unrolled_xy_to_ned(plan.smoothed_xy, tel.yaw_rad) + np.array(tel.pos_ned[:2])
+                ne = unrolled_xy_to_ned(plan.smoothed_xy, frame_rad) + np.array(tel.pos_ned[:2])
                 if self.state != "monitor":
-                    ne = self._commit(tel, wp, ne, plan)
+                    ne = self._commit(ptel, wp, ne, plan)
                 path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
             elif plan.status == "no_path":
                 # Fly away for a stretch (the escape target, or the paper's least-risk
@@ -436,9 +459,9 @@ class AvoidanceEngine:
                 p0 = np.array(tel.pos_ned[:2])
                 crab = abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
                 if cfg.escape_bearings > 0 and crab <= cfg.escape_max_crab_rad:
-                    p1 = self._escape_target(tel, goal_xy)
+                    p1 = self._escape_target(ptel, goal_xy)
                 else:
-                    head = tel.yaw_rad + plan.heading_rad
+                    head = frame_rad + plan.heading_rad
                     p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
                 path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
         self._path_ned = path_ned
@@ -480,7 +503,7 @@ class AvoidanceEngine:
                 commands.append(SetMode("GUIDED", "still avoiding"))
             if self._mission_done or wp is None:
                 commands += self._hand_back(tel, "mission complete while avoiding", events)
-            elif leg_clear and self._rejoin_clear(tel, goal_xy):
+            elif leg_clear and self._rejoin_clear(ptel, goal_xy):
                 self._clear_frames += 1
                 if self._clear_frames >= cfg.clear_frames_to_rejoin:
                     commands += self._hand_back(
@@ -492,7 +515,7 @@ class AvoidanceEngine:
             else:
                 self._clear_frames = 0
             if self.state == "avoiding" and cfg.command == "waypoint":
-                commands += self._reposition(tel)
+                commands += self._reposition(ptel)
         elif self.state == "rejoining":
             at_item = self._handback_seq is None or tel.mission_seq == self._handback_seq
             if tel.mode == "AUTO" and at_item and tel.time_s - self._rejoin_sent_s > 0.5:
@@ -516,7 +539,7 @@ class AvoidanceEngine:
             and abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
             <= cfg.roll_pursuit_max_crab_rad
         ):
-            point = self._farthest_clear_point(tel, cfg.roll_pursuit_min_m)
+            point = self._farthest_clear_point(ptel, cfg.roll_pursuit_min_m)
             if point is not None:
                 self._pursuit = point[:2]
         return FrameResult(
@@ -590,7 +613,7 @@ class AvoidanceEngine:
         far cell that holds an obstacle may cover the leg after a turn and not before. The
         leg test and the rejoin test (the same with extra margin) then disagree about the
         same obstacle, and the engine takes over again a second after handing back."""
-        p, rho = inflated or self.planner.inflated_points(self.memory.obstacles, extra_margin_m)
+        p, rho = inflated or self.planner.inflated_points(self._obstacles, extra_margin_m)
         if p.shape[0] == 0 or pts.shape[0] < 2:
             return 0
         sq = _segment_sq_distances(pts[:-1], pts[1:] - pts[:-1], p)
@@ -599,7 +622,7 @@ class AvoidanceEngine:
 
     def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> int:
         """Obstacle points too near AUTO's way to the goal (inside the block horizon)."""
-        if not self.memory.obstacles:
+        if not self._obstacles:
             return 0
         reach = self.config.horizons()[0]
         pts = self._auto_path_xy(tel, goal_xy, reach)
@@ -669,7 +692,7 @@ class AvoidanceEngine:
             # Inside a turn circle AUTO would circle it: judge the straight line, which the
             # margin then rules out wherever an obstacle is near.
             paths.append(path if path.shape[0] >= 2 else np.stack([np.zeros(2), target]))
-        inflated = self.planner.inflated_points(self.memory.obstacles)
+        inflated = self.planner.inflated_points(self._obstacles)
         cap = cfg.escape_margin_cap_m
         # The whole way, and the way beyond its first stretch: near the MAV every way starts
         # equally close to what it is already near, and only the second tells turning away
@@ -772,11 +795,11 @@ class AvoidanceEngine:
         straight at the target whatever the cells say)."""
         targets = np.atleast_2d(targets_ne)
         ok = np.ones(targets.shape[0], dtype=bool)
-        if not self.memory.obstacles:
+        if not self._obstacles:
             return ok
         goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
         # The points and their radii once for every target, not once per target.
-        inflated = self.planner.inflated_points(self.memory.obstacles)
+        inflated = self.planner.inflated_points(self._obstacles)
         for k, goal in enumerate(np.atleast_2d(goals)):
             path = self._auto_path_xy(tel, goal)
             ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0

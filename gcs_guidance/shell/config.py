@@ -67,6 +67,10 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "escape_max_crab_deg": (float, 0.0, 180.0, True),
     },
 }
+# key -> the words it may be.
+_CHOICES: dict[str, dict[str, tuple[str, ...]]] = {
+    "guidance": {"plan_frame": ("course", "heading")},
+}
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,13 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         if not isinstance(body, dict):
             raise ConfigError(f"{source}: {section}: expected a table")
         for key, raw in body.items():
+            choices = _CHOICES.get(section, {}).get(key)
+            if choices is not None:
+                if raw not in choices:
+                    words = " or ".join(repr(c) for c in choices)
+                    raise ConfigError(f"{source}: {section}.{key}: must be {words}, got {raw!r}")
+                values.setdefault(section, {})[key] = raw
+                continue
             if key not in _SCHEMA[section]:
                 raise ConfigError(f"{source}: {section}.{key}: unknown key")
             values.setdefault(section, {})[key] = _value(

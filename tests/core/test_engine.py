@@ -10,6 +10,7 @@ from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.engine import (
     AvoidanceEngine,
     EngineConfig,
+    PlanFrame,
     Reposition,
     SetMissionCurrent,
     SetMode,
@@ -17,6 +18,7 @@ from gcs_guidance.core.engine import (
     Waypoint,
 )
 from gcs_guidance.core.uncertainty import sigma_max_m
+from gcs_guidance.errors import InvalidInputError
 
 from .conftest import render_poles
 
@@ -296,6 +298,9 @@ def _walled_engine(wall_x_m: float) -> AvoidanceEngine:
     pts = np.column_stack([np.full(ys.shape, wall_x_m), ys])
     wall = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
     eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (wall,), 1)
+    # What the planning helpers read: memory in the planning frame, which on_frame sets
+    # (the course is the heading here, so the two frames agree).
+    eng._obstacles = eng.memory.obstacles
     return eng
 
 
@@ -389,3 +394,35 @@ def test_the_reposition_point_sent_lies_beyond_the_target_on_its_bearing() -> No
         if isinstance(c, Reposition)
     ]
     assert np.allclose(plain[0].pos_ned[:2], off._last_reposition)
+
+
+@pytest.mark.parametrize("plan_frame", ["course", "heading"])
+def test_in_a_crosswind_the_plan_follows_the_track_not_the_nose(plan_frame: PlanFrame) -> None:
+    # The same place and the same track over the ground (course east), the nose on the
+    # track or crabbed 25 deg upwind; memory holds a pole 10 m right of the track, 70 m
+    # on. Planned in the course frame the path over the ground is the same whatever the
+    # crab; planned from the nose it turns with the nose.
+    from gcs_guidance.core.geometry import ned_to_unrolled_xy
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    angles = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
+    pole_ne = np.array([-10.0, 70.0]) + 5.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    paths = []
+    for yaw in (math.pi / 2, math.pi / 2 - math.radians(25.0)):
+        eng = AvoidanceEngine(MISSION, EngineConfig(plan_frame=plan_frame))
+        pts = ned_to_unrolled_xy(pole_ne, yaw)
+        pole = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
+        eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, yaw, 0.0), (pole,), 1)
+        t = Telemetry(0.0, (0.0, 0.0, -40.0), 0.0, 0.0, yaw, math.pi / 2, 13.0, "AUTO", 1)
+        res = eng.on_frame(t, clear_view())
+        assert res.plan is not None and res.plan.status == "ok"
+        # The plan goes round the pole, on either frame.
+        assert eng.state == "avoiding"
+        paths.append(res.path_ned[:, :2])
+    same = paths[0].shape == paths[1].shape and np.allclose(paths[0], paths[1], atol=1e-6)
+    assert same == (plan_frame == "course")
+
+
+def test_plan_frame_is_checked() -> None:
+    with pytest.raises(InvalidInputError, match="plan_frame"):
+        EngineConfig(plan_frame="nose")  # type: ignore[arg-type]

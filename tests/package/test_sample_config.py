@@ -8,14 +8,15 @@ from pathlib import Path
 import pytest
 
 from gcs_guidance.core.engine import EngineConfig
-from gcs_guidance.shell.config import _SCHEMA, FileConfig, load_config
+from gcs_guidance.shell.config import _CHOICES, _SCHEMA, FileConfig, load_config
 
 SAMPLE = Path(__file__).resolve().parents[2] / "docs" / "config.toml"
 
 
 def test_sample_has_every_key_of_the_loader() -> None:
     doc = tomllib.loads(SAMPLE.read_text(encoding="utf-8"))
-    assert {s: set(body) for s, body in doc.items()} == {s: set(k) for s, k in _SCHEMA.items()}
+    keys = {s: set(k) | set(_CHOICES.get(s, {})) for s, k in _SCHEMA.items()}
+    assert {s: set(body) for s, body in doc.items()} == keys
 
 
 def test_sample_values_are_the_defaults() -> None:

@@ -34,6 +34,7 @@ clear_frames_to_rejoin = 4
 rejoin_max_bearing_deg = 60
 bounce_window_s = 12
 rejoin_bounce_bearing_deg = 20
+plan_frame = "heading"
 """,
         ),
         EngineConfig(),
@@ -45,6 +46,7 @@ rejoin_bounce_bearing_deg = 20
     assert math.isclose(cfg.engine.rejoin_max_bearing_rad, math.radians(60))
     assert cfg.engine.bounce_window_s == 12.0
     assert math.isclose(cfg.engine.rejoin_bounce_bearing_rad, math.radians(20))
+    assert cfg.engine.plan_frame == "heading"
 
 
 @pytest.mark.parametrize(
@@ -60,6 +62,11 @@ rejoin_bounce_bearing_deg = 20
             "guidance.rejoin_max_bearing_deg: must be > 0 and <= 180",
         ),
         ("[planner]\nspeed = 3\n", "planner.speed: unknown key"),
+        (
+            '[guidance]\nplan_frame = "nose"\n',
+            "guidance.plan_frame: must be 'course' or 'heading', got 'nose'",
+        ),
+        ("[guidance]\nplan_frame = 1\n", "guidance.plan_frame: must be 'course' or 'heading'"),
         ("[engine]\nx = 1\n", "engine: unknown section"),
         ("[service\n", "not valid TOML"),
     ],
