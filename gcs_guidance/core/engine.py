@@ -159,8 +159,17 @@ class EngineConfig:
     # ... and only while the MAV crabs by at most this much, else the paper's heading. The
     # ways are judged from the nose; in 5-8 m/s of crosswind the MAV tracks 20-30 deg off
     # it, and escapes so judged took it into trees the chosen way had passed (judging from
-    # the course instead did no better: the camera looks along the nose).
+    # the course instead did no better, session 9: the camera looks along the nose; the
+    # escape is judged in the planning frame, so with ``plan_frame = "course"`` from the
+    # course, within this limit).
     escape_max_crab_rad: float = math.radians(15.0)
+    # No collision-free path at the full margin: plan again with the planner's safety margin
+    # cut to this (metres; the k-sigma term stays) and fly that plan, before falling back on
+    # the heading or escape above. Inside a cluster the full margins close every gap, and
+    # the least-risk heading, chosen afresh each frame, swung the MAV about between the
+    # trees it was already among (forest-s16: 10 s without a path, then into a tree).
+    # At or above ``PlannerConfig.safety_margin_m``: off.
+    no_path_margin_m: float = 4.0
     # The frame the map is planned in: "course" (x along the track over the ground) or
     # "heading" (x along the nose, the paper's body frame). Memory stays in the body frame,
     # where the camera sees; only planning turns. In a crosswind the MAV crabs: at 6.8 m/s
@@ -290,6 +299,11 @@ class AvoidanceEngine:
         self.mission = tuple(mission)
         self.geometry = PolarGeometry(self.config.map)
         self.planner = Planner(self.geometry, self.config.planner)
+        # The planner for frames with no path at the full margin (``no_path_margin_m``).
+        self._narrow: Planner | None = None
+        if self.config.no_path_margin_m < self.config.planner.safety_margin_m:
+            narrow = replace(self.config.planner, safety_margin_m=self.config.no_path_margin_m)
+            self._narrow = Planner(self.geometry, narrow)
         self.fov = fov
         self.memory = ObstacleMemory()
         self.state: EngineState = "monitor"
@@ -322,8 +336,10 @@ class AvoidanceEngine:
         # ``EngineConfig.escape_reach_m``.
         self._escape_bearing: float | None = None
         self._escape_s = -math.inf
-        # The latest frame's memory in the planning frame (``EngineConfig.plan_frame``).
+        # The latest frame's memory in the planning frame (``EngineConfig.plan_frame``), and
+        # that frame's heading less the nose's (rad).
         self._obstacles: tuple[TrackedObstacle, ...] = ()
+        self._crab_rad = 0.0
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -417,6 +433,7 @@ class AvoidanceEngine:
         frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad
         ptel = tel if frame_rad == tel.yaw_rad else replace(tel, yaw_rad=frame_rad)
         self._obstacles = rotated(self.memory.obstacles, tel.yaw_rad - frame_rad)
+        self._crab_rad = float(wrap_angle_rad(frame_rad - tel.yaw_rad))
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
         commands: list[Command] = []
@@ -434,6 +451,7 @@ class AvoidanceEngine:
         leg_clear = True
         line_cells = 0
         goal_xy = np.zeros(2)
+        narrowed = False
         if wp is not None:
             goal_xy = ned_to_unrolled_xy(
                 np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), frame_rad
@@ -441,6 +459,12 @@ class AvoidanceEngine:
             plan = self.planner.plan(
                 self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
             )
+            if plan.status == "no_path" and self._narrow is not None:
+                narrow = self._narrow.plan(
+                    self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
+                )
+                if narrow.status == "ok":
+                    plan, narrowed = narrow, True
             # Blocked means an obstacle point within its inflation radius of what AUTO flies
             # from here (the turn toward the waypoint, then the line), nothing else: a plan
             # that curves for its own reasons is no obstacle on the leg. Right after a
@@ -491,6 +515,8 @@ class AvoidanceEngine:
                 )
                 if plan is not None and plan.status == "no_path":
                     why += ", no collision-free path"
+                elif narrowed:
+                    why += f", a path only at the {cfg.no_path_margin_m:g} m margin"
                 self._count_bounce(tel, wp)
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
@@ -634,14 +660,16 @@ class AvoidanceEngine:
         """AUTO's own way to the waypoint from here (turn, then line) is clear with the
         extra rejoin margin, and the vehicle is not heading away from the waypoint."""
         cfg = self.config
-        max_bearing = cfg.rejoin_max_bearing_rad
+        bearing = math.atan2(goal_xy[1], goal_xy[0])  # from the planning frame's x
+        if abs(bearing) > cfg.rejoin_max_bearing_rad:
+            return False
+        # The bounce rule wants the line in the camera's view: its bearing from the nose.
         if (
             self._bounces
             and tel.time_s - self._bounce_s <= cfg.bounce_hold_s
             and math.hypot(goal_xy[0], goal_xy[1]) > cfg.bounce_exempt_m
+            and abs(float(wrap_angle_rad(bearing + self._crab_rad))) > cfg.rejoin_bounce_bearing_rad
         ):
-            max_bearing = min(max_bearing, cfg.rejoin_bounce_bearing_rad)
-        if abs(math.atan2(goal_xy[1], goal_xy[0])) > max_bearing:
             return False
         # Inside the map only: beyond it nothing is known, as for the leg test.
         pts = self._auto_path_xy(tel, goal_xy, cfg.horizons()[1])
@@ -914,6 +942,13 @@ class AvoidanceEngine:
     @property
     def path_ned(self) -> FloatArray:
         return self._path_ned
+
+    @property
+    def plan_obstacles(self) -> tuple[TrackedObstacle, ...]:
+        """The latest frame's obstacle memory in the planning frame: the frame of
+        ``FrameResult.pose`` (its yaw is the course with ``plan_frame = "course"``), in which
+        ``FrameResult.plan`` is drawn. ``memory`` itself stays in the camera's body frame."""
+        return self._obstacles
 
     @property
     def pursuit_ne(self) -> FloatArray | None:

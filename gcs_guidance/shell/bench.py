@@ -45,7 +45,7 @@ import numpy as np
 
 from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.engine import AvoidanceEngine, EngineConfig, Telemetry, Waypoint
-from gcs_guidance.core.geometry import unrolled_xy_to_ned
+from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
 from gcs_guidance.core.perception import detect_obstacles
 from gcs_guidance.core.planner import Planner, PlanResult
 from gcs_guidance.core.polar_map import GridGeometry, MapGeometry, PolarGeometry, PolarMapConfig
@@ -112,7 +112,11 @@ def record_flight(family: str, seed: int = 0, command: str = "roll") -> Recordin
             res = inner(tel, depth)
             goal = None
             if res.plan is not None:
-                goal = (float(res.plan.goal_xy[0]), float(res.plan.goal_xy[1]))
+                # The replay plans on the memory, in the camera's body frame: the goal too
+                # (the engine's own plan is in the planning frame of ``res.pose``).
+                ne = unrolled_xy_to_ned(res.plan.goal_xy, res.pose.yaw_rad)
+                body = ned_to_unrolled_xy(ne, tel.yaw_rad)
+                goal = (float(body[0]), float(body[1]))
             radius = engine._turn_radius_m(tel)
             frames.append(RecordedFrame(tel, depth, goal, radius, mission, items))
             return res

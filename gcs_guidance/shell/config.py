@@ -65,6 +65,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "escape_margin_cap_m": (float, 0.0, 1000.0, True),
         "escape_tolerance_m": (float, 0.0, 1000.0, True),
         "escape_max_crab_deg": (float, 0.0, 180.0, True),
+        "no_path_margin_m": (float, 0.0, 1000.0, True),
     },
 }
 # key -> the words it may be.

@@ -656,7 +656,7 @@ class _FrameRecorder:
         ):
             self._last_snap_s = res.pose.time_s
             pos = (res.pose.north_m, res.pose.east_m, res.pose.yaw_rad)
-            self.snapshots.append((res, service.engine.memory.obstacles, pos))
+            self.snapshots.append((res, service.engine.plan_obstacles, pos))
             if len(self.snapshots) >= MAX_SNAPSHOTS:
                 del self.snapshots[1::2]
                 self.period_s *= 2.0

@@ -426,3 +426,53 @@ def test_in_a_crosswind_the_plan_follows_the_track_not_the_nose(plan_frame: Plan
 def test_plan_frame_is_checked() -> None:
     with pytest.raises(InvalidInputError, match="plan_frame"):
         EngineConfig(plan_frame="nose")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("no_path_margin_m", [4.0, 8.0])
+def test_with_no_path_at_the_full_margin_a_narrower_one_flies_the_gap(
+    no_path_margin_m: float,
+) -> None:
+    # A wall across the whole way 40 m ahead with a 40 m gap dead ahead: the map's cells
+    # there are about 15 m wide, so at the full 8 m margin (plus 2 sigma = 1 m) the gap's
+    # cells touch the wall's keep-out and there is no path; at 4 m there is one, through the
+    # gap. At 8 m (the planner's own margin) the narrower plan is off.
+    from gcs_guidance.core.geometry import ned_to_unrolled_xy
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    ys = np.concatenate([np.arange(-200.0, -19.99, 1.0), np.arange(20.0, 200.01, 1.0)])
+    pts = np.column_stack([np.full(ys.shape, 40.0), ys])
+    eng = AvoidanceEngine(MISSION, EngineConfig(no_path_margin_m=no_path_margin_m))
+    wall = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
+    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (wall,), 1)
+    res = eng.on_frame(tel(0.0, 0.0, "AUTO"), clear_view())
+    assert res.plan is not None
+    if no_path_margin_m >= eng.config.planner.safety_margin_m:
+        assert res.plan.status == "no_path"
+        return
+    assert res.plan.status == "ok"
+    # Hand check on the flown path (body frame): it crosses the wall's line inside the gap,
+    # and no wall point is nearer to it than the narrow margin plus 2 sigma (1 m).
+    path = ned_to_unrolled_xy(res.path_ned[:, :2], math.pi / 2)
+    k = int(np.flatnonzero(path[:, 0] >= 40.0)[0])
+    a, b = path[k - 1], path[k]
+    y_cross = a[1] + (b[1] - a[1]) * (40.0 - a[0]) / (b[0] - a[0])
+    assert abs(y_cross) < 20.0
+    samples = np.concatenate(
+        [np.linspace(path[i], path[i + 1], 200) for i in range(path.shape[0] - 1)]
+    )
+    nearest = np.min(np.hypot(*(samples[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)))
+    assert nearest >= no_path_margin_m + 1.0
+
+
+@pytest.mark.parametrize(("crab_deg", "clear"), [(0.0, True), (25.0, False), (-15.0, True)])
+def test_after_a_bounce_the_rejoin_wants_the_waypoint_in_view_of_the_nose(
+    crab_deg: float, clear: bool
+) -> None:
+    # A bounce a second ago; the waypoint 300 m out, 20 deg right of the track, nothing in
+    # memory. The bounce rule (30 deg) is about what the camera sees: with the track 25 deg
+    # right of the nose the waypoint is 45 deg off it, out of the rule; 15 deg left, 5 deg.
+    eng = AvoidanceEngine(MISSION, EngineConfig())
+    eng._bounces, eng._bounce_s = 1, 0.0
+    eng._crab_rad = math.radians(crab_deg)
+    goal = 300.0 * np.array([math.cos(math.radians(20.0)), math.sin(math.radians(20.0))])
+    assert eng._rejoin_clear(tel(1.0, 0.0, "GUIDED"), goal) is clear

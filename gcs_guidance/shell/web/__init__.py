@@ -307,7 +307,7 @@ class WebServer:
         self._next_polar_s = now + 1.0 / self.settings.polar_rate_hz
         svc = self.service
         ms = svc.stats.engine_ms[-1] if svc.stats.engine_ms else None
-        msg = polar_message(result, svc.engine.memory.obstacles, svc.avoidance_state, ms)
+        msg = polar_message(result, svc.engine.plan_obstacles, svc.avoidance_state, ms)
         self._broadcast("polar", msg)
         self._check_mission()
 

@@ -116,9 +116,10 @@ def polar_message(
     avoidance: str,
     engine_ms: float | None,
 ) -> dict[str, Any]:
-    """``polar``: one camera frame in the unrolled body frame of ``result.pose`` (x ahead,
-    y right, m): the occupied cells, the tracked obstacles with their ellipses, Dijkstra's
-    path (``raw_path_xy_m``) and Algorithm 2's (``smoothed_path_xy_m``), the goal."""
+    """``polar``: one camera frame in the planning frame of ``result.pose`` (x ahead along
+    its yaw, the course by default; y right, m): the occupied cells, the tracked obstacles
+    with their ellipses, Dijkstra's path (``raw_path_xy_m``) and Algorithm 2's
+    (``smoothed_path_xy_m``), the goal."""
     pose = result.pose
     plan = result.plan
     out: dict[str, Any] = {
