@@ -69,7 +69,7 @@ def test_the_sims_plot_snapshots_stay_bounded_and_spread() -> None:
 
     rec = _FrameRecorder(4.0)
     rec.service = SimpleNamespace(  # type: ignore[assignment]
-        engine=SimpleNamespace(state="avoiding", memory=SimpleNamespace(obstacles=()))
+        engine=SimpleNamespace(state="avoiding", plan_obstacles=())
     )
     for i in range(72_000):  # 2 h at 10 Hz
         pose = SimpleNamespace(time_s=0.1 * i, north_m=0.0, east_m=0.0, yaw_rad=0.0)
