@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 import time
 from typing import Any
 
@@ -63,3 +65,13 @@ class Gcs:
 
     def set_interval(self, msg_id: int, hz: float) -> int:
         return self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+
+def sitl_process(*args: str) -> subprocess.Popen[str]:
+    """``gcs-sitl`` (``python -m sitl``) as a child process, its output piped as text."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "sitl", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )

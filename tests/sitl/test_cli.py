@@ -15,18 +15,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .conftest import Gcs, free_udp_port
+from .conftest import Gcs, free_udp_port, sitl_process
 
 pytestmark = pytest.mark.timeout(90)
-
-
-def sitl_process(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "sitl", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 def free_tcp_port() -> int:

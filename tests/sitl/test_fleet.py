@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import math
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,7 +24,7 @@ from sitl import Mode, SitlConfig, SitlConfigError, SitlEndpoint
 from sitl.cli import main as sitl_main
 from sitl.core.setup import default_setup, fleet_setups, load_setup
 
-from .conftest import free_udp_port
+from .conftest import free_udp_port, sitl_process
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -117,15 +116,6 @@ def east_north_m(a: Any, b: Any) -> tuple[float, float]:
     d_east = math.radians((b.lon - a.lon) * 1e-7) * math.cos(lat_rad) * EARTH_RADIUS_M
     d_north = math.radians((b.lat - a.lat) * 1e-7) * EARTH_RADIUS_M
     return d_east, d_north
-
-
-def sitl_process(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "sitl", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 def stop(proc: subprocess.Popen[str]) -> str:
