@@ -50,6 +50,16 @@ def _at_least(low: int) -> Callable[[str], int]:
     return check
 
 
+def _target_system(text: str) -> int | str:
+    """``--target-system``: a system id 1-255, or ``all``."""
+    if text.strip().lower() == "all":
+        return "all"
+    value = _at_least(1)(text)
+    if value > 255:
+        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1-255 (or 'all'), got {text}")
+    return value
+
+
 # The MAVProxy / pymavlink connection strings `run --connect` takes, for error messages.
 CONNECT_FORMS = (
     "udpin:0.0.0.0:14550 (listen for the autopilot on UDP 14550), udpout:HOST:PORT (send to"
@@ -307,9 +317,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--target-system",
-        type=_at_least(1),
-        metavar="N",
-        help="the vehicle's MAVLink system id (default: the first vehicle heard)",
+        type=_target_system,
+        metavar="N|all",
+        help="the vehicle's MAVLink system id, or 'all': guide every autopilot heard on the"
+        " link, each with its own engine, tlog (DIR/sys<N>), status file (NAME-sys<N>.json)"
+        " and MQTT topics (gcs/sys<N>/) (default: the first vehicle heard)",
     )
     run.add_argument(
         "--sysid",
@@ -420,6 +432,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the service's .tlog in DIR (created); default: no tlog",
     )
     sim.add_argument("--seed", type=int, default=0, help="seed of the camera noise (default 0)")
+    sim.add_argument(
+        "--vehicles",
+        type=_at_least(1),
+        default=1,
+        metavar="N",
+        help="fly N stub vehicles (sysids 1..N) together through the scenario's one world,"
+        " guided by one fleet service as `run --target-system all` is; vehicle k flies the"
+        " mission --vehicle-spacing*k metres to the right of the first leg; the report lists"
+        " each vehicle under 'vehicles' (default 1)",
+    )
+    sim.add_argument(
+        "--vehicle-spacing",
+        type=_positive,
+        default=60.0,
+        metavar="M",
+        help="with --vehicles: metres between neighbouring vehicles' missions (default 60)",
+    )
     sim.add_argument(
         "--time-limit",
         type=_positive,
@@ -591,27 +620,41 @@ async def _run_service(args: argparse.Namespace) -> int:
     engine, file_cfg = _engine(args.mode, args.config)
     scenario = load_scenario(args.scenario)
     mqtt = _mqtt_settings(args)
-    service = GuidanceService(
-        ServiceConfig(
-            connect=args.connect,
-            scenario=scenario,
-            engine=engine,
-            target_system=args.target_system,
-            sysid=args.sysid if args.sysid is not None else file_cfg.sysid,
-            tlog_dir=args.tlog,
-            link_timeout_s=file_cfg.link_timeout_s,
-            roll_rate_hz=file_cfg.roll_rate_hz,
-            http=_http_settings(args),
-            status_file=args.status_file,
-            signing=signing_from_args(args),
-            gcs_out=args.gcs_out,
-            link_bandwidth_Bps=args.link_bandwidth,
-        )
+    fleet = args.target_system == "all"
+    config = ServiceConfig(
+        connect=args.connect,
+        scenario=scenario,
+        engine=engine,
+        target_system=None if fleet else args.target_system,
+        sysid=args.sysid if args.sysid is not None else file_cfg.sysid,
+        tlog_dir=args.tlog,
+        link_timeout_s=file_cfg.link_timeout_s,
+        roll_rate_hz=file_cfg.roll_rate_hz,
+        http=_http_settings(args),
+        status_file=args.status_file,
+        signing=signing_from_args(args),
+        gcs_out=args.gcs_out,
+        link_bandwidth_Bps=args.link_bandwidth,
     )
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    if fleet:
+        from gcs_guidance.shell.fleet import FleetService
+
+        if args.mqtt_prefix is not None or args.vehicle_id is not None:
+            raise ConfigError(
+                "--mqtt-prefix and --vehicle-id name one vehicle's topics: with"
+                " --target-system all each vehicle has gcs/sys<N>/"
+            )
+
+        async def with_bridge(service: Any, run: Any, vehicle_stop: asyncio.Event) -> None:
+            await run_with_bridge(run, service, mqtt, vehicle_stop)
+
+        await FleetService(config, runner=with_bridge).run(stop)
+        return 0
+    service = GuidanceService(config)
     # The service publishes to its bus port; the MQTT bridge (if any) runs beside it.
     await run_with_bridge(service.run, service, mqtt, stop)
     return 0
@@ -647,32 +690,41 @@ async def _run_sim(args: argparse.Namespace) -> int:
                 " (ArduPlane flies in real time on its own link)"
             )
         pacing, speedup = "realtime", speedup or ARDUPLANE_SPEEDUP
+    if args.vehicles > 1 and (args.plot is not None or args.autopilot != "stub"):
+        raise ConfigError("sim --vehicles: --plot and --autopilot arduplane fly one vehicle only")
     engine, file_cfg = _engine(args.mode, args.config)
     link_timeout_s = file_cfg.link_timeout_s
     http = _http_settings(args)
     max_speedup = args.max_speedup if args.max_speedup else (1.0 if http else None)
-    result = await run_sim(
-        SimOptions(
-            scenario=args.scenario,
-            speedup=speedup or 10.0,
-            pacing=pacing or "lockstep",
-            autopilot=args.autopilot,
-            arduplane=arduplane,
-            command_delay_s=args.command_delay,
-            engine=engine,
-            seed=args.seed,
-            tlog_dir=args.tlog,
-            time_limit_s=args.time_limit,
-            progress=not args.quiet,
-            mqtt=_mqtt_settings(args),
-            link_timeout_s=link_timeout_s,
-            signing=signing_from_args(args),
-            http=http,
-            pace=max_speed_pace(max_speedup) if max_speedup and arduplane is None else None,
-            gcs_out=args.gcs_out,
-            link=_link_profile(args.link),
-        )
+    options = SimOptions(
+        scenario=args.scenario,
+        speedup=speedup or 10.0,
+        pacing=pacing or "lockstep",
+        autopilot=args.autopilot,
+        arduplane=arduplane,
+        command_delay_s=args.command_delay,
+        engine=engine,
+        seed=args.seed,
+        tlog_dir=args.tlog,
+        time_limit_s=args.time_limit,
+        progress=not args.quiet,
+        mqtt=_mqtt_settings(args),
+        link_timeout_s=link_timeout_s,
+        signing=signing_from_args(args),
+        http=http,
+        pace=max_speed_pace(max_speedup) if max_speedup and arduplane is None else None,
+        gcs_out=args.gcs_out,
+        link=_link_profile(args.link),
     )
+    if args.vehicles > 1:
+        from gcs_guidance.shell.fleet_sim import print_fleet_summary, run_fleet_sim
+
+        fleet = await run_fleet_sim(options, args.vehicles, args.vehicle_spacing)
+        args.report.write_text(json.dumps(fleet.report, indent=1) + "\n", encoding="utf-8")
+        print_fleet_summary(fleet.report)
+        print(f"report: {args.report}")
+        return 0 if fleet.report["reached_goal"] and fleet.report["collisions"] == 0 else 1
+    result = await run_sim(options)
     args.report.write_text(json.dumps(result.report, indent=1) + "\n", encoding="utf-8")
     if args.plot is not None:
         write_plot(result, args.plot)

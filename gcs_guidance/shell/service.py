@@ -18,13 +18,12 @@ lockstep ``sim``.
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
 import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, overload
@@ -76,11 +75,13 @@ from gcs_guidance.shell.links import (
     log_link_event,
     open_link,
 )
+from gcs_guidance.shell.parsers import PeerParsers
 from gcs_guidance.shell.session import (
     Action,
     CancelRepositions,
     Commander,
     ControlRejected,
+    HandBackIdle,
     Send,
     Submit,
     back_in_auto,
@@ -295,30 +296,12 @@ class GuidanceService:
         self.engine = AvoidanceEngine((), config.engine, fov)
         # Packs everything sent, and parses what a datagram or single-stream link receives.
         self.codec = MavCodec(config.sysid, config.compid)
-        # A TCP server (``tcpin``) has one byte stream per client: each gets its own parser
-        # (interleaved partial packets from two clients would corrupt a shared one, and a
-        # resync on one client's garbage would throw away another's packets), keyed by the
-        # link's peer name and dropped when the client disconnects.
-        self._per_peer_rx = False
-        self._peer_codecs: dict[str, MavCodec] = {}
-        self._peer_link_ids: dict[str, int] = {}
-        self._next_link_id = itertools.count(1)  # signing link ids; 0 is ``self.codec``'s
-        #: Receive counters of the clients that have disconnected, summed.
-        self.closed_peers_rx = CodecStats()
-        self.signing: SigningSession | None = None
-        if config.signing is not None:
-            try:
-                self.signing = SigningSession(
-                    config.signing.key,
-                    # Signing timestamps are wall time on both ends, whatever the pacing.
-                    now_unix_s=time.time(),
-                    timestamp_file=config.signing.timestamp_file,
-                    accept_unsigned=ACCEPT_UNSIGNED_IDS if config.signing.require_signed else None,
-                    on_reject=self._on_signing_reject,
-                )
-            except SigningKeyError as err:
-                raise ConfigError(f"--signing-timestamp-file {err}") from None
+        self.signing = signing_session(config.signing)
+        if self.signing is not None:
             self.signing.attach(self.codec.mav, 0)
+        self.parsers = PeerParsers(
+            self.codec, lambda: MavCodec(config.sysid, config.compid), signing=self.signing
+        )
         self.vehicle_view = VehicleView(target_system=config.target_system)
         self.health = LinkHealth(timeout_s=config.link_timeout_s)
         self.commands = cmds.PendingCommands(src_system=config.sysid)
@@ -339,6 +322,7 @@ class GuidanceService:
         self._next_roll_s = -math.inf
         self._last_hb_vehicle_s = -math.inf
         self.bad_telemetry = 0
+        self._vehicle_heartbeats = 0  # from the tracked vehicle, since the start
         # What the engine's commands become on the wire, within a few mode requests per
         # 10 s whatever the vehicle sends, and the hand-back to AUTO (``shell.session``).
         self.commander = Commander(self.origin)
@@ -611,18 +595,6 @@ class GuidanceService:
         self.stats.roll_commands += sum(isinstance(c, RollCommand) for c in commands)
 
     # -- receiving ---------------------------------------------------------------------------
-    def _on_signing_reject(self, rejection: Rejection) -> None:
-        """``--require-signed``: the packet is dropped; the first one is logged, all counted."""
-        assert self.signing is not None
-        if self.signing.counts.rejected <= 1:
-            src = f" from sysid {rejection.src_system}" if rejection.src_system is not None else ""
-            log.warning(
-                "ignoring %s MAVLink %s%s (--require-signed); further ones are only counted",
-                rejection.kind,
-                rejection.msg_name,
-                src,
-            )
-
     def _on_gcs_data(self, data: bytes, peer: Any) -> None:
         """Bytes from the ground station on ``--gcs-out``: dropped. Passing them on would
         mix two ground stations under one system id (255 is QGroundControl's and MAVProxy's
@@ -640,59 +612,28 @@ class GuidanceService:
         """Receive counters (messages, bad packets, skipped bytes) of each connected client
         of a ``tcpin`` link, by peer (``host:port``); empty for other links, whose one
         parser's counters are ``codec.stats``."""
-        return {peer: codec.stats for peer, codec in self._peer_codecs.items()}
+        return self.parsers.by_peer
 
-    def _rx_codec(self, peer: str) -> MavCodec:
-        """The parser for bytes from ``peer``: its own on a ``tcpin`` link, else the one."""
-        if not self._per_peer_rx:
-            return self.codec
-        codec = self._peer_codecs.get(peer)
-        if codec is None:
-            codec = self._peer_codecs[peer] = MavCodec(self.config.sysid, self.config.compid)
-            if self.signing is not None:
-                # One signing session: the stream table is shared, so a packet captured from
-                # one client is a replay when another client sends it.
-                link_id = next(self._next_link_id)
-                self._peer_link_ids[peer] = link_id
-                self.signing.attach(codec.mav, link_id)
-        return codec
+    @property
+    def closed_peers_rx(self) -> CodecStats:
+        """Receive counters of the ``tcpin`` clients that have disconnected, summed."""
+        return self.parsers.closed
 
     def _on_link_event(self, event: LinkEvent) -> None:
         log_link_event(event)
         if event.kind is LinkEventKind.DISCONNECTED and event.peer is not None:
-            self._forget_peer(event.peer)
-
-    def _forget_peer(self, peer: str) -> None:
-        """A ``tcpin`` client went away: drop its parser (a server that clients reconnect to
-        for days must not keep one per connection it ever had), keep its counts."""
-        codec = self._peer_codecs.pop(peer, None)
-        if codec is None:
-            return
-        link_id = self._peer_link_ids.pop(peer, None)
-        if link_id is not None and self.signing is not None:
-            self.signing.detach(link_id)
-        st = codec.stats
-        if st.dropped:
-            log.warning(
-                "client %s: %d bad packets, %d stray bytes, %d unknown messages in %d bytes",
-                peer,
-                st.bad_packets,
-                st.bad_prefix_bytes,
-                st.unknown_messages,
-                st.bytes_in,
-            )
-        self.closed_peers_rx = CodecStats(
-            **{
-                name: getattr(self.closed_peers_rx, name) + getattr(st, name)
-                for name in CodecStats.__dataclass_fields__
-            }
-        )
+            self.parsers.forget(event.peer)
 
     def _on_data(self, data: bytes, peer: str) -> None:
         self._rx_wall_s = time.perf_counter()
         if self._gcs_link is not None:
             self._gcs_link.send(data)  # the vehicle's own packets, unchanged, for --gcs-out
-        for msg in self._rx_codec(peer).feed(data):
+        self.take_messages(self.parsers.for_peer(peer).feed(data))
+
+    def take_messages(self, msgs: Iterable[Any]) -> None:
+        """Handle messages parsed from the vehicle link: ``_on_data``'s, or the fleet's
+        (``shell.fleet``), which parses the shared link and hands each vehicle its own."""
+        for msg in msgs:
             try:
                 self._on_message(msg)
             except Exception:  # the loop must survive anything a vehicle sends
@@ -721,6 +662,7 @@ class GuidanceService:
             elif isinstance(ev, SampleDropped):
                 self._on_dropped(ev)
         if self.vehicle_view.is_vehicle_heartbeat(msg):
+            self._vehicle_heartbeats += 1
             for change in self.health.on_heartbeat(now):
                 self._on_link_change(change)
         self._handle_command_step(self.commands.on_message(msg, now))
@@ -1082,13 +1024,7 @@ class GuidanceService:
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set; then hand the vehicle back and close the log."""
-        if self.config.tlog_dir is not None:
-            try:
-                self.config.tlog_dir.mkdir(parents=True, exist_ok=True)
-                self.tlog_file = tlog_path(self.config.tlog_dir, time.time())
-                self.tlog = TlogWriter(self.tlog_file)
-            except OSError as err:
-                raise ConfigError(f"--tlog {self.config.tlog_dir}: cannot write: {err}") from err
+        self._open_tlog()
         try:
             if self.config.gcs_out is not None:
                 self._gcs_link = open_link(
@@ -1097,48 +1033,79 @@ class GuidanceService:
                 await self._gcs_link.start()
                 log.info("operator ground station: %s", self.config.gcs_out)
             spec = ConnectionSpec.parse(self.config.connect)
-            self._per_peer_rx = spec.kind is LinkKind.TCPIN
+            self.parsers.per_peer = spec.kind is LinkKind.TCPIN
             async with open_link(spec, on_data=self._on_data, on_event=self._on_link_event) as link:
-                self._link = link
-                if self.config.http is not None:  # first: a port in use fails at once
-                    from gcs_guidance.shell.web import WebServer
-
-                    self.web = WebServer(self.config.http, self)
-                    await self.web.start()
-                tasks = [
-                    asyncio.create_task(self._heartbeat_loop()),
-                    asyncio.create_task(self._timer_loop()),
-                ]
-                try:
-                    await stop.wait()
-                finally:
-                    # The engine is no longer fed: it would otherwise take the vehicle back
-                    # (GUIDED) right after the hand-back's AUTO.
-                    self._stopping = True
-                    for t in tasks:
-                        t.cancel()
-                    await asyncio.gather(*tasks, return_exceptions=True)
-                    await self._hand_back_on_exit()
-                    if self.web is not None:
-                        await self.web.stop()  # after the hand-back, so the page sees it
-                self._link = None
+                await self._serve(link, stop, heartbeat=True)
         finally:
-            if self._gcs_link is not None:
-                await self._gcs_link.close()
-                self._gcs_link = None
-            if self.tlog is not None:
-                self.tlog.close()
-            if self.signing is not None:
-                self.signing.close()
-                counts = self.signing.counts
-                if counts.rejected:
-                    log.warning(
-                        "signing: ignored %d packets (%d unsigned, %d bad signature, %d replay)",
-                        counts.rejected,
-                        counts.unsigned_rejected,
-                        counts.bad_signature,
-                        counts.replayed,
-                    )
+            await self._close()
+
+    def attach(self, link: Link, codec: MavCodec) -> None:
+        """Send through ``link`` with ``codec`` from now on: the fleet's shared link and
+        codec (one stream of sequence numbers and signatures from our system id), attached
+        before its first message is handed over, so that what answers it is not lost."""
+        self.codec = codec
+        self._link = link
+
+    async def run_on(self, link: Link, stop: asyncio.Event) -> None:
+        """As ``run``, on a link that someone else opened and reads (the fleet,
+        ``shell.fleet``): its messages come in through ``take_messages``, and its owner sends
+        the ground station's one heartbeat."""
+        self._open_tlog()
+        try:
+            await self._serve(link, stop, heartbeat=False)
+        finally:
+            await self._close()
+
+    def _open_tlog(self) -> None:
+        if self.config.tlog_dir is None:
+            return
+        try:
+            self.config.tlog_dir.mkdir(parents=True, exist_ok=True)
+            self.tlog_file = tlog_path(self.config.tlog_dir, time.time())
+            self.tlog = TlogWriter(self.tlog_file)
+        except OSError as err:
+            raise ConfigError(f"--tlog {self.config.tlog_dir}: cannot write: {err}") from err
+
+    async def _serve(self, link: Link, stop: asyncio.Event, *, heartbeat: bool) -> None:
+        self._link = link
+        if self.config.http is not None:  # first: a port in use fails at once
+            from gcs_guidance.shell.web import WebServer
+
+            self.web = WebServer(self.config.http, self)
+            await self.web.start()
+        tasks = [asyncio.create_task(self._timer_loop())]
+        if heartbeat:
+            tasks.append(asyncio.create_task(self._heartbeat_loop()))
+        try:
+            await stop.wait()
+        finally:
+            # The engine is no longer fed: it would otherwise take the vehicle back
+            # (GUIDED) right after the hand-back's AUTO.
+            self._stopping = True
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            await self._hand_back_on_exit()
+            if self.web is not None:
+                await self.web.stop()  # after the hand-back, so the page sees it
+        self._link = None
+
+    async def _close(self) -> None:
+        if self._gcs_link is not None:
+            await self._gcs_link.close()
+            self._gcs_link = None
+        if self.tlog is not None:
+            self.tlog.close()
+        if self.signing is not None:
+            self.signing.close()
+            log_signing_counts(self.signing)
+
+    def _hand_back_answered(self, target: tuple[int, int]) -> bool:
+        """The hand-back has sent its last command and the vehicle has answered each."""
+        return isinstance(self.commander.hand_back.state, HandBackIdle) and not any(
+            self.commands.is_pending(command, *target)
+            for command in (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_DO_SET_MODE)
+        )
 
     async def _hand_back_on_exit(self) -> None:
         """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
@@ -1162,11 +1129,22 @@ class GuidanceService:
         # Woken by what the vehicle sends (its HEARTBEAT in AUTO, an ACK) or by the next
         # command retry or heartbeat, not on a fixed tick.
         seen = self._data_seen = asyncio.Event()
+        # The vehicle's heartbeats count only from when the hand-back's commands are answered:
+        # one sent before may show AUTO while a GUIDED request is still on its way (the
+        # vehicle would then switch to GUIDED after the service has gone).
+        answered_at: int | None = None
         try:
             while self.clock.now() < deadline:
                 self._handle_command_step(self.commands.poll(self.clock.now()))
+                if answered_at is None and self._hand_back_answered(target):
+                    answered_at = self._vehicle_heartbeats
                 st = self.vehicle_view.state
-                if st is not None and back_in_auto(st.mode_name, st.mission_seq, seq):
+                if (
+                    answered_at is not None
+                    and self._vehicle_heartbeats > answered_at
+                    and st is not None
+                    and back_in_auto(st.mode_name, st.mission_seq, seq)
+                ):
                     log.info("vehicle back in AUTO at item %d", seq)
                     break
                 if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the
@@ -1180,6 +1158,52 @@ class GuidanceService:
                 log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
         finally:
             self._data_seen = None
+
+
+def signing_session(options: SigningOptions | None) -> SigningSession | None:
+    """The signing session of ``--signing-key-file`` (None: unsigned, anything accepted);
+    with ``--require-signed``, the first packet it ignores is logged, every one counted."""
+    if options is None:
+        return None
+    said = False
+
+    def on_reject(rejection: Rejection) -> None:
+        nonlocal said
+        if said:
+            return
+        said = True
+        src = f" from sysid {rejection.src_system}" if rejection.src_system is not None else ""
+        log.warning(
+            "ignoring %s MAVLink %s%s (--require-signed); further ones are only counted",
+            rejection.kind,
+            rejection.msg_name,
+            src,
+        )
+
+    try:
+        return SigningSession(
+            options.key,
+            # Signing timestamps are wall time on both ends, whatever the pacing.
+            now_unix_s=time.time(),
+            timestamp_file=options.timestamp_file,
+            accept_unsigned=ACCEPT_UNSIGNED_IDS if options.require_signed else None,
+            on_reject=on_reject,
+        )
+    except SigningKeyError as err:
+        raise ConfigError(f"--signing-timestamp-file {err}") from None
+
+
+def log_signing_counts(signing: SigningSession) -> None:
+    """At exit: how many packets ``--require-signed`` ignored, if any."""
+    counts = signing.counts
+    if counts.rejected:
+        log.warning(
+            "signing: ignored %d packets (%d unsigned, %d bad signature, %d replay)",
+            counts.rejected,
+            counts.unsigned_rejected,
+            counts.bad_signature,
+            counts.replayed,
+        )
 
 
 #: The operator's line (after ``gcs-guidance: ``) when the vehicle's heartbeat stops.

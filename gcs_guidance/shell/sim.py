@@ -675,10 +675,12 @@ def _report(
     sim_time_s: float,
     wall_time_s: float,
     since_s: float = -math.inf,
+    until_s: float = math.inf,
 ) -> dict[str, Any]:
-    """The ``sim`` report (schema in the README); ``since_s``: vehicle time from which the
-    service's trajectory counts (ArduPlane: from the scenario's start, not its take-off)."""
-    rows = [row for row in service.stats.trajectory if row[0] >= since_s]
+    """The ``sim`` report (schema in the README); ``since_s`` and ``until_s``: vehicle
+    times between which the service's trajectory counts (ArduPlane: from the scenario's
+    start, not its take-off; a fleet's vehicle: up to its own goal, not the fleet's end)."""
+    rows = [row for row in service.stats.trajectory if since_s <= row[0] <= until_s]
     traj = np.array(rows) if rows else np.zeros((0, 4))
     path_len = float(np.hypot(*np.diff(traj[:, 1:3], axis=0).T).sum()) if len(traj) > 1 else 0.0
     wall = wall_time_s
@@ -910,8 +912,13 @@ def build_figure(result: SimResult) -> Any:
 
 
 def print_summary(report: dict[str, Any], out: Callable[[str], None] = print) -> None:
+    out(summary_line(report))
+
+
+def summary_line(report: dict[str, Any]) -> str:
+    """A one-vehicle ``sim`` report in one line."""
     p = report["frame_ms"]
-    out(
+    return (
         f"{report['scenario']} [{report['command']}]: reached_goal={report['reached_goal']} "
         f"collisions={report['collisions']} min_clearance={report['min_clearance_m']} m "
         f"path={report['path_length_m']} m sim={report['sim_time_s']} s "

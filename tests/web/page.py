@@ -18,7 +18,8 @@ async def diagnosis(page: Any, shot: Path | None = None) -> str:
     doc = await page.evaluate(
         "({connected: window.gcs.data.connected, sent: window.gcs.sent,"
         " hints: window.gcs.hints.slice(-8), events: window.gcs.data.events.slice(-8),"
-        " obstacles: window.gcs.data.obstacles.map(o => o.id)})"
+        " obstacles: window.gcs.data.obstacles.map(o => o.id), messages: window.gcs.data.messages,"
+        " frames: window.gcs.frames, state: window.gcs.data.state})"
     )
     return json.dumps(doc, default=str)[:4000]
 

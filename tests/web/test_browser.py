@@ -154,7 +154,11 @@ async def test_live_page_during_a_lockstep_sim(browser: Any, artifacts: Path) ->
             return tel is not None and tel.pos_ned[0] > added.center_ne[0] + 60.0
 
         await gate.hold(past)
-        await wait_page(page, f"window.gcs.data.state.pos_ned_m[0] > {added.center_ne[0] + 60}")
+        # The page shows the position to the centimetre: held just past the line, it may show
+        # the line itself.
+        await wait_page(
+            page, f"window.gcs.data.state.pos_ned_m[0] >= {added.center_ne[0] + 60.0 - 0.01}"
+        )
         t_past = service.telemetry().time_s
         await wait_page(page, f"window.gcs.drawnTime >= {t_past - 0.5}")
         await page.screenshot(path=str(artifacts / "4-past.png"))

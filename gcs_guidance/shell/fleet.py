@@ -1,0 +1,240 @@
+"""Guidance for every vehicle on one link (``gcs-guidance run --target-system all``).
+
+A ground station behind MAVProxy or mavlink-router sees several autopilots on one link.
+The fleet reads that link once and gives each autopilot that sends a heartbeat its own
+``GuidanceService`` (engine, mission, state, tlog, status file and MQTT topics
+``gcs/sys<N>/``), handing it only the packets its vehicle sent. Every service sends through
+the fleet's one codec, so the link carries one stream of sequence numbers (and one signing
+stream) from the ground station's system id, and one GCS heartbeat a second, as a single
+ground station's would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Awaitable, Callable, Coroutine
+from contextvars import ContextVar
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from gcs_guidance.errors import ConfigError
+from gcs_guidance.protocol import commands as cmds
+from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.vehicle import is_autopilot_heartbeat
+from gcs_guidance.shell.clock import Clock, SystemClock
+from gcs_guidance.shell.links import (
+    ConnectionSpec,
+    Link,
+    LinkEvent,
+    LinkEventKind,
+    log_link_event,
+    open_link,
+)
+from gcs_guidance.shell.parsers import PeerParsers
+from gcs_guidance.shell.service import (
+    GuidanceService,
+    ServiceConfig,
+    log_signing_counts,
+    signing_session,
+)
+from mavcommon.connection import LinkKind
+
+log = logging.getLogger("gcs_guidance.fleet")
+
+#: The vehicle whose guidance is running (its packets being handled, or one of its tasks):
+#: each log line then names it (``VehicleLogFilter``).
+current_vehicle: ContextVar[int | None] = ContextVar("current_vehicle", default=None)
+
+
+class VehicleLogFilter(logging.Filter):
+    """Starts each log line that guidance of one vehicle writes with ``sys<N>:``."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        sysid = current_vehicle.get()
+        if sysid is not None and not getattr(record, "vehicle_named", False):
+            record.msg = f"sys{sysid}: {record.msg}"
+            record.vehicle_named = True
+        return True
+
+
+#: Runs one vehicle's service until the event is set: ``service.run_on`` wrapped by what
+#: the command line adds beside it (an MQTT bridge).
+ServiceRun = Callable[[asyncio.Event], Awaitable[None]]
+VehicleRunner = Callable[[GuidanceService, ServiceRun, asyncio.Event], Coroutine[Any, Any, None]]
+
+
+async def _run_alone(service: GuidanceService, run: ServiceRun, stop: asyncio.Event) -> None:
+    await run(stop)
+
+
+def vehicle_path(path: Path | None, sysid: int) -> Path | None:
+    """Vehicle ``sysid``'s own file beside ``path``: ``status.json`` -> ``status-sys2.json``."""
+    if path is None:
+        return None
+    return path.with_name(f"{path.stem}-sys{sysid}{path.suffix}")
+
+
+class FleetService:
+    """``await fleet.run(stop)`` until ``stop`` is set; every vehicle is then handed back.
+
+    ``config`` is every vehicle's, but for ``target_system`` (each its own); its
+    ``tlog_dir`` gets a ``sys<N>`` folder per vehicle and its ``status_file`` a
+    ``-sys<N>`` file. ``runner`` wraps each vehicle's run (the CLI adds its MQTT bridge);
+    ``on_vehicle`` is told of each new service before it starts. At most ``max_vehicles``
+    are guided; heartbeats from more are counted in ``refused``.
+    """
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        *,
+        runner: VehicleRunner = _run_alone,
+        clock: Clock | None = None,
+        on_vehicle: Callable[[GuidanceService], None] | None = None,
+        max_vehicles: int = 255,
+    ) -> None:
+        for name, given in (("--http", config.http), ("--gcs-out", config.gcs_out)):
+            if given is not None:
+                raise ConfigError(
+                    f"{name} serves one vehicle: it cannot be used with --target-system all"
+                )
+        self.config = config
+        self.clock: Clock = clock if clock is not None else SystemClock()
+        self.codec = MavCodec(config.sysid, config.compid)
+        self.signing = signing_session(config.signing)
+        if self.signing is not None:
+            self.signing.attach(self.codec.mav, 0)
+        self.parsers = PeerParsers(
+            self.codec, lambda: MavCodec(config.sysid, config.compid), signing=self.signing
+        )
+        self.vehicles: dict[int, GuidanceService] = {}
+        self.refused = 0
+        self.unrouted = 0  # packets from systems that are not guided vehicles (other GCSs)
+        self._runner = runner
+        self._on_vehicle = on_vehicle
+        self._max_vehicles = max_vehicles
+        self._link: Link | None = None
+        self._stop: asyncio.Event | None = None
+        self._tasks: dict[int, asyncio.Task[None]] = {}
+
+    @property
+    def link(self) -> Link | None:
+        """The shared vehicle link while the fleet runs."""
+        return self._link
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _on_data(self, data: bytes, peer: str) -> None:
+        by_sysid: dict[int, list[Any]] = {}
+        for msg in self.parsers.for_peer(peer).feed(data):
+            src = msg.get_srcSystem()
+            if src not in self.vehicles and not self._adopt(msg):
+                self.unrouted += 1
+                continue
+            by_sysid.setdefault(src, []).append(msg)
+        for src, msgs in by_sysid.items():
+            token = current_vehicle.set(src)
+            try:
+                self.vehicles[src].take_messages(msgs)
+            finally:
+                current_vehicle.reset(token)
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        log_link_event(event)
+        if event.kind is LinkEventKind.DISCONNECTED and event.peer is not None:
+            self.parsers.forget(event.peer)
+
+    def _adopt(self, msg: Any) -> bool:
+        """A new autopilot's heartbeat: start guiding it, if the fleet is running."""
+        if not is_autopilot_heartbeat(msg) or self._link is None or self._stop is None:
+            return False
+        sysid = msg.get_srcSystem()
+        if len(self.vehicles) >= self._max_vehicles:
+            self.refused += 1
+            if self.refused == 1:
+                log.warning(
+                    "vehicle sysid %d not guided: already %d vehicles", sysid, len(self.vehicles)
+                )
+            return False
+        cfg = self.config
+        service = GuidanceService(
+            replace(
+                cfg,
+                target_system=sysid,
+                signing=None,  # the fleet's codec signs and checks for every vehicle
+                tlog_dir=cfg.tlog_dir / f"sys{sysid}" if cfg.tlog_dir is not None else None,
+                status_file=vehicle_path(cfg.status_file, sysid),
+            ),
+            clock=self.clock,
+        )
+        service.attach(self._link, self.codec)
+        self.vehicles[sysid] = service
+        log.info("guiding vehicle sysid %d (%d in all)", sysid, len(self.vehicles))
+        if self._on_vehicle is not None:
+            self._on_vehicle(service)
+        link, stop = self._link, self._stop
+
+        async def run(s: asyncio.Event) -> None:
+            await service.run_on(link, s)
+
+        # The task copies the context as it is now: its log lines, and those of every task
+        # it starts, name the vehicle.
+        token = current_vehicle.set(sysid)
+        try:
+            self._tasks[sysid] = asyncio.get_running_loop().create_task(
+                self._guarded(sysid, self._runner(service, run, stop)), name=f"vehicle-sys{sysid}"
+            )
+        finally:
+            current_vehicle.reset(token)
+        return True
+
+    @staticmethod
+    async def _guarded(sysid: int, run: Coroutine[Any, Any, None]) -> None:
+        """One vehicle's failure (its tlog unwritable, say) never ends the others'."""
+        try:
+            await run
+        except Exception:
+            log.exception("guidance of vehicle sysid %d failed", sysid)
+
+    # -- running -----------------------------------------------------------------------------
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self._send(cmds.gcs_heartbeat())
+            await self.clock.sleep(1.0)
+
+    def _send(self, msg: Any) -> None:
+        if self._link is not None:
+            self._link.send(self.codec.encode(msg))
+
+    async def run(self, stop: asyncio.Event) -> None:
+        spec = ConnectionSpec.parse(self.config.connect)
+        named = VehicleLogFilter()
+        handlers = list(logging.getLogger().handlers)
+        for handler in handlers:
+            handler.addFilter(named)
+        self.parsers.per_peer = spec.kind is LinkKind.TCPIN
+        try:
+            async with open_link(spec, on_data=self._on_data, on_event=self._on_link_event) as link:
+                self._link, self._stop = link, stop
+                heartbeat = asyncio.create_task(self._heartbeat_loop())
+                try:
+                    await stop.wait()
+                    # Each vehicle's hand-back runs on its own task, on the link still open.
+                    await asyncio.gather(*self._tasks.values(), return_exceptions=True)
+                finally:
+                    heartbeat.cancel()
+                    for task in self._tasks.values():
+                        task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await asyncio.gather(
+                            heartbeat, *self._tasks.values(), return_exceptions=True
+                        )
+                    self._link = None
+        finally:
+            if self.signing is not None:
+                self.signing.close()
+                log_signing_counts(self.signing)
+            for handler in handlers:
+                handler.removeFilter(named)
