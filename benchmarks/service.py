@@ -56,15 +56,19 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _wait_linked(status: Path, procs: list[subprocess.Popen[bytes]]) -> None:
-    """Until the service's status file says the vehicle link is up."""
+def _linked(status: Path) -> bool:
+    try:
+        return bool(json.loads(status.read_text(encoding="utf-8")).get("link") == "ok")
+    except (OSError, ValueError):
+        return False
+
+
+def _wait_linked(statuses: list[Path], procs: list[subprocess.Popen[bytes]]) -> None:
+    """Until the service's status files (one per vehicle) say every vehicle link is up."""
     deadline = time.monotonic() + START_TIMEOUT_S
     while True:
-        try:
-            if json.loads(status.read_text(encoding="utf-8")).get("link") == "ok":
-                return
-        except (OSError, ValueError):
-            pass
+        if all(_linked(status) for status in statuses):
+            return
         if any(p.poll() is not None for p in procs):
             raise SystemExit("benchmarks/service.py: the service or the SITL exited early")
         if time.monotonic() > deadline:
@@ -72,22 +76,35 @@ def _wait_linked(status: Path, procs: list[subprocess.Popen[bytes]]) -> None:
         time.sleep(0.2)
 
 
-def cpu_at_real_time(seconds: float, scenario: str = "flight-test") -> dict[str, float]:
+def cpu_at_real_time(
+    seconds: float, scenario: str = "flight-test", vehicles: int | None = None
+) -> dict[str, float]:
+    """CPU of one service at real time. ``vehicles``: N vehicles in one SITL
+    (``gcs-sitl --vehicles N``) and one service guiding them all (``--target-system all``);
+    None: the one-vehicle service."""
     port = _free_port()
     status = Path(tempfile.mkdtemp(prefix="gcs-bench-")) / "status.json"
+    fleet = vehicles is not None
     # `python -m`: the same interpreter (and installation) as this script.
     sitl = subprocess.Popen(
         [sys.executable, "-m", "sitl", "--scenario", scenario, "--speedup", "1", "--quiet",
-         "--out", f"udp:127.0.0.1:{port}"],
+         "--out", f"udp:127.0.0.1:{port}"]
+        + (["--vehicles", str(vehicles)] if fleet else []),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     svc = subprocess.Popen(
         [sys.executable, "-m", "gcs_guidance", "run", "--connect", f"udpin:127.0.0.1:{port}",
-         "--scenario", scenario, "--status-file", str(status)],
+         "--scenario", scenario, "--status-file", str(status)]
+        + (["--target-system", "all"] if fleet else []),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
+    statuses = (
+        [status.with_name(f"status-sys{k}.json") for k in range(1, vehicles + 1)]
+        if vehicles is not None
+        else [status]
+    )
     try:
-        _wait_linked(status, [svc, sitl])
+        _wait_linked(statuses, [svc, sitl])
         c0, s0, t0 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
         time.sleep(seconds)
         c1, s1, t1 = _cpu_s(svc.pid), _cpu_s(sitl.pid), time.monotonic()
@@ -96,8 +113,11 @@ def cpu_at_real_time(seconds: float, scenario: str = "flight-test") -> dict[str,
             p.terminate()
             p.wait(timeout=10)
     wall = t1 - t0
+    n = vehicles or 1
     return {
+        "vehicles": n,
         "service_cpu_pct": round(100 * (c1 - c0) / wall, 2),
+        "service_cpu_pct_per_vehicle": round(100 * (c1 - c0) / wall / n, 2),
         "sitl_cpu_pct": round(100 * (s1 - s0) / wall, 2),
         "window_s": round(wall, 1),
     }
@@ -124,21 +144,37 @@ def main() -> int:
         "--seconds", type=float, default=30.0, help="CPU window at real time (default 30)"
     )
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument(
+        "--fleet",
+        metavar="N,N,...",
+        help="also measure one service guiding N vehicles at once (gcs-sitl --vehicles N,"
+        " run --target-system all) for each N, e.g. 1,5,20 (default: none)",
+    )
     _ensure_package()
     args = ap.parse_args()
-    out = {
+    out: dict[str, object] = {
         "cpu_real_time": cpu_at_real_time(args.seconds),
         "sim": [sim_figures("paper-sim"), sim_figures("flight-test")],
     }
+    if args.fleet:
+        counts = [int(part) for part in args.fleet.split(",") if part.strip()]
+        out["fleet"] = [cpu_at_real_time(args.seconds, vehicles=n) for n in counts]
     if args.json:
         print(json.dumps(out))
     else:
         cpu = out["cpu_real_time"]
+        assert isinstance(cpu, dict)
         print(
             f"run at real time (flight-test, {cpu['window_s']} s): service "
             f"{cpu['service_cpu_pct']} % of a core, SITL {cpu['sitl_cpu_pct']} %"
         )
-        for s in out["sim"]:
+        for f in out.get("fleet", []):  # type: ignore[attr-defined]
+            print(
+                f"fleet of {f['vehicles']} at real time (flight-test, {f['window_s']} s): service"
+                f" {f['service_cpu_pct']} % of a core, {f['service_cpu_pct_per_vehicle']} % per"
+                f" vehicle; SITL {f['sitl_cpu_pct']} %"
+            )
+        for s in out["sim"]:  # type: ignore[attr-defined]
             assert isinstance(s, dict)
             print(
                 f"{s['scenario']}: planning cycle (render+perception+map+plan) "

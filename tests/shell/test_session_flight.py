@@ -10,6 +10,7 @@ every second.
 
 from __future__ import annotations
 
+import asyncio
 import math
 from typing import Any
 
@@ -58,6 +59,7 @@ class Flight:
         self.vehicle.add_link(0, 0.0)
         self.next_heartbeat_s = 0.0
         self.next_status_s = 0.0
+        self.service_running = True  # False once the service has exited: it sends nothing
         # Every message each way, in order: ("up" | "down", vehicle time s, message).
         self.log: list[tuple[str, float, Any]] = []
         self.min_clearance_m = math.inf
@@ -65,6 +67,8 @@ class Flight:
 
     def _to_service(self, out: list[tuple[int | None, Any]]) -> None:
         svc = self.service
+        if not self.service_running:
+            return  # the service has exited: nobody reads the vehicle's packets
         for _link, msg in out:
             for parsed in svc.codec.feed(self.vehicle_codec.pack(msg)):
                 self.log.append(("down", self.autopilot.time_s, parsed))
@@ -83,10 +87,14 @@ class Flight:
         now = self.autopilot.time_s
         self.clock.advance_to(now)
         self._to_service(self.vehicle.poll(now))
-        if now >= self.next_heartbeat_s - 1e-9:
+        if self.service._data_seen is not None:
+            self.service._data_seen.set()  # as ``take_messages`` does: wakes the exit hand-back
+        if not self.service_running:
+            self.wire.pending.clear()
+        elif now >= self.next_heartbeat_s - 1e-9:
             self.next_heartbeat_s += HEARTBEAT_PERIOD_S
             self.service._send(cmds.gcs_heartbeat())
-        if now >= self.service.next_deadline_s():
+        if self.service_running and now >= self.service.next_deadline_s():
             self.next_status_s = self.service._poll_once(self.next_status_s)
         world = self.service.world
         self.min_clearance_m = min(
@@ -221,3 +229,33 @@ def test_a_pilots_mode_before_the_items_ack_gets_no_auto() -> None:
     assert ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT) in ups  # it did arrive
     assert ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MODE) not in ups
     assert f.autopilot.mode is Mode.FBWA
+
+
+async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto() -> None:
+    """SIGTERM just after the service asked for GUIDED, before the vehicle's heartbeat says
+    so: the vehicle view still shows AUTO, but the request reaches the vehicle anyway. The
+    exit hand-back must not take that stale AUTO for its own; the vehicle must end in AUTO
+    at the item, and stay there once the service has gone (its GCS failsafe would put a
+    vehicle left in GUIDED into RTL after 5 s)."""
+    f = Flight()
+    while not f.service.commander.took_vehicle:
+        assert f.autopilot.time_s < 60.0, "the service never took the vehicle"
+        f.step()
+    st = f.service.vehicle_view.state
+    assert st is not None and st.mode_name == "AUTO"  # the GUIDED request is still on the wire
+    f.service._stopping = True
+    hand_back = asyncio.ensure_future(f.service._hand_back_on_exit())
+    while True:
+        for _ in range(5):
+            await asyncio.sleep(0)  # the hand-back (first: before GUIDED reaches the vehicle)
+        if hand_back.done():
+            break
+        assert f.autopilot.time_s < 80.0, "the hand-back never ended"
+        f.step()
+    hand_back.result()
+    f.service_running = False
+    end_s = f.autopilot.time_s + 15.0
+    while f.autopilot.time_s < end_s:
+        f.step()
+    assert f.autopilot.mode is Mode.AUTO
+    assert f.autopilot.mission_current >= 1

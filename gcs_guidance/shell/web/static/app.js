@@ -161,7 +161,13 @@
     return 10 * p;
   }
 
+  // Shapes are rebuilt only when what they show changes: a shape replaced between a
+  // click's mousedown and mouseup (state arrives at 10 Hz) would lose the click.
+  let obstaclesKey = "";
   function drawObstacles(k) {
+    const key = JSON.stringify([data.obstacles, data.selected, k.toFixed(4)]);
+    if (key === obstaclesKey) return;
+    obstaclesKey = key;
     const g = $("obstacles");
     g.replaceChildren();
     for (const o of data.obstacles) {
@@ -173,7 +179,12 @@
       }
       shape.setAttribute("class", "obstacle" + (data.selected === o.id ? " selected" : ""));
       shape.dataset.id = o.id;
-      shape.addEventListener("click", (ev) => { ev.stopPropagation(); obstacleClicked(o); });
+      shape.addEventListener("click", (ev) => {
+        // Adding over an obstacle adds (the map handles it); move and remove pick this one.
+        if (tool() !== "move" && tool() !== "remove") return;
+        ev.stopPropagation();
+        obstacleClicked(o);
+      });
       const label = el("text", {
         x: o.center_ne[1], y: -o.center_ne[0] - Math.max(obstacleRadius(o), 4) - 8 * k,
         "font-size": 11 * k, class: "obstacle-label", id: "label-" + o.id,
@@ -182,14 +193,18 @@
     }
   }
 
+  let waypointsKey = "";
   function drawMission(k) {
     const wps = (data.mission && data.mission.waypoints) || [];
     const line = wps.map((w) => [w.ned_m[1], -w.ned_m[0]]);
     if (data.track.length && line.length) line.unshift([data.track[0][1], -data.track[0][0]]);
     $("mission").setAttribute("points", pts(line));
+    const target = data.state ? data.state.mission_seq : data.mission && data.mission.target_seq;
+    const key = JSON.stringify([wps, target, k.toFixed(4)]);
+    if (key === waypointsKey) return;
+    waypointsKey = key;
     const g = $("waypoints");
     g.replaceChildren();
-    const target = data.state ? data.state.mission_seq : data.mission && data.mission.target_seq;
     for (const w of wps) {
       el("circle", {
         cx: w.ned_m[1], cy: -w.ned_m[0], r: 5 * k,
