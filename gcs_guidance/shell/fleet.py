@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import Awaitable, Callable, Coroutine
 from contextvars import ContextVar
 from dataclasses import replace
@@ -127,6 +128,7 @@ class FleetService:
 
     # -- receiving ---------------------------------------------------------------------------
     def _on_data(self, data: bytes, peer: str) -> None:
+        rx_s = time.perf_counter()
         by_sysid: dict[int, list[Any]] = {}
         for msg in self.parsers.for_peer(peer).feed(data):
             src = msg.get_srcSystem()
@@ -137,7 +139,7 @@ class FleetService:
         for src, msgs in by_sysid.items():
             token = current_vehicle.set(src)
             try:
-                self.vehicles[src].take_messages(msgs)
+                self.vehicles[src].take_messages(msgs, rx_s)
             finally:
                 current_vehicle.reset(token)
 

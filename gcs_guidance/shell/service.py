@@ -625,14 +625,17 @@ class GuidanceService:
             self.parsers.forget(event.peer)
 
     def _on_data(self, data: bytes, peer: str) -> None:
-        self._rx_wall_s = time.perf_counter()
+        rx_s = time.perf_counter()
         if self._gcs_link is not None:
             self._gcs_link.send(data)  # the vehicle's own packets, unchanged, for --gcs-out
-        self.take_messages(self.parsers.for_peer(peer).feed(data))
+        self.take_messages(self.parsers.for_peer(peer).feed(data), rx_s)
 
-    def take_messages(self, msgs: Iterable[Any]) -> None:
+    def take_messages(self, msgs: Iterable[Any], rx_s: float) -> None:
         """Handle messages parsed from the vehicle link: ``_on_data``'s, or the fleet's
-        (``shell.fleet``), which parses the shared link and hands each vehicle its own."""
+        (``shell.fleet``), which parses the shared link and hands each vehicle its own.
+        ``rx_s``: ``time.perf_counter()`` when their bytes arrived, where the
+        telemetry-to-command latency starts."""
+        self._rx_wall_s = rx_s
         for msg in msgs:
             try:
                 self._on_message(msg)
