@@ -202,7 +202,11 @@ class FleetService:
 
     # -- running -----------------------------------------------------------------------------
     async def _heartbeat_loop(self) -> None:
+        """The GCS heartbeat, once a second; with signing, the timestamps are raised to the
+        wall clock (and saved when due) at the same pace, as the one-vehicle timer does."""
         while True:
+            if self.signing is not None:
+                self.signing.tick(time.time())
             self._send(cmds.gcs_heartbeat())
             await self.clock.sleep(1.0)
 

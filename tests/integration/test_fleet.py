@@ -25,6 +25,7 @@ from gcs_guidance.shell.fleet_sim import run_fleet_sim
 from gcs_guidance.shell.service import ServiceConfig
 from gcs_guidance.shell.sim import SimOptions, run_sim
 from tests.integration.test_run_process import free_port
+from tests.integration.test_signed_flight import tlog_packets
 from tests.mqtt.broker import Broker
 from tests.mqtt.conftest import broker  # noqa: F401  (the private-Mosquitto fixture)
 from virtual_obstacles.scenario import load_scenario
@@ -212,3 +213,26 @@ def test_run_target_system_all_guides_every_vehicle_and_hands_each_back(
         while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
             sources.add(msg.get_srcSystem())
         assert sources == {sysid}
+
+
+def test_sim_vehicles_flies_a_signed_fleet(tmp_path: Path) -> None:
+    """``sim --vehicles 2`` with a key and ``--require-signed``: both vehicles obey the one
+    signed stream (each was taken and handed back), and each tlog holds only signed packets
+    of its vehicle and of the ground station."""
+    key_file = tmp_path / "signing.key"
+    key_file.write_text("fleet-passphrase\n")
+    report_file = tmp_path / "report.json"
+    argv = ["sim", "--scenario", "single-on-path", "--vehicles", "2", "--vehicle-spacing", "10"]
+    argv += ["--signing-key-file", str(key_file), "--require-signed", "--quiet"]
+    argv += ["--tlog", str(tmp_path / "tlog"), "--report", str(report_file)]
+    code = gcs_main(argv)
+    report = json.loads(report_file.read_text())
+    assert code == 0, report
+    assert report["vehicle_count"] == 2 and report["reached_goal"]
+    for vehicle in report["vehicles"]:
+        modes = [m for _, m in vehicle["mode_changes"]]
+        assert "GUIDED" in modes and modes[-1] == "AUTO", vehicle["sysid"]
+        (tlog,) = (tmp_path / "tlog" / f"sys{vehicle['sysid']}").glob("*.tlog")
+        packets = tlog_packets(tlog)
+        assert packets and all(p[0] == 0xFD and p[2] & 1 for p in packets)
+        assert {p[5] for p in packets} == {vehicle["sysid"], 255}
