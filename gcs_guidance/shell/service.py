@@ -1076,9 +1076,10 @@ class GuidanceService:
 
             self.web = WebServer(self.config.http, self)
             await self.web.start()
-        tasks = [asyncio.create_task(self._timer_loop())]
-        if heartbeat:
-            tasks.append(asyncio.create_task(self._heartbeat_loop()))
+        # The heartbeat's task first, as before the fleet: at one instant of a lockstep
+        # flight, the order in which tasks wake decides the order of the bytes sent.
+        tasks = [asyncio.create_task(self._heartbeat_loop())] if heartbeat else []
+        tasks.append(asyncio.create_task(self._timer_loop()))
         try:
             await stop.wait()
         finally:
