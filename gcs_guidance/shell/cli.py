@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import importlib.util
 import json
 import logging
@@ -650,7 +651,13 @@ async def _run_service(args: argparse.Namespace) -> int:
             )
 
         async def with_bridge(service: Any, run: Any, vehicle_stop: asyncio.Event) -> None:
-            await run_with_bridge(run, service, mqtt, vehicle_stop)
+            settings = mqtt
+            if settings is not None and settings.client_id is not None:
+                # One session per vehicle: a broker disconnects a session whose client id
+                # another one takes.
+                own = f"{settings.client_id}-sys{service.target_system}"
+                settings = dataclasses.replace(settings, client_id=own)
+            await run_with_bridge(run, service, settings, vehicle_stop)
 
         await FleetService(config, runner=with_bridge).run(stop)
         return 0

@@ -5,8 +5,10 @@ The fleet reads that link once and gives each autopilot that sends a heartbeat i
 ``GuidanceService`` (engine, mission, state, tlog, status file and MQTT topics
 ``gcs/sys<N>/``), handing it only the packets its vehicle sent. Every service sends through
 the fleet's one codec, so the link carries one stream of sequence numbers (and one signing
-stream) from the ground station's system id, and one GCS heartbeat a second, as a single
-ground station's would.
+stream) from the ground station's system id, as a single ground station's would. The fleet
+sends the wall-clock GCS heartbeat, once a second; each vehicle's service adds its own once
+a second of that vehicle's time (so that an accelerated SITL does not see a silent ground
+station), and during its exit hand-back.
 """
 
 from __future__ import annotations
@@ -150,7 +152,12 @@ class FleetService:
 
     def _adopt(self, msg: Any) -> bool:
         """A new autopilot's heartbeat: start guiding it, if the fleet is running."""
-        if not is_autopilot_heartbeat(msg) or self._link is None or self._stop is None:
+        if (
+            not is_autopilot_heartbeat(msg)
+            or self._link is None
+            or self._stop is None
+            or self._stop.is_set()  # shutting down: no new vehicle to hand back
+        ):
             return False
         sysid = msg.get_srcSystem()
         if len(self.vehicles) >= self._max_vehicles:
@@ -171,7 +178,12 @@ class FleetService:
             ),
             clock=self.clock,
         )
-        service.attach(self._link, self.codec)
+        service.attach(self._link, self.codec, signed=self.signing is not None)
+        # Before its first packet is handed over, so that the tlog holds it and the answers.
+        try:
+            service.open_tlog()
+        except ConfigError as err:
+            log.error("vehicle sysid %d: %s; guiding it without a tlog", sysid, err)
         self.vehicles[sysid] = service
         log.info("guiding vehicle sysid %d (%d in all)", sysid, len(self.vehicles))
         if self._on_vehicle is not None:
@@ -192,13 +204,15 @@ class FleetService:
             current_vehicle.reset(token)
         return True
 
-    @staticmethod
-    async def _guarded(sysid: int, run: Coroutine[Any, Any, None]) -> None:
-        """One vehicle's failure (its tlog unwritable, say) never ends the others'."""
+    async def _guarded(self, sysid: int, run: Coroutine[Any, Any, None]) -> None:
+        """One vehicle's failure never ends the others'. Its service is detached: its
+        packets still reach it (so it is not adopted again) but it commands nothing, having
+        no timers and no hand-back any more."""
         try:
             await run
         except Exception:
-            log.exception("guidance of vehicle sysid %d failed", sysid)
+            log.exception("guidance of vehicle sysid %d failed; no longer commanding it", sysid)
+            self.vehicles[sysid].detach()
 
     # -- running -----------------------------------------------------------------------------
     async def _heartbeat_loop(self) -> None:

@@ -323,6 +323,11 @@ class GuidanceService:
         self._last_hb_vehicle_s = -math.inf
         self.bad_telemetry = 0
         self._vehicle_heartbeats = 0  # from the tracked vehicle, since the start
+        self._signed_link = False  # a fleet's shared codec signs (``attach``)
+        # The exit hand-back's vehicle while it runs, and the heartbeat count when its last
+        # command was settled (``_note_exit_answer``).
+        self._exit_target: tuple[int, int] | None = None
+        self._exit_settled_at: int | None = None
         # What the engine's commands become on the wire, within a few mode requests per
         # 10 s whatever the vehicle sends, and the hand-back to AUTO (``shell.session``).
         self.commander = Commander(self.origin)
@@ -545,6 +550,8 @@ class GuidanceService:
                             ev, self._target(), self.link_ok, self._vehicle_mode()
                         )
                     )
+        if step.events:
+            self._note_exit_answer()
 
     def _handle_stream_step(self, step: StreamStep) -> None:
         for m in step.send:
@@ -716,7 +723,9 @@ class GuidanceService:
             self.streams = StreamRateNegotiator(ts, tc)
         else:
             wanted = fit_rates_to_link(
-                cmds.DEFAULT_TELEMETRY_RATES_HZ, bw, signed=self.signing is not None
+                cmds.DEFAULT_TELEMETRY_RATES_HZ,
+                bw,
+                signed=self.signing is not None or self._signed_link,
             )
             log.info(
                 "telemetry fitted to a %.0f B/s link: %s",
@@ -1027,7 +1036,7 @@ class GuidanceService:
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set; then hand the vehicle back and close the log."""
-        self._open_tlog()
+        self.open_tlog()
         try:
             if self.config.gcs_out is not None:
                 self._gcs_link = open_link(
@@ -1042,24 +1051,33 @@ class GuidanceService:
         finally:
             await self._close()
 
-    def attach(self, link: Link, codec: MavCodec) -> None:
+    def attach(self, link: Link, codec: MavCodec, *, signed: bool = False) -> None:
         """Send through ``link`` with ``codec`` from now on: the fleet's shared link and
         codec (one stream of sequence numbers and signatures from our system id), attached
-        before its first message is handed over, so that what answers it is not lost."""
+        before its first message is handed over, so that what answers it is not lost.
+        ``signed``: the codec signs (telemetry rates are fitted with the signature's bytes)."""
         self.codec = codec
         self._link = link
+        self._signed_link = signed
+
+    def detach(self) -> None:
+        """Stop commanding and sending for good (the fleet, when this vehicle's guidance
+        failed: its packets may still arrive, and must not start anything)."""
+        self._stopping = True
+        self._link = None
 
     async def run_on(self, link: Link, stop: asyncio.Event) -> None:
         """As ``run``, on a link that someone else opened and reads (the fleet,
         ``shell.fleet``): its messages come in through ``take_messages``, and its owner sends
-        the ground station's one heartbeat."""
-        self._open_tlog()
+        the wall-clock GCS heartbeat. A tlog already opened (``open_tlog``) is kept."""
+        if self.tlog is None:
+            self.open_tlog()
         try:
             await self._serve(link, stop, heartbeat=False)
         finally:
             await self._close()
 
-    def _open_tlog(self) -> None:
+    def open_tlog(self) -> None:
         if self.config.tlog_dir is None:
             return
         try:
@@ -1104,12 +1122,18 @@ class GuidanceService:
             self.signing.close()
             log_signing_counts(self.signing)
 
-    def _hand_back_answered(self, target: tuple[int, int]) -> bool:
-        """The hand-back has sent its last command and the vehicle has answered each."""
-        return isinstance(self.commander.hand_back.state, HandBackIdle) and not any(
+    def _note_exit_answer(self) -> None:
+        """During the exit hand-back: once its last command is settled (answered, refused,
+        timed out or not sent, and nothing else asks for a mode or an item), remember how
+        many vehicle heartbeats had arrived by then."""
+        target = self._exit_target
+        if target is None or self._exit_settled_at is not None:
+            return
+        if isinstance(self.commander.hand_back.state, HandBackIdle) and not any(
             self.commands.is_pending(command, *target)
             for command in (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_DO_SET_MODE)
-        )
+        ):
+            self._exit_settled_at = self._vehicle_heartbeats
 
     async def _hand_back_on_exit(self) -> None:
         """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
@@ -1128,24 +1152,27 @@ class GuidanceService:
         self._send_operator(cmds.statustext(f"stopping -> AUTO at item {seq}"))
         # Same order as in flight: the current item first, AUTO once it is acknowledged.
         self._apply(self.commander.hand_back_on_exit(target, seq))
-        deadline = self.clock.now() + 5.0
+        # Room for both commands' full retry budgets (the item, then AUTO) and a heartbeat.
+        c = self.commands
+        deadline = self.clock.now() + 2 * c.timeout_s * (c.retries + 1) + 2.0
         next_hb = self.clock.now() + 1.0
         # Woken by what the vehicle sends (its HEARTBEAT in AUTO, an ACK) or by the next
         # command retry or heartbeat, not on a fixed tick.
         seen = self._data_seen = asyncio.Event()
-        # The vehicle's heartbeats count only from when the hand-back's commands are answered:
-        # one sent before may show AUTO while a GUIDED request is still on its way (the
-        # vehicle would then switch to GUIDED after the service has gone).
-        answered_at: int | None = None
+        # The vehicle's heartbeats count only from when the hand-back's last command is
+        # settled (``_note_exit_answer``, where its ACK is handled): one sent before may show
+        # AUTO while a GUIDED request is still on its way (the vehicle would then switch to
+        # GUIDED after the service has gone).
+        self._exit_target, self._exit_settled_at = target, None
+        self._note_exit_answer()
         try:
             while self.clock.now() < deadline:
                 self._handle_command_step(self.commands.poll(self.clock.now()))
-                if answered_at is None and self._hand_back_answered(target):
-                    answered_at = self._vehicle_heartbeats
+                settled_at = self._exit_settled_at
                 st = self.vehicle_view.state
                 if (
-                    answered_at is not None
-                    and self._vehicle_heartbeats > answered_at
+                    settled_at is not None
+                    and self._vehicle_heartbeats > settled_at
                     and st is not None
                     and back_in_auto(st.mode_name, st.mission_seq, seq)
                 ):
@@ -1162,6 +1189,7 @@ class GuidanceService:
                 log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
         finally:
             self._data_seen = None
+            self._exit_target = None
 
 
 def signing_session(options: SigningOptions | None) -> SigningSession | None:

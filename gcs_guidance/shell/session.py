@@ -260,8 +260,12 @@ class Commander:
 
     def hand_back_on_exit(self, target: tuple[int, int], seq: int) -> list[Action]:
         """Shutting down: item ``seq`` first, AUTO once it is acknowledged (as in flight;
-        not rate-limited: it is the last thing the service asks for)."""
-        return self.hand_back.begin(target, seq, "service shutting down")
+        not rate-limited: it is the last thing the service asks for). As in flight, no
+        DO_REPOSITION retry may follow: in AUTO it would put ArduPlane back in GUIDED."""
+        return [
+            CancelRepositions(target),
+            *self.hand_back.begin(target, seq, "service shutting down"),
+        ]
 
 
 # -- telemetry -----------------------------------------------------------------------------

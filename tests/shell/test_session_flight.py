@@ -11,6 +11,7 @@ every second.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from typing import Any
 
@@ -231,7 +232,9 @@ def test_a_pilots_mode_before_the_items_ack_gets_no_auto() -> None:
     assert f.autopilot.mode is Mode.FBWA
 
 
-async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto() -> None:
+async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     """SIGTERM just after the service asked for GUIDED, before the vehicle's heartbeat says
     so: the vehicle view still shows AUTO, but the request reaches the vehicle anyway. The
     exit hand-back must not take that stale AUTO for its own; the vehicle must end in AUTO
@@ -244,6 +247,9 @@ async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto() ->
     st = f.service.vehicle_view.state
     assert st is not None and st.mode_name == "AUTO"  # the GUIDED request is still on the wire
     f.service._stopping = True
+    target = f.service.engine.target()
+    assert target is not None
+    caplog.set_level(logging.INFO, logger="gcs_guidance.service")
     hand_back = asyncio.ensure_future(f.service._hand_back_on_exit())
     while True:
         for _ in range(5):
@@ -253,9 +259,11 @@ async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto() ->
         assert f.autopilot.time_s < 80.0, "the hand-back never ended"
         f.step()
     hand_back.result()
+    # Confirmed by the vehicle, not given up at the deadline.
+    assert f"vehicle back in AUTO at item {target.seq}" in caplog.text
     f.service_running = False
     end_s = f.autopilot.time_s + 15.0
     while f.autopilot.time_s < end_s:
         f.step()
     assert f.autopilot.mode is Mode.AUTO
-    assert f.autopilot.mission_current >= 1
+    assert f.autopilot.mission_current >= target.seq
