@@ -102,6 +102,42 @@ async def test_only_autopilots_are_guided(tmp_path: Path) -> None:
         await asyncio.wait_for(task, WAIT_S)
 
 
+async def test_a_vehicle_whose_guidance_fails_is_detached_and_not_adopted_again() -> None:
+    port = free_port()
+
+    async def failing(service: Any, run: Any, stop: asyncio.Event) -> None:
+        raise RuntimeError("this vehicle's guidance failed")
+
+    fleet = FleetService(
+        ServiceConfig(connect=f"udpin:127.0.0.1:{port}", scenario=load_scenario("empty")),
+        runner=failing,
+    )
+    stop = asyncio.Event()
+    task = asyncio.create_task(fleet.run(stop))
+    try:
+        while fleet.link is None:
+            await asyncio.sleep(0.01)
+        plane = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7)
+        try:
+            plane.mav.heartbeat_send(1, 3, 0, 10, 4)
+            deadline = time.monotonic() + WAIT_S
+            while 7 not in fleet.vehicles or fleet.vehicles[7].link is not None:
+                assert time.monotonic() < deadline, "the failed vehicle was never detached"
+                await asyncio.sleep(0.01)
+            failed = fleet.vehicles[7]
+            plane.mav.heartbeat_send(1, 3, 0, 10, 4)
+            while fleet.vehicles[7]._vehicle_heartbeats < 2:
+                assert time.monotonic() < deadline, "the second heartbeat never arrived"
+                await asyncio.sleep(0.01)
+            # Still the same (detached) service: its packets reach it, nothing is started.
+            assert fleet.vehicles[7] is failed and failed.link is None
+        finally:
+            plane.close()
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, WAIT_S)
+
+
 def test_the_fleet_refuses_what_serves_one_vehicle() -> None:
     scenario = load_scenario("empty")
     with pytest.raises(ConfigError, match="--gcs-out"):
