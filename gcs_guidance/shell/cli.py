@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import importlib.util
 import json
 import logging
@@ -642,7 +641,7 @@ async def _run_service(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     if fleet:
-        from gcs_guidance.shell.fleet import FleetService
+        from gcs_guidance.shell.fleet import FleetService, bridged
 
         if args.mqtt_prefix is not None or args.vehicle_id is not None:
             raise ConfigError(
@@ -650,16 +649,7 @@ async def _run_service(args: argparse.Namespace) -> int:
                 " --target-system all each vehicle has gcs/sys<N>/"
             )
 
-        async def with_bridge(service: Any, run: Any, vehicle_stop: asyncio.Event) -> None:
-            settings = mqtt
-            if settings is not None and settings.client_id is not None:
-                # One session per vehicle: a broker disconnects a session whose client id
-                # another one takes.
-                own = f"{settings.client_id}-sys{service.target_system}"
-                settings = dataclasses.replace(settings, client_id=own)
-            await run_with_bridge(run, service, settings, vehicle_stop)
-
-        await FleetService(config, runner=with_bridge).run(stop)
+        await FleetService(config, runner=bridged(mqtt)).run(stop)
         return 0
     service = GuidanceService(config)
     # The service publishes to its bus port; the MQTT bridge (if any) runs beside it.

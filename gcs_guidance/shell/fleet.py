@@ -36,6 +36,7 @@ from gcs_guidance.shell.links import (
     log_link_event,
     open_link,
 )
+from gcs_guidance.shell.mqtt import MqttSettings, run_with_bridge
 from gcs_guidance.shell.parsers import PeerParsers
 from gcs_guidance.shell.service import (
     GuidanceService,
@@ -71,6 +72,20 @@ VehicleRunner = Callable[[GuidanceService, ServiceRun, asyncio.Event], Coroutine
 
 async def _run_alone(service: GuidanceService, run: ServiceRun, stop: asyncio.Event) -> None:
     await run(stop)
+
+
+def bridged(settings: MqttSettings | None) -> VehicleRunner:
+    """A runner that puts each vehicle's MQTT bridge beside its service (``run`` and
+    ``sim --vehicles``); None: no bus. A client id in the settings becomes
+    ``<id>-sys<N>``: a broker disconnects a session whose client id another one takes."""
+
+    async def run_bridged(service: GuidanceService, run: ServiceRun, stop: asyncio.Event) -> None:
+        own = settings
+        if own is not None and own.client_id is not None:
+            own = replace(own, client_id=f"{own.client_id}-sys{service.target_system}")
+        await run_with_bridge(run, service, own, stop)
+
+    return run_bridged
 
 
 def vehicle_path(path: Path | None, sysid: int) -> Path | None:

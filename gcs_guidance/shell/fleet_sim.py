@@ -21,8 +21,7 @@ import numpy as np
 
 from gcs_guidance.errors import ConfigError
 from gcs_guidance.shell.clock import VirtualClock
-from gcs_guidance.shell.fleet import FleetService
-from gcs_guidance.shell.mqtt import run_with_bridge
+from gcs_guidance.shell.fleet import FleetService, bridged
 from gcs_guidance.shell.service import GuidanceService, Track
 from gcs_guidance.shell.sim import (
     RUN_OUT_S,
@@ -61,23 +60,6 @@ def shifted_scenario(scenario: Scenario, offset_ne: tuple[float, float]) -> Scen
         vehicle=replace(scenario.vehicle, start_ned=(n + d_n, e + d_e, d)),
         waypoints_ned=tuple((wn + d_n, we + d_e, wd) for wn, we, wd in scenario.waypoints_ned),
     )
-
-
-class _FleetBarrier(LockstepBarrier):
-    """The lockstep barrier on the fleet's one shared link."""
-
-    def __init__(self, clock: VirtualClock, sitl: SitlEndpoint, fleet: FleetService) -> None:
-        self.clock = clock
-        self.sitl = sitl
-        self.fleet = fleet
-        self.turns = 0
-
-    def _counts(self) -> tuple[int, int, int, int] | None:
-        link = self.fleet.link
-        if link is None:
-            return None
-        st = link.stats
-        return (self.sitl.bytes_sent, st.bytes_in, st.bytes_out, self.sitl.bytes_received)
 
 
 def check_fleet_options(options: SimOptions) -> None:
@@ -122,13 +104,10 @@ async def run_fleet_sim(
             recorders[sysid].service = service
             service.on_frame = recorders[sysid].on_frame
 
-    async def with_bridge(service: Any, run: Any, stop: asyncio.Event) -> None:
-        await run_with_bridge(run, service, options.mqtt, stop)
-
     fleet = FleetService(
         _service_config(options, base, f"udpin:127.0.0.1:{port}"),
         clock=clock,
-        runner=with_bridge,
+        runner=bridged(options.mqtt),
         on_vehicle=on_vehicle,
     )
     stop = asyncio.Event()
@@ -142,7 +121,7 @@ async def run_fleet_sim(
                 fleet_task.result()
                 raise SimError("the fleet stopped before opening its link")
             await asyncio.sleep(0)
-        barrier: _FleetBarrier | None = None
+        barrier: LockstepBarrier | None = None
 
         async def settle(t: float) -> None:
             assert barrier is not None
@@ -164,7 +143,7 @@ async def run_fleet_sim(
             ),
             settle=settle,
         )
-        barrier = _FleetBarrier(clock, sitl, fleet)
+        barrier = LockstepBarrier(clock, sitl, fleet)
         step = [0]
 
         def watch() -> None:

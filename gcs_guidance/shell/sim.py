@@ -25,7 +25,7 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
@@ -41,6 +41,7 @@ from virtual_obstacles.scenario import Scenario, load_scenario
 if TYPE_CHECKING:
     from gcs_guidance.evaluation.judge import WaypointSequencer
     from gcs_guidance.shell.arduplane import ArduPlane
+    from gcs_guidance.shell.links import Link
 
 log = logging.getLogger("gcs_guidance.sim")
 
@@ -166,6 +167,13 @@ class SimResult:
     link_pause: dict[str, Any] | None = None
 
 
+class LinkOwner(Protocol):
+    """What the lockstep barrier reads of the ground side: the vehicle link it has open."""
+
+    @property
+    def link(self) -> Link | None: ...
+
+
 class LockstepBarrier:
     """Makes the SITL wait, after each physics step, until the service is done with it.
 
@@ -183,10 +191,10 @@ class LockstepBarrier:
     #: Wall seconds without progress after which a stalled barrier is an error, not a wait.
     STALL_S = 30.0
 
-    def __init__(self, clock: VirtualClock, sitl: SitlEndpoint, service: GuidanceService) -> None:
+    def __init__(self, clock: VirtualClock, sitl: SitlEndpoint, service: LinkOwner) -> None:
         self.clock = clock
         self.sitl = sitl
-        self.service = service
+        self.service = service  # the one-vehicle service, or the fleet (``sim --vehicles``)
         self.turns = 0
 
     def _counts(self) -> tuple[int, int, int, int] | None:

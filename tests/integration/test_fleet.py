@@ -6,12 +6,14 @@ generous timeout; nothing depends on how fast the machine is."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +26,7 @@ from gcs_guidance.shell.fleet import FleetService, vehicle_path
 from gcs_guidance.shell.fleet_sim import run_fleet_sim
 from gcs_guidance.shell.service import ServiceConfig
 from gcs_guidance.shell.sim import SimOptions, run_sim
-from tests.integration.test_run_process import free_port
+from tests.integration.test_run_process import free_port, stop_processes
 from tests.integration.test_signed_flight import tlog_packets
 from tests.mqtt.broker import Broker
 from tests.mqtt.conftest import broker  # noqa: F401  (the private-Mosquitto fixture)
@@ -73,16 +75,28 @@ async def test_three_vehicles_fly_their_own_missions_and_do_not_disturb_each_oth
     assert _flight(report["vehicles"][0]) == _flight(alone)
 
 
-async def test_only_autopilots_are_guided(tmp_path: Path) -> None:
+@contextlib.asynccontextmanager
+async def fleet_on_udp(**kwargs: Any) -> AsyncIterator[tuple[FleetService, int]]:
+    """A running fleet listening on a free loopback UDP port, stopped on the way out."""
     port = free_port()
     fleet = FleetService(
-        ServiceConfig(connect=f"udpin:127.0.0.1:{port}", scenario=load_scenario("empty"))
+        ServiceConfig(connect=f"udpin:127.0.0.1:{port}", scenario=load_scenario("empty")),
+        **kwargs,
     )
     stop = asyncio.Event()
     task = asyncio.create_task(fleet.run(stop))
     try:
         while fleet.link is None:
+            assert not task.done(), task
             await asyncio.sleep(0.01)
+        yield fleet, port
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, WAIT_S)
+
+
+async def test_only_autopilots_are_guided() -> None:
+    async with fleet_on_udp() as (fleet, port):
         other_gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=200)
         plane = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7)
         try:
@@ -97,26 +111,13 @@ async def test_only_autopilots_are_guided(tmp_path: Path) -> None:
         finally:
             other_gcs.close()
             plane.close()
-    finally:
-        stop.set()
-        await asyncio.wait_for(task, WAIT_S)
 
 
 async def test_a_vehicle_whose_guidance_fails_is_detached_and_not_adopted_again() -> None:
-    port = free_port()
-
     async def failing(service: Any, run: Any, stop: asyncio.Event) -> None:
         raise RuntimeError("this vehicle's guidance failed")
 
-    fleet = FleetService(
-        ServiceConfig(connect=f"udpin:127.0.0.1:{port}", scenario=load_scenario("empty")),
-        runner=failing,
-    )
-    stop = asyncio.Event()
-    task = asyncio.create_task(fleet.run(stop))
-    try:
-        while fleet.link is None:
-            await asyncio.sleep(0.01)
+    async with fleet_on_udp(runner=failing) as (fleet, port):
         plane = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7)
         try:
             plane.mav.heartbeat_send(1, 3, 0, 10, 4)
@@ -133,9 +134,6 @@ async def test_a_vehicle_whose_guidance_fails_is_detached_and_not_adopted_again(
             assert fleet.vehicles[7] is failed and failed.link is None
         finally:
             plane.close()
-    finally:
-        stop.set()
-        await asyncio.wait_for(task, WAIT_S)
 
 
 def test_the_fleet_refuses_what_serves_one_vehicle() -> None:
@@ -231,13 +229,7 @@ def test_run_target_system_all_guides_every_vehicle_and_hands_each_back(
         for sysid in (1, 2):
             assert _retained(broker, f"gcs/sys{sysid}/status") == "offline"
     finally:
-        for proc in (guidance, sitl):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop_processes(guidance, sitl)
         watch.close()
     log_text = log_file.read_text(errors="replace")
     for sysid in (1, 2):

@@ -22,6 +22,17 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def stop_processes(*procs: subprocess.Popen[bytes]) -> None:
+    """SIGTERM each process still running, in order; kill one that ignores it for 10 s."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
 def wait_mode(watch: mavutil.mavfile, mode: int, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -107,13 +118,7 @@ def test_sigterm_mid_avoidance_hands_the_vehicle_back(tmp_path: Path) -> None:
         modes = modes_seen(watch, 15.0)
         assert modes and modes <= {10}, modes
     finally:
-        for proc in (guidance, sitl):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop_processes(guidance, sitl)
         watch.close()
     log_text = guidance.stderr.read().decode() if guidance.stderr else ""
     assert "handing the vehicle back to AUTO" in log_text
