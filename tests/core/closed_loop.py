@@ -195,5 +195,6 @@ if __name__ == "__main__":
         write_frames()
     if "--golden" in sys.argv or "--frames" in sys.argv:
         DATA.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(GOLDEN, **compute(load_frames()))
+        # numpy's stub has allow_pickle: bool beside **kwds, which mypy matches a dict against.
+        np.savez_compressed(GOLDEN, **compute(load_frames()))  # type: ignore[arg-type]
     print(f"{FRAMES}: {FRAMES.stat().st_size} bytes; {GOLDEN}: {GOLDEN.stat().st_size} bytes")

@@ -9,6 +9,7 @@ import pytest
 from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.engine import (
     AvoidanceEngine,
+    Command,
     EngineConfig,
     PlanFrame,
     Reposition,
@@ -44,12 +45,14 @@ def test_blocked_leg_takes_guided_and_clear_leg_hands_back_at_the_item() -> None
     assert eng.state == "avoiding"
     assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
     eng.memory = type(eng.memory)()  # the obstacle is gone (behind, forgotten)
-    out = []
+    out: list[Command] = []
     for k in range(1, 6):
         out += eng.on_frame(tel(0.1 * k, 10.0, "GUIDED"), clear_view()).commands
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "rejoining"
     assert SetMissionCurrent(1) in out
     eng.on_frame(tel(2.0, 20.0, "AUTO", seq=1), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "monitor"
 
 
@@ -58,6 +61,7 @@ def test_pilot_or_failsafe_mode_is_never_overridden() -> None:
     eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
     assert eng.state == "avoiding"
     res = eng.on_frame(tel(0.1, 1.0, "RTL"), blocked_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "monitor"
     assert res.commands == ()
     # And it does not take the vehicle again while it stays in RTL.
@@ -135,6 +139,7 @@ def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     assert roll.state == "monitor"
     near = render_poles([(130.0, 0.0, 8.0)])
     roll.on_frame(tel(9.2, 120.0, "AUTO"), near)
+    roll = roll  # mypy: drop the narrowing of roll.state (mypy#17537)
     assert roll.state == "avoiding"
     waypoint = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
     waypoint.on_frame(tel(0.0, 0.0, "AUTO"), far)
@@ -151,6 +156,7 @@ def test_no_take_over_during_the_take_off() -> None:
     res = eng.on_frame(tel(0.0, 0.0, "AUTO", seq=1), blocked_view())
     assert eng.state == "monitor" and not res.commands and not res.leg_clear
     res = eng.on_frame(tel(0.1, 1.0, "AUTO", seq=2), blocked_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "avoiding"
     assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
 
@@ -168,10 +174,13 @@ def _take_over_hand_back_and_block_again(eng: AvoidanceEngine, reblock_s: float)
     eng.memory = type(eng.memory)()
     for k in range(1, 4):
         eng.on_frame(_heading(0.1 * k, 5.0, "GUIDED", 30.0), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "rejoining"
     eng.on_frame(_heading(1.0, 10.0, "AUTO", 30.0), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "monitor"
     eng.on_frame(_heading(reblock_s, 20.0, "AUTO", 90.0), blocked_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "avoiding"
     eng.memory = type(eng.memory)()
 
@@ -187,6 +196,7 @@ def test_after_a_bounce_the_hand_back_waits_for_the_waypoint_ahead() -> None:
     assert eng.state == "avoiding"  # 60 deg off: not yet
     for k in range(1, 4):
         eng.on_frame(_heading(6.0 + 0.1 * k, 30.0, "GUIDED", 70.0), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "rejoining"  # 20 deg off: the line is in view
 
 
@@ -215,6 +225,7 @@ def test_the_bounce_rule_lapses_near_the_waypoint_and_after_its_hold() -> None:
     assert eng.state == "avoiding"
     for k in range(1, 4):  # 26 s after: lapsed
         eng.on_frame(_heading(31.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "rejoining"
 
 
@@ -393,6 +404,7 @@ def test_the_reposition_point_sent_lies_beyond_the_target_on_its_bearing() -> No
         for c in off.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).commands
         if isinstance(c, Reposition)
     ]
+    assert off._last_reposition is not None
     assert np.allclose(plain[0].pos_ned[:2], off._last_reposition)
 
 

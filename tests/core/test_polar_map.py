@@ -1,5 +1,6 @@
 import math
 from types import SimpleNamespace
+from typing import cast
 
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_guidance.core.polar_map import (
+    FloatArray,
     GridGeometry,
     LevelSpec,
     MapGeometry,
@@ -258,8 +260,9 @@ def test_covered_fraction_matches_the_ball_query_exactly() -> None:
         p = int(rng.integers(1, 50))
         if trial % 2:
             # Lattice-aligned points and radii: many samples at distance r exactly.
-            pts = rng.integers(-100, 100, (p, 2)) * 4.0 - 2.0
-            rho = rng.integers(0, 10, p) * 4.0
+            # numpy types an integer array times a float as floating[Any], not float64.
+            pts = cast(FloatArray, rng.integers(-100, 100, (p, 2)) * 4.0 - 2.0)
+            rho = cast(FloatArray, rng.integers(0, 10, p) * 4.0)
         else:
             pts = rng.uniform(-450.0, 450.0, (p, 2))
             rho = rng.uniform(0.0, 40.0, p)

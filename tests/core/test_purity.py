@@ -52,6 +52,8 @@ def test_sitl_never_imports_gcs_guidance() -> None:
 def test_neutral_packages_import_neither_side() -> None:
     """mavcommon and mavsign serve both ends, like h11: they import neither."""
     for package in ("mavcommon", "mavsign"):
-        root = Path(__import__(package).__file__).parent
+        module_file = __import__(package).__file__
+        assert module_file is not None
+        root = Path(module_file).parent
         code = "\n".join(f"import {package}.{p.stem}" for p in sorted(root.glob("*.py")))
         assert set(_modules_after_import(code)) <= {"mavcommon", "mavsign"}, package

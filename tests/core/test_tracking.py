@@ -4,7 +4,7 @@ import math
 import numpy as np
 
 from gcs_guidance.core.geometry import ned_to_unrolled_xy
-from gcs_guidance.core.perception import detect_obstacles
+from gcs_guidance.core.perception import Detection, detect_obstacles
 from gcs_guidance.core.tracking import (
     FieldOfView,
     ObstacleMemory,
@@ -18,7 +18,9 @@ from .conftest import render_poles
 FOV = FieldOfView(math.radians(30), 300.0)
 
 
-def seen_from(pole_ned: tuple[float, float], pose: Pose2D, radius: float = 8.0) -> tuple:
+def seen_from(
+    pole_ned: tuple[float, float], pose: Pose2D, radius: float = 8.0
+) -> tuple[Detection, ...]:
     """Detections of a pole at NED (n, e) from ``pose`` (the renderer works in body axes)."""
     xy = ned_to_unrolled_xy(np.array(pole_ned) - [pose.north_m, pose.east_m], pose.yaw_rad)
     return detect_obstacles(render_poles([(float(xy[0]), float(xy[1]), radius)]))
@@ -65,7 +67,7 @@ def test_two_obstacles_stay_two() -> None:
     pose1 = Pose2D(0.0, 0.0, 0.0, 0.0)
     pose2 = Pose2D(10.0, 0.0, 0.0, 1.0)
 
-    def look(pose: Pose2D) -> tuple:
+    def look(pose: Pose2D) -> tuple[Detection, ...]:
         xy = [ned_to_unrolled_xy(np.array(p) - [pose.north_m, pose.east_m], 0.0) for p in poles]
         return detect_obstacles(render_poles([(float(x), float(y), 6.0) for x, y in xy]))
 

@@ -249,7 +249,8 @@ class TestLoops:
     def test_count_loops_definition(self) -> None:
         def wrapped(deg: np.ndarray) -> np.ndarray:
             # Courses come as atan2 does them, in (-pi, pi]: count_loops unwraps.
-            return np.angle(np.exp(1j * np.radians(deg)))
+            courses: np.ndarray = np.angle(np.exp(1j * np.radians(deg)))
+            return courses
 
         t = np.arange(0.0, 100.01, 0.1)
         # 720 degrees in 100 s (50 s a turn) counts 2, however the turn is directed.

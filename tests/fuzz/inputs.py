@@ -243,8 +243,8 @@ def _field_value(r: Reader, ftype: str, length: int, nominal: Any, name: str) ->
             return nominal
         return r.take(r.int_in(0, max(length, 1)))
     if length:
-        base = nominal if isinstance(nominal, list) else [0] * length
-        return [_field_value(r, ftype, 0, base[i], name) for i in range(length)]
+        items = nominal if isinstance(nominal, list) else [0] * length
+        return [_field_value(r, ftype, 0, items[i], name) for i in range(length)]
     if ftype in ("float", "double"):
         value = r.number(float(nominal or 0.0))
         if ftype == "float" and math.isfinite(value) and abs(value) > 3.4e38:

@@ -213,7 +213,8 @@ class _ServiceHarness:
             if kind == "MISSION_REQUEST_LIST":
                 self._send_nominal("MISSION_COUNT", count=len(wps))
             elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and req.seq < len(wps):
-                lat, lon, _ = origin.ned_to_geodetic(*wps[req.seq], 0.0)
+                wp: tuple[float, float] = wps[req.seq]
+                lat, lon, _ = origin.ned_to_geodetic(*wp, 0.0)
                 self._send_nominal(
                     "MISSION_ITEM_INT", seq=req.seq, x=round(lat * 1e7), y=round(lon * 1e7)
                 )

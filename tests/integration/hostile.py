@@ -80,7 +80,8 @@ class HostileLayer:
                 self._downloads += 1
             return handle(link_id, msg, now)
 
-        sitl._send = hostile_send  # type: ignore[method-assign]
+        # hostile_send takes the first vehicle's two-argument call only (no sysid).
+        sitl._send = hostile_send  # type: ignore[method-assign,assignment]
         sitl.protocol.handle = counting_handle  # type: ignore[method-assign,assignment]
 
     # -- counting --------------------------------------------------------------------------

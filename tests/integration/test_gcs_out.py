@@ -211,7 +211,12 @@ def test_mavproxy_adsb_and_proximity_modules_receive_them(tmp_path: Path) -> Non
     lines: queue.Queue[str] = queue.Queue()
     assert proc.stdout is not None
     stdout = proc.stdout
-    threading.Thread(target=lambda: [lines.put(x) for x in stdout], daemon=True).start()
+
+    def pump() -> None:
+        for x in stdout:
+            lines.put(x)
+
+    threading.Thread(target=pump, daemon=True).start()
     try:
         ready = _wait_json(probe, lambda d: "proximity" in d["modules"], 90.0)
         assert "proximity" in ready.get("modules", []), _drain(lines)

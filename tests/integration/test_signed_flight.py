@@ -177,7 +177,12 @@ async def test_require_signed_ignores_a_vehicle_without_the_key(
         genuine.beat()
         await _until(lambda: service.vehicle_view.found, "the signed vehicle")
         got: list[bytes] = []
-        await _until(lambda: bool(got.extend(genuine.received()) or got), "a reply")
+
+        def replied() -> bool:
+            got.extend(genuine.received())
+            return bool(got)
+
+        await _until(replied, "a reply")
         assert all(p[2] & mav.MAVLINK_IFLAG_SIGNED for p in got)
     finally:
         stop.set()
@@ -197,7 +202,12 @@ async def test_without_require_signed_unsigned_telemetry_is_used_and_replies_are
         vehicle.beat()
         await _until(lambda: service.vehicle_view.found, "the unsigned vehicle")
         got: list[bytes] = []
-        await _until(lambda: bool(got.extend(vehicle.received()) or got), "a reply")
+
+        def replied() -> bool:
+            got.extend(vehicle.received())
+            return bool(got)
+
+        await _until(replied, "a reply")
         assert all(p[2] & mav.MAVLINK_IFLAG_SIGNED for p in got)
     finally:
         stop.set()

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from gcs_guidance.core.engine import EngineConfig
+from gcs_guidance.core.engine import CommandMode, EngineConfig
 from gcs_guidance.protocol.link_model import IDEAL, LOSSY, SIK
 from gcs_guidance.shell.cli import main
 from gcs_guidance.shell.sim import WALL_CLOCK_KEYS, SimOptions, run_sim
 
 
-def _flight(report: dict) -> dict:
+def _flight(report: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in report.items() if k not in WALL_CLOCK_KEYS}
 
 
@@ -43,7 +44,7 @@ async def test_ideal_link_flies_the_plain_wire_flight() -> None:
 
 
 @pytest.mark.parametrize("command", ["roll", "waypoint"])
-async def test_lossy_link_never_collides(command: str) -> None:
+async def test_lossy_link_never_collides(command: CommandMode) -> None:
     res = await run_sim(
         SimOptions(scenario="flight-test", link=LOSSY, engine=EngineConfig(command=command))
     )

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_guidance.core.engine import EngineConfig
+from gcs_guidance.core.engine import CommandMode, EngineConfig
 from gcs_guidance.protocol.oa_db import OaDbPublisher
 from gcs_guidance.shell.cli import main
 from gcs_guidance.shell.sim import RUN_OUT_S, WALL_CLOCK_KEYS, SimOptions, run_sim
@@ -44,7 +44,7 @@ def service_texts(path: str | Path) -> list[tuple[int, str]]:
     ]
 
 
-def assert_safe_arrival(report: dict) -> None:
+def assert_safe_arrival(report: dict[str, Any]) -> None:
     assert report["reached_goal"], report["transitions"]
     assert report["collisions"] == 0, report["collided_with"]
     assert report["min_clearance_m"] >= 5.0
@@ -52,7 +52,7 @@ def assert_safe_arrival(report: dict) -> None:
 
 @pytest.mark.parametrize("command", ["roll", "waypoint"])
 @pytest.mark.parametrize("scenario", ["paper-sim", "flight-test"])
-async def test_scenario_reaches_goal_without_collision(scenario: str, command: str) -> None:
+async def test_scenario_reaches_goal_without_collision(scenario: str, command: CommandMode) -> None:
     res = await run_sim(SimOptions(scenario=scenario, engine=EngineConfig(command=command)))
     report = res.report
     assert_safe_arrival(report)
@@ -154,7 +154,7 @@ def test_sim_command_writes_report_and_plot(tmp_path: Path) -> None:
     assert plot.stat().st_size > 10_000 and plot.read_bytes()[:4] == b"\x89PNG"
 
 
-def _flight(report: dict) -> dict:
+def _flight(report: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in report.items() if k not in WALL_CLOCK_KEYS}
 
 

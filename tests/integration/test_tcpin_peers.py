@@ -13,12 +13,13 @@ import contextlib
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs_guidance.shell.links import TcpServerLink
 from gcs_guidance.shell.service import GuidanceService, ServiceConfig
 from gcs_guidance.shell.signing import SigningOptions
 from mavsign import passphrase_to_key, timestamp_10us
@@ -74,7 +75,11 @@ async def test_each_tcp_client_has_its_own_parser(tmp_path: Path) -> None:
         assert link is not None and link.local_address is not None
         host, port = link.local_address
         (ra, wa), (rb, wb) = [await asyncio.open_connection(host, port) for _ in range(2)]
-        await _until(lambda: len(svc.link.clients) == 2 if svc.link else False, "two clients")
+        # A tcpin: connection string opens a TcpServerLink (svc.link is typed as any Link).
+        await _until(
+            lambda: len(cast(TcpServerLink, svc.link).clients) == 2 if svc.link else False,
+            "two clients",
+        )
         sent = 0
 
         async def write(w: asyncio.StreamWriter, chunk: bytes) -> None:
@@ -133,7 +138,11 @@ async def test_one_clients_garbage_costs_another_client_nothing(
                 w.write(chunk)
                 await w.drain()
                 sent += len(chunk)
-                await _until(lambda n=sent: link.stats.bytes_in >= n, f"{sent} bytes read")
+
+                def read_all(n: int = sent) -> bool:
+                    return link.stats.bytes_in >= n
+
+                await _until(read_all, f"{sent} bytes read")
         stats = sorted(svc.rx_stats_by_peer.values(), key=lambda st: st.bytes_in)
         clean, noisy = stats
         assert clean.messages_in == PACKETS and clean.dropped == 0
@@ -174,7 +183,11 @@ async def test_signed_tcpin_a_packet_replayed_by_another_client_is_refused(
             w.write(data)
             await w.drain()
             sent += len(data)
-            await _until(lambda n=sent: link.stats.bytes_in >= n, f"{sent} bytes read")
+
+            def read_all(n: int = sent) -> bool:
+                return link.stats.bytes_in >= n
+
+            await _until(read_all, f"{sent} bytes read")
         assert svc.signing is not None
         counts = svc.signing.counts
         assert counts.signed_ok == 10 and counts.replayed == 10, counts

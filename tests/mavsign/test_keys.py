@@ -13,7 +13,7 @@ from mavsign import SigningKeyError, load_key_file, parse_key, passphrase_to_key
 
 def test_passphrase_gives_mavproxys_key() -> None:
     # MAVProxy's own derivation (the method never touches its module state).
-    theirs = SigningModule.passphrase_to_key(None, "my-Secret_42")  # type: ignore[arg-type]
+    theirs = SigningModule.passphrase_to_key(None, "my-Secret_42")
     assert passphrase_to_key("my-Secret_42") == theirs
     assert parse_key("my-Secret_42\n") == theirs
 

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from gcs_guidance.shell.mqtt import MqttSettings
-from gcs_guidance.shell.service import GuidanceService, payload_digest
+from gcs_guidance.shell.service import GuidanceService
+from gcs_guidance.shell.session import payload_digest
 from gcs_guidance.shell.sim import SimOptions, max_speed_pace, run_sim
 from sitl.shell.endpoint import SitlEndpoint
 from tests.mqtt.broker import Broker
@@ -171,21 +172,22 @@ async def test_invalid_messages_rejected_with_reasons(broker: Broker) -> None:
         ]
         for name, topic, payload in cases:
             answers.append((name, await send(topic, payload, "injection_rejected")))
-        for name, payload in [
+        controls: list[tuple[str, str | bytes]] = [
             ("control value", json.dumps({"avoidance": "maybe"})),
             ("control field", json.dumps({"avoidance": "on", "speed": 3})),
             ("control json", b"avoid!"),
-        ]:
+        ]
+        for name, payload in controls:
             answers.append((name, await send("control", payload, "control_rejected")))
         # A valid control message is answered and switches avoidance off and on again.
         for value in ("off", "on"):
             n0 = len(rec.events("control_applied"))
             await publish(broker, PREFIX + "control", json.dumps({"avoidance": value}))
-            await rec.wait_for(
-                lambda n0=n0: len(rec.events("control_applied")) > n0,
-                10.0,
-                value,
-            )
+
+            def applied(n0: int = n0) -> bool:
+                return len(rec.events("control_applied")) > n0
+
+            await rec.wait_for(applied, 10.0, value)
             retained[f"avoidance_{value}"] = service.engine.config.avoidance_enabled
         await asyncio.sleep(0.3)
         async with Recorder(broker, PREFIX + "obstacles") as fresh:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import pytest
 
@@ -16,6 +16,13 @@ from virtual_obstacles.cli import main as obstacles_main
 from virtual_obstacles.mqtt_inject import parse_broker_url, scenario_message
 
 NO_ENV: dict[str, str] = {}
+
+
+class TopicParts(TypedDict, total=False):
+    """The keyword arguments of ``MqttSettings.from_url`` that name topic parts."""
+
+    prefix: str
+    vehicle_id: str
 
 
 def test_full_url() -> None:
@@ -131,7 +138,7 @@ def test_bad_urls_name_the_field(url: str, field: str) -> None:
 @pytest.mark.parametrize(("kw", "value"), [("prefix", "gcs/+/"), ("vehicle_id", "a/b")])
 def test_bad_topic_parts(kw: str, value: str) -> None:
     with pytest.raises(ConfigError, match=kw):
-        MqttSettings.from_url("mqtt://h", env=NO_ENV, **{kw: value})
+        MqttSettings.from_url("mqtt://h", env=NO_ENV, **cast(TopicParts, {kw: value}))
 
 
 def test_gcs_guidance_rejects_bad_mqtt_url(capsys: pytest.CaptureFixture[str]) -> None:

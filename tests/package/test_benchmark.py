@@ -7,9 +7,13 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+
+if TYPE_CHECKING:
+    from gcs_guidance.shell.bench import Recording
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "benchmarks" / "service.py"
@@ -17,7 +21,7 @@ SCRIPT = REPO / "benchmarks" / "service.py"
 
 def _bare_python() -> str:
     """The interpreter this venv was made from, if it does not have the package itself."""
-    base = getattr(sys, "_base_executable", None)
+    base: str | None = getattr(sys, "_base_executable", None)
     if not base or sys.prefix == sys.base_prefix:
         pytest.skip("not running in a virtual environment")
     probe = subprocess.run(
@@ -51,7 +55,7 @@ def test_without_a_venv_it_says_what_to_do(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
 
 
-def _fixture_recording(frames: int = 40) -> object:
+def _fixture_recording(frames: int = 40) -> Recording:
     """The first frames of the golden fixture's forest flight as a bench recording."""
     from gcs_guidance.core.depth_map import DepthMap
     from gcs_guidance.core.engine import EngineConfig, Telemetry
@@ -65,7 +69,11 @@ def _fixture_recording(frames: int = 40) -> object:
     out = []
     for k in range(frames):
         t = f["tel"][k]
-        tel = Telemetry(float(t[0]), tuple(map(float, t[1:4])), *map(float, t[4:9]), "AUTO", 1)
+        north, east, down = map(float, t[1:4])
+        roll, pitch, yaw, course, airspeed = map(float, t[4:9])
+        tel = Telemetry(
+            float(t[0]), (north, east, down), roll, pitch, yaw, course, airspeed, "AUTO", 1
+        )
         depth = DepthMap(f["ttc"][k], *(float(v) for v in f["depth"][k]))
         g = f["goal"][k]
         goal = (float(g[0]), float(g[1])) if np.all(np.isfinite(g)) else None

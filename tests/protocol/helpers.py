@@ -7,6 +7,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.commands import CommandResult, CommandStep
 
 
 class Peer:
@@ -38,6 +39,12 @@ def wire_roundtrip(msg: Any, codec: MavCodec | None = None) -> Any:
     out = Peer().parse(data)
     assert len(out) == 1, out
     return out[0]
+
+
+def results_of(step: CommandStep) -> list[CommandResult]:
+    """The events of ``step``, every one a final result (none a MAV_RESULT_IN_PROGRESS)."""
+    assert all(isinstance(e, CommandResult) for e in step.events), step.events
+    return [e for e in step.events if isinstance(e, CommandResult)]
 
 
 def heartbeat(

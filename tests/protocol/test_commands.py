@@ -1,15 +1,23 @@
 from __future__ import annotations
 
 import math
+from typing import Required, TypedDict
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_guidance.protocol import commands as cmd
-from gcs_guidance.protocol.codec import MavCodec
+from gcs_guidance.protocol.codec import MavCodec, MavMessage
 from gcs_guidance.protocol.commands import CommandOutcome, CommandProgress, PendingCommands
 from gcs_guidance.protocol.errors import InvalidCommandError, UnknownModeError
-from tests.protocol.helpers import through_wire, wire_roundtrip
+from tests.protocol.helpers import results_of, through_wire, wire_roundtrip
+
+
+class RollTargetArgs(TypedDict, total=False):
+    """The keyword arguments of ``cmd.roll_target`` the bad-input cases pass."""
+
+    roll_rad: Required[float]
+    throttle: float
 
 
 def ack(command: int, result: int, *, progress: int = 0, target_system: int = 255) -> object:
@@ -102,7 +110,7 @@ def test_roll_target_full_attitude_style() -> None:
         ({"roll_rad": 0.1, "throttle": 1.5}, "throttle must be within"),
     ],
 )
-def test_roll_target_rejects_bad_input(kwargs: dict[str, float], match: str) -> None:
+def test_roll_target_rejects_bad_input(kwargs: RollTargetArgs, match: str) -> None:
     with pytest.raises(InvalidCommandError, match=match):
         cmd.roll_target(1, 1, **kwargs)
 
@@ -166,7 +174,7 @@ def test_tracker_accepts() -> None:
         ).events
         == ()
     )
-    (res,) = tr.on_message(ack(176, mavlink2.MAV_RESULT_ACCEPTED), 0.2).events
+    (res,) = results_of(tr.on_message(ack(176, mavlink2.MAV_RESULT_ACCEPTED), 0.2))
     assert res.outcome is CommandOutcome.ACCEPTED and res.accepted
     assert (res.command_name, res.result_name, res.attempts, res.tag) == (
         "MAV_CMD_DO_SET_MODE",
@@ -183,7 +191,7 @@ def test_tracker_accepts() -> None:
 def test_tracker_refused_names_result() -> None:
     tr = PendingCommands()
     tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0, change_mode=False), 0.0)
-    (res,) = tr.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1).events
+    (res,) = results_of(tr.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1))
     assert res.outcome is CommandOutcome.REFUSED and res.result_name == "MAV_RESULT_FAILED"
     assert res.describe() == "MAV_CMD_DO_REPOSITION refused: MAV_RESULT_FAILED (1 attempt)"
 
@@ -203,7 +211,7 @@ def test_tracker_retries_with_confirmation_then_times_out() -> None:
     assert all(m.command == 224 and m.param1 == 3.0 for m in wire)
     step = tr.poll(t)
     assert step.send == ()
-    (res,) = step.events
+    (res,) = results_of(step)
     assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 4
     assert tr.stats.retransmissions == 3
 
@@ -212,7 +220,7 @@ def test_tracker_retry_then_ack() -> None:
     tr = PendingCommands()
     tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0)
     assert len(tr.poll(1.0).send) == 1
-    (res,) = tr.on_message(ack(176, 0), 1.5).events
+    (res,) = results_of(tr.on_message(ack(176, 0), 1.5))
     assert res.accepted and res.attempts == 2
 
 
@@ -229,7 +237,7 @@ def test_tracker_in_progress_stops_retries_until_final_ack() -> None:
     (prog,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=40), 0.5).events
     assert isinstance(prog, CommandProgress) and prog.progress_pct == 40
     assert tr.poll(2.0).send == ()  # no retransmission while in progress
-    (res,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_ACCEPTED), 3.0).events
+    (res,) = results_of(tr.on_message(ack(400, mavlink2.MAV_RESULT_ACCEPTED), 3.0))
     assert res.accepted
 
 
@@ -238,7 +246,7 @@ def test_tracker_in_progress_then_silence_times_out() -> None:
     tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
     tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=255), 0.5)
     assert tr.poll(5.4).events == ()
-    (res,) = tr.poll(5.5).events
+    (res,) = results_of(tr.poll(5.5))
     assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 1
 
 
@@ -247,7 +255,7 @@ def test_tracker_supersedes_same_command() -> None:
     tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
     tr.submit(cmd.set_mode(1, 1, "LOITER"), 0.1)  # queued behind GUIDED
     step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5, supersede=True)
-    assert [e.outcome for e in step.events] == [CommandOutcome.SUPERSEDED] * 2
+    assert [e.outcome for e in results_of(step)] == [CommandOutcome.SUPERSEDED] * 2
     assert wire_roundtrip(step.send[0]).param2 == 10.0
     assert (tr.pending_count, tr.queued_count) == (1, 0)
 
@@ -266,14 +274,14 @@ def test_tracker_queues_same_command_until_previous_finishes() -> None:
     assert wire_roundtrip(step.send[0]).param1 == 30.0  # the next one goes out at once
     # the second one times out; the third is launched when it does
     t = 0.1
-    sent = []
+    sent: list[MavMessage] = []
     while not sent or wire_roundtrip(sent[-1]).param1 != 74.0:
         t += 1.0
         step = tr.poll(t)
         sent += step.send
-    timed_out = [e for e in step.events if e.command == 511]
+    timed_out = [e for e in results_of(step) if e.command == 511]
     assert [(e.outcome, e.tag) for e in timed_out] == [(CommandOutcome.TIMED_OUT, "att")]
-    (res,) = tr.on_message(ack(511, 0), t + 0.1).events
+    (res,) = results_of(tr.on_message(ack(511, 0), t + 0.1))
     assert res.tag == "hud" and res.accepted and res.submitted_s == 0.0
 
 
@@ -282,8 +290,8 @@ def test_tracker_cancel_all() -> None:
     tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0)
     tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0)
     step = tr.cancel_all(1.0)
-    assert [e.outcome for e in step.events] == [CommandOutcome.CANCELLED] * 2
-    assert [e.attempts for e in step.events] == [1, 0]
+    assert [e.outcome for e in results_of(step)] == [CommandOutcome.CANCELLED] * 2
+    assert [e.attempts for e in results_of(step)] == [1, 0]
     assert (tr.pending_count, tr.queued_count, tr.next_deadline_s) == (0, 0, None)
 
 

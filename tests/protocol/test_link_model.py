@@ -119,7 +119,7 @@ def test_ideal_is_a_wire() -> None:
 def test_profile_file_errors_name_file_field_and_reason() -> None:
     p = profile_from_mapping({"link": {"bandwidth_Bps": 1200.0, "loss": 0.1}}, "slow.toml")
     assert p.name == "slow.toml" and p.bandwidth_Bps == 1200.0
-    bad = [
+    bad: list[tuple[dict[str, object], str]] = [
         ({"link": {"loss": 1.5}}, "slow.toml: link.loss: must be 0..0.9"),
         ({"link": {"latency_p95_s": 0.01, "latency_median_s": 0.08}}, "link.latency_p95_s"),
         ({"link": {"bandwith_Bps": 10}}, "link.bandwith_Bps: unknown key"),

@@ -31,16 +31,18 @@ def ardupilot_answer(interval_us: float, loop_rate_hz: int) -> int:
     (int32_t) cast, whole ms, then ``interval_ms*800 < period_us`` and the float cap
     ``(uint16_t)(period_us/800.0f) > interval_ms`` refuse the request.
     """
+    accepted: int = mavlink2.MAV_RESULT_ACCEPTED
+    denied: int = mavlink2.MAV_RESULT_DENIED
     us = int(interval_us)
     if us == -1:
-        return mavlink2.MAV_RESULT_ACCEPTED
+        return accepted
     if us < 0:
-        return mavlink2.MAV_RESULT_DENIED
+        return denied
     ms = 1 if us < 1000 else (60000 if us > 60_000_000 else us // 1000)
     period_us = 1_000_000 // min(max(loop_rate_hz, 50), 2000)
     if ms * 800 < period_us and int(period_us / 800.0) > ms:
-        return mavlink2.MAV_RESULT_DENIED
-    return mavlink2.MAV_RESULT_ACCEPTED
+        return denied
+    return accepted
 
 
 def result(
@@ -263,7 +265,7 @@ def test_with_the_pending_commands_against_an_ardupilot_oracle(
     requests = 0
 
     def feed(step: StreamStep, now_s: float) -> list[Any]:
-        sent = []
+        sent: list[Any] = []
         for m in step.submit:
             sent += pending.submit(m, now_s, tag="stream rate").send
         for ev in step.events:

@@ -3,7 +3,8 @@ from __future__ import annotations
 import pytest
 
 from gcs_guidance.errors import ConfigError
-from gcs_guidance.shell.links import ConnectionSpec, LinkKind, open_link
+from gcs_guidance.shell.links import ConnectionSpec, open_link
+from mavcommon.connection import LinkKind
 
 
 @pytest.mark.parametrize(

@@ -173,6 +173,7 @@ def guided(wire: Wire) -> None:
     assert wire.autopilot.mode == Mode.AUTO
     wire.execute([GUIDED], now_s=0.0)
     wire.round_trip(0.0)
+    wire = wire  # mypy: drop the narrowing of wire.autopilot.mode (mypy#17537)
     assert wire.autopilot.mode == Mode.GUIDED
     assert wire.commander.took_vehicle
 
@@ -191,8 +192,10 @@ def test_hand_back_sends_auto_only_after_the_item_is_acknowledged() -> None:
     assert wire.autopilot.mode == Mode.GUIDED
     wire.receive(5.2)  # the ACK
     assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MODE, AUTO_NUMBER)]
+    wire = wire  # mypy: drop the narrowing of wire.commander.hand_back.state (mypy#17537)
     assert wire.commander.hand_back.state == HandBackIdle()
     wire.round_trip(5.3)
+    wire = wire  # mypy: drop the narrowing of wire.autopilot.mode (mypy#17537)
     assert wire.autopilot.mode == Mode.AUTO
     assert wire.autopilot.mission_current == 3
     assert back_in_auto("AUTO", wire.autopilot.mission_current, 3)
@@ -299,6 +302,7 @@ def test_a_lost_link_abandons_the_hand_back() -> None:
         DO_SET_MISSION_CURRENT, "", 1, 1, cmds.CommandOutcome.CANCELLED, None, None, 1, 0.0, 1.0
     )
     assert commander.hand_back.on_item_result(result, VEHICLE, link_ok=False) == []
+    commander = commander  # mypy: drop the narrowing of commander.hand_back.state (mypy#17537)
     assert commander.hand_back.state == HandBackIdle()
     # And with no hand-back waiting, a result asks for nothing.
     assert commander.hand_back.on_item_result(result, VEHICLE, link_ok=True) == []

@@ -195,6 +195,7 @@ def test_a_pilots_mode_while_rejoining_is_reported_as_such() -> None:
         assert f.autopilot.time_s < 120.0, "the service never handed back"
         f.step()
     assert f.autopilot.set_mode(Mode.FBWA, "pilot's mode switch")
+    f = f  # mypy: drop the narrowing of f.service.engine.state (mypy#17537)
     while f.service.engine.state != "monitor":
         assert f.autopilot.time_s < 130.0, "the service never let go"
         f.step()

@@ -209,8 +209,10 @@ def test_failsafe_counts_from_entering_guided_not_from_a_stale_heartbeat() -> No
     assert ap.mode == Mode.AUTO
     ap.set_mode(Mode.GUIDED)
     run(ap, 4.9)
+    ap = ap  # mypy: drop the narrowing of ap.mode (mypy#17537)
     assert ap.mode == Mode.GUIDED
     run(ap, 0.2)
+    ap = ap  # mypy: drop the narrowing of ap.mode (mypy#17537)
     assert ap.mode == Mode.RTL
 
 

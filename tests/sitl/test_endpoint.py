@@ -200,7 +200,7 @@ async def test_parameter_set_changes_the_flight_over_tcp() -> None:
         _, port = sitl.local_addresses["tcpin:127.0.0.1:0"]
         gcs = Gcs(f"tcp:127.0.0.1:{port}")
 
-        def fly() -> tuple[float, float]:
+        def fly() -> tuple[float, float, float]:
             gcs.wait("HEARTBEAT")
             gcs.m.mav.param_set_send(1, 1, b"ROLL_LIMIT_DEG", 12.0, mav.MAV_PARAM_TYPE_REAL32)
             pv = gcs.wait("PARAM_VALUE", cond=lambda p: p.param_id == "ROLL_LIMIT_DEG")

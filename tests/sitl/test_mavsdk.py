@@ -138,6 +138,7 @@ async def test_mode_changes_and_arming_are_acknowledged(session: Session) -> Non
     await action.hold()
     assert sitl.vehicle_state.mode == Mode.LOITER
     await action.return_to_launch()
+    sitl = sitl  # mypy: drop the narrowing of sitl.vehicle_state.mode (mypy#17537)
     assert sitl.vehicle_state.mode == Mode.RTL
     async for mode in tel.subscribe_flight_mode():
         if mode == FlightMode.RETURN_TO_LAUNCH:

@@ -223,6 +223,7 @@ def test_mode_change_arm_and_set_mode_message() -> None:
     assert ack.result == mav.MAV_RESULT_FAILED and h.ap.mode == Mode.GUIDED
     (ack,) = h.send(mav.MAVLink_set_mode_message(1, flag, 12))
     assert (ack.command, ack.result) == (mav.MAVLINK_MSG_ID_SET_MODE, 0)
+    h = h  # mypy: drop the narrowing of h.ap.mode (mypy#17537)
     assert h.ap.mode == Mode.LOITER
     (ack,) = h.send(command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))
     assert ack.result == 0
@@ -439,6 +440,7 @@ def test_guided_then_set_current_then_auto_hands_back_from_where_it_is() -> None
     assert ack.result == 0
     start = h.ap.model.pos_ned
     h.step(0.02)
+    h = h  # mypy: drop the narrowing of h.ap.mode (mypy#17537)
     assert h.ap.mode == Mode.AUTO
     # The new leg runs from where the vehicle was handed back to item 1 (ArduPlane does the
     # same after a mode change): no cross-track error at the start of the leg.

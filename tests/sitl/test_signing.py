@@ -125,6 +125,7 @@ async def test_rogue_station_without_the_key_is_ignored(tmp_path: Path) -> None:
             assert text.severity == mav.MAV_SEVERITY_WARNING
             # ... and, signed, it is obeyed.
             assert await asyncio.to_thread(gcs.set_mode, GUIDED) == mav.MAV_RESULT_ACCEPTED
+            sitl = sitl  # mypy: drop the narrowing of sitl.vehicle_state.mode (mypy#17537)
             assert sitl.vehicle_state.mode is Mode.GUIDED
             rogue.send(rogue.do_set_mode(AUTO))
             await sitl.wait_for(lambda: sitl.stats.signing_rejected >= 4)

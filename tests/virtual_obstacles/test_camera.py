@@ -4,12 +4,14 @@ supersampling, and property tests."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from numpy.typing import NDArray
 
 from gcs_guidance.core.depth_map import DepthMap, focal_px_from_fov, pixel_angles
 from gcs_guidance.core.uncertainty import SweetSpotModel
@@ -137,7 +139,9 @@ def test_pitch_up_moves_obstacles_down_the_image() -> None:
     cam = VirtualCamera(CLEAN_21)
     level = np.isfinite(cam.render(world, (0.0, 0.0, -50.0), 0.0, 0.0, 0.0, 13.0).ttc_s)
     up = np.isfinite(cam.render(world, (0.0, 0.0, -50.0), 0.0, math.radians(10), 0.0, 13.0).ttc_s)
-    top_row = lambda hits: int(np.flatnonzero(hits.any(axis=1))[0])  # noqa: E731
+    top_row: Callable[[NDArray[np.bool_]], int] = lambda hits: int(  # noqa: E731
+        np.flatnonzero(hits.any(axis=1))[0]
+    )
     assert top_row(up) > top_row(level)
 
 
@@ -418,7 +422,8 @@ def test_noise_draws_per_frame_are_fixed_whatever_the_scene_and_supersample() ->
 
 def test_supersample_in_config_and_toml() -> None:
     assert CameraConfig().supersample == 3
-    assert CameraConfig(supersample=np.int64(2)).supersample == 2
+    # np.int64 on purpose: accepted at run time, but not an int to mypy.
+    assert CameraConfig(supersample=np.int64(2)).supersample == 2  # type: ignore[arg-type]
     for bad in (0, 9, 2.0, True, "3"):
         with pytest.raises(ValueError, match="supersample"):
             CameraConfig(supersample=bad)  # type: ignore[arg-type]

@@ -96,7 +96,8 @@ def inside_convex(poly: np.ndarray, pts: np.ndarray, tol: float = 1e-9) -> np.nd
     cross = (b[:, 0] - a[:, 0]) * (pts[:, None, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (
         pts[:, None, 0] - a[:, 0]
     )
-    return np.all(cross >= -tol, axis=1)
+    inside: np.ndarray = np.all(cross >= -tol, axis=1)
+    return inside
 
 
 def path_clearance_m(obstacles: list[Obstacle], path: np.ndarray) -> float:

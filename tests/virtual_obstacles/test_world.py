@@ -18,7 +18,8 @@ DOWN = np.array([0.0, 0.0, 1.0])
 
 def unit(*v: float) -> np.ndarray:
     a = np.array(v, dtype=float)
-    return a / np.linalg.norm(a)
+    u: np.ndarray = a / np.linalg.norm(a)
+    return u
 
 
 def cast(
@@ -161,7 +162,8 @@ class TestPointQueries:
 
     def test_horizontal_clearance_box(self) -> None:
         world = World([Box("S", (0.0, 0.0), (20.0, 20.0), 0.0, 100.0)])
-        assert world.horizontal_clearance_m(20.0, 0.0) == (pytest.approx(10.0), "S")
+        # mypy takes pytest.approx in a tuple for a non-float, never equal (it is equal).
+        assert world.horizontal_clearance_m(20.0, 0.0) == (pytest.approx(10.0), "S")  # type: ignore[comparison-overlap]
         assert world.horizontal_clearance_m(20.0, 20.0)[0] == pytest.approx(math.hypot(10, 10))
         assert world.horizontal_clearance_m(5.0, -5.0) == (0.0, "S")
 
@@ -171,11 +173,13 @@ class TestPointQueries:
             20.0 - 10.0 * math.sqrt(2)
         )
         pole = Cylinder("P", (0.0, 0.0), 4.0, 100.0)
-        assert World([pole]).horizontal_clearance_m(3.0, 4.0) == (pytest.approx(1.0), "P")
+        # mypy takes pytest.approx in a tuple for a non-float, never equal (it is equal).
+        assert World([pole]).horizontal_clearance_m(3.0, 4.0) == (pytest.approx(1.0), "P")  # type: ignore[comparison-overlap]
 
     def test_nearest_of_several_and_vectorised_agree(self) -> None:
         world = World([BOX, POLE.__class__("Q", (0.0, 60.0), 5.0, 50.0)])
-        assert world.horizontal_clearance_m(0.0, 40.0) == (pytest.approx(15.0), "Q")
+        # mypy takes pytest.approx in a tuple for a non-float, never equal (it is equal).
+        assert world.horizontal_clearance_m(0.0, 40.0) == (pytest.approx(15.0), "Q")  # type: ignore[comparison-overlap]
         pts = np.array([[0.0, 40.0], [100.0, 0.0], [50.0, 0.0], [300.0, 300.0]])
         vec = world.horizontal_clearances_m(pts)
         assert vec.shape == (4,)

@@ -53,7 +53,7 @@ async def next_message(
             msg = await ws.receive()
             if msg.type != aiohttp.WSMsgType.TEXT:
                 raise AssertionError(f"socket ended: {msg.type} {msg.data!r}")
-            doc = json.loads(msg.data)
+            doc: dict[str, Any] = json.loads(msg.data)
             if match(doc):
                 return doc
 

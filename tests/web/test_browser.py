@@ -19,6 +19,7 @@ from gcs_guidance.shell.service import GuidanceService
 from gcs_guidance.shell.sim import SimOptions, run_sim
 from gcs_guidance.shell.web import WebSettings
 from tests.web.page import click_map, until
+from virtual_obstacles.solids import Box
 from virtual_obstacles.world import World
 
 WAIT_S = 240.0  # generous: a loaded machine is slow, a working page never waits this long
@@ -56,7 +57,8 @@ class Gate:
 
 
 async def page_state(page: Any) -> dict[str, Any]:
-    return await page.evaluate("window.gcs.data.state")
+    state: dict[str, Any] = await page.evaluate("window.gcs.data.state")
+    return state
 
 
 async def wait_page(page: Any, condition: str) -> None:
@@ -124,7 +126,8 @@ async def test_live_page_during_a_lockstep_sim(browser: Any, artifacts: Path) ->
             "window.gcs.data.events.some(e => e.type === 'injection_applied' && e.id === 'W1')",
         )
         added = service.world.get("W1")
-        assert added is not None and added.kind == "box" and added.size_m == (40.0, 40.0)
+        assert added is not None and added.kind == "box"
+        assert isinstance(added, Box) and added.size_m == (40.0, 40.0)
         assert math.hypot(added.center_ne[0] - target_n, added.center_ne[1] - target_e) < 10.0
         await page.screenshot(path=str(artifacts / "2-obstacle-added.png"))
 
@@ -159,7 +162,9 @@ async def test_live_page_during_a_lockstep_sim(browser: Any, artifacts: Path) ->
         await wait_page(
             page, f"window.gcs.data.state.pos_ned_m[0] >= {added.center_ne[0] + 60.0 - 0.01}"
         )
-        t_past = service.telemetry().time_s
+        held = service.telemetry()
+        assert held is not None
+        t_past = held.time_s
         await wait_page(page, f"window.gcs.drawnTime >= {t_past - 0.5}")
         await page.screenshot(path=str(artifacts / "4-past.png"))
         assert errors == []

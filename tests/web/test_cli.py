@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import aiohttp
 import pytest
@@ -28,7 +29,7 @@ def free_port(kind: int) -> int:
         return int(s.getsockname()[1])
 
 
-async def _hello(url: str, proc: subprocess.Popen[bytes]) -> dict:
+async def _hello(url: str, proc: subprocess.Popen[bytes]) -> dict[str, Any]:
     """The page's first message, once the process serves it (waits for it to listen)."""
     deadline = time.monotonic() + WAIT_S
     async with aiohttp.ClientSession() as http:
@@ -38,7 +39,8 @@ async def _hello(url: str, proc: subprocess.Popen[bytes]) -> dict:
                 async with http.ws_connect(url) as ws:
                     msg = await next_message(ws, lambda m: m["topic"] == "hello")
                     await next_message(ws, lambda m: m["topic"] == "state")
-                    return msg["payload"]
+                    hello: dict[str, Any] = msg["payload"]
+                    return hello
             except aiohttp.ClientConnectionError:
                 assert time.monotonic() < deadline, "the page never came up"
                 await asyncio.sleep(0.2)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import re
+from typing import Any
 
 import aiohttp
 import pytest
@@ -55,7 +56,7 @@ async def test_serves_the_page_and_its_assets_from_the_package() -> None:
 
 async def test_a_page_gets_what_it_draws_at_once_in_the_mqtt_payloads() -> None:
     async with connected(LOCAL) as (_, service, ws):
-        got: dict[str, dict] = {}
+        got: dict[str, dict[str, Any]] = {}
         while not {"hello", "geometry", "mission", "obstacles", "track", "state"} <= set(got):
             msg = await next_message(ws)
             assert set(msg) == {"topic", "payload"}
@@ -73,7 +74,7 @@ async def test_a_page_gets_what_it_draws_at_once_in_the_mqtt_payloads() -> None:
 
 async def test_controls_go_through_the_service_and_answer_with_its_events() -> None:
     async with serving(LOCAL) as (server, service), aiohttp.ClientSession() as http:
-        mqtt_side: list[tuple[str, dict]] = []
+        mqtt_side: list[tuple[str, dict[str, Any]]] = []
         service.listeners.append(lambda kind, p: mqtt_side.append((kind, p)))
         async with http.ws_connect(ws_url(server)) as ws:
             await command(ws, "control", {"avoidance": "off"})
@@ -98,7 +99,9 @@ async def test_controls_go_through_the_service_and_answer_with_its_events() -> N
             move = {"op": "move", "id": "W1", "center_ne": [350, 0]}
             await command(ws, "obstacles/add", move)
             await next_message(ws, event("injection_applied"))
-            assert service.world.get("W1").center_ne == (350.0, 0.0)
+            moved = service.world.get("W1")
+            assert moved is not None
+            assert moved.center_ne == (350.0, 0.0)
 
             await command(ws, "obstacles/remove", {"op": "remove", "id": "W1"})
             await next_message(ws, event("injection_applied"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from typing import Any
 
 import aiohttp
 
@@ -12,7 +13,7 @@ from gcs_guidance.shell.sim import WALL_CLOCK_KEYS, SimOptions, max_speed_pace, 
 from gcs_guidance.shell.web import WebSettings
 
 
-def _flight(report: dict) -> dict:
+def _flight(report: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in report.items() if k not in WALL_CLOCK_KEYS}
 
 
