@@ -50,14 +50,43 @@ def _at_least(low: int) -> Callable[[str], int]:
     return check
 
 
-def _target_system(text: str) -> int | str:
-    """``--target-system``: a system id 1-255, or ``all``."""
+TARGET_SYSTEM_FORMS = (
+    "a system id 1-255, 'all', or a set of them: a comma list of ids and ranges, e.g. 1,3 or 1-4,7"
+)
+
+
+def _target_system(text: str) -> int | str | frozenset[int]:
+    """``--target-system``: a system id 1-255 (one vehicle), ``all`` (every autopilot on the
+    link), or a set of ids such as ``1,3`` or ``1-4,7`` (those autopilots only, each as with
+    ``all``). A set that comes to one id (``3-3``, ``3,3``) is that id: one vehicle."""
     if text.strip().lower() == "all":
         return "all"
-    value = _at_least(1)(text)
-    if value > 255:
-        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1-255 (or 'all'), got {text}")
-    return value
+    try:
+        int(text)
+    except ValueError:
+        pass
+    else:  # one system id, checked as it always was
+        value = _at_least(1)(text)
+        if value > 255:
+            raise argparse.ArgumentTypeError(
+                f"a MAVLink system id is 1-255 (or 'all', or a set such as 1-4,7), got {text}"
+            )
+        return value
+    from gcs_guidance.shell.fleet import parse_sysid_set
+
+    try:
+        sysids = parse_sysid_set(text, option=None, expected=TARGET_SYSTEM_FORMS)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    if len(sysids) == 1:
+        (one,) = sysids
+        return one
+    return sysids
+
+
+def _is_fleet(target_system: int | str | frozenset[int] | None) -> bool:
+    """``--target-system all`` or a set: guided by a ``FleetService``."""
+    return target_system == "all" or isinstance(target_system, frozenset)
 
 
 # The MAVProxy / pymavlink connection strings `run --connect` takes, for error messages.
@@ -318,10 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--target-system",
         type=_target_system,
-        metavar="N|all",
+        metavar="N|all|SET",
         help="the vehicle's MAVLink system id, or 'all': guide every autopilot heard on the"
         " link, each with its own engine, tlog (DIR/sys<N>), status file (NAME-sys<N>.json)"
-        " and MQTT topics (gcs/sys<N>/) (default: the first vehicle heard)",
+        " and MQTT topics (gcs/sys<N>/); or a SET of ids, a comma list with ranges (1,3 or"
+        " 1-4,7): guide those autopilots as 'all' does, leaving the others to the services"
+        " that own them (default: the first vehicle heard)",
     )
     run.add_argument(
         "--sysid",
@@ -620,7 +651,7 @@ async def _run_service(args: argparse.Namespace) -> int:
     engine, file_cfg = _engine(args.mode, args.config)
     scenario = load_scenario(args.scenario)
     mqtt = _mqtt_settings(args)
-    fleet = args.target_system == "all"
+    fleet = _is_fleet(args.target_system)
     config = ServiceConfig(
         connect=args.connect,
         scenario=scenario,
@@ -641,15 +672,17 @@ async def _run_service(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     if fleet:
-        from gcs_guidance.shell.fleet import FleetService, bridged
+        from gcs_guidance.shell.fleet import FleetService, bridged, format_sysid_set
 
+        owned = None if args.target_system == "all" else args.target_system
         if args.mqtt_prefix is not None or args.vehicle_id is not None:
+            text = "all" if owned is None else format_sysid_set(owned)
             raise ConfigError(
                 "--mqtt-prefix and --vehicle-id name one vehicle's topics: with"
-                " --target-system all each vehicle has gcs/sys<N>/"
+                f" --target-system {text} each vehicle has gcs/sys<N>/"
             )
 
-        await FleetService(config, runner=bridged(mqtt)).run(stop)
+        await FleetService(config, runner=bridged(mqtt), target_systems=owned).run(stop)
         return 0
     service = GuidanceService(config)
     # The service publishes to its bus port; the MQTT bridge (if any) runs beside it.

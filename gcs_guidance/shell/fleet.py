@@ -1,4 +1,5 @@
-"""Guidance for every vehicle on one link (``gcs-guidance run --target-system all``).
+"""Guidance for every vehicle on one link (``gcs-guidance run --target-system all``), or
+for a set of them (``--target-system 1-4,7``).
 
 A ground station behind MAVProxy or mavlink-router sees several autopilots on one link.
 The fleet reads that link once and gives each autopilot that sends a heartbeat its own
@@ -9,6 +10,12 @@ stream) from the ground station's system id, as a single ground station's would.
 sends the wall-clock GCS heartbeat, once a second; each vehicle's service adds its own once
 a second of that vehicle's time (so that an accelerated SITL does not see a silent ground
 station), and during its exit hand-back.
+
+With a set of system ids the fleet guides only the autopilots in it: several services, each
+owning its own set, can then share one router and one broker (every ground station behind a
+router sees every vehicle's packets; each command names its ``target_system``, so a vehicle
+obeys only its owner). The others' heartbeats are counted in ``not_owned`` and their packets
+dropped, as another ground station's are.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import Awaitable, Callable, Collection, Coroutine
 from contextvars import ContextVar
 from dataclasses import replace
 from pathlib import Path
@@ -88,6 +95,67 @@ def bridged(settings: MqttSettings | None) -> VehicleRunner:
     return run_bridged
 
 
+#: How a set of system ids is written, for error messages.
+SYSID_SET_FORMS = "a comma list of system ids 1-255 and ranges, e.g. 1,3 or 1-4,7"
+
+
+def parse_sysid_set(
+    text: str, *, option: str | None = "--target-system", expected: str = SYSID_SET_FORMS
+) -> frozenset[int]:
+    """The system ids of ``text``, a comma list of ids and ``LOW-HIGH`` ranges (``1,3``,
+    ``1-4,7``; spaces round the parts allowed, duplicates and overlaps folded).
+
+    Raises ConfigError naming ``option`` (None: no name, argparse adds its own), the bad part
+    and why: an empty part, a word, an id outside 1-255, a range that ends below its start.
+    """
+    sysids: set[int] = set()
+    prefix = f"{option} " if option else ""
+
+    def bad(part: str, why: str) -> ConfigError:
+        where = repr(text) if part in ("", text.strip()) else f"{part!r} of {text!r}"
+        return ConfigError(f"{prefix}{where}: {why}; expected {expected}")
+
+    def sysid(part: str, word: str) -> int:
+        word = word.strip()
+        if not word:
+            raise bad(part, "a range needs both ends")
+        if not (word.isascii() and word.isdecimal()):
+            raise bad(part, f"{word!r} is not a system id")
+        value = int(word)
+        if not 1 <= value <= 255:
+            raise bad(part, f"a MAVLink system id is 1-255, got {value}")
+        return value
+
+    for raw in text.split(","):
+        part = raw.strip()
+        if not part:
+            raise bad(part, "empty part (a comma with nothing on one side)")
+        low, dash, high = part.partition("-")
+        if not dash:
+            sysids.add(sysid(part, part))
+            continue
+        first, last = sysid(part, low), sysid(part, high)
+        if last < first:
+            raise bad(part, f"the range ends below its start (write {last}-{first})")
+        sysids.update(range(first, last + 1))
+    return frozenset(sysids)
+
+
+def format_sysid_set(sysids: Collection[int]) -> str:
+    """A set of ids as ``parse_sysid_set`` reads it, each run of consecutive ids as a range:
+    ``1-4,7``, ``1-2``, ``1,3``."""
+    out: list[str] = []
+    ordered = sorted(set(sysids))
+    i = 0
+    while i < len(ordered):
+        j = i
+        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
+            j += 1
+        out.append(f"{ordered[i]}-{ordered[j]}" if j > i else str(ordered[i]))
+        i = j + 1
+    return ",".join(out)
+
+
 def vehicle_path(path: Path | None, sysid: int) -> Path | None:
     """Vehicle ``sysid``'s own file beside ``path``: ``status.json`` -> ``status-sys2.json``."""
     if path is None:
@@ -102,7 +170,10 @@ class FleetService:
     ``tlog_dir`` gets a ``sys<N>`` folder per vehicle and its ``status_file`` a
     ``-sys<N>`` file. ``runner`` wraps each vehicle's run (the CLI adds its MQTT bridge);
     ``on_vehicle`` is told of each new service before it starts. At most ``max_vehicles``
-    are guided; heartbeats from more are counted in ``refused``.
+    are guided; heartbeats from more are counted in ``refused``. ``target_systems`` (None:
+    every autopilot) is the set of system ids this service owns: heartbeats of autopilots
+    outside it are counted in ``not_owned`` (each such system logged once) and their
+    packets dropped, left to the ground station that owns them.
     """
 
     def __init__(
@@ -113,11 +184,18 @@ class FleetService:
         clock: Clock | None = None,
         on_vehicle: Callable[[GuidanceService], None] | None = None,
         max_vehicles: int = 255,
+        target_systems: Collection[int] | None = None,
     ) -> None:
+        self.target_systems = None if target_systems is None else frozenset(target_systems)
+        if self.target_systems is not None:
+            bad = sorted(s for s in self.target_systems if not 1 <= s <= 255)
+            if not self.target_systems or bad:
+                raise ConfigError(f"--target-system: a set of system ids 1-255, got {bad}")
         for name, given in (("--http", config.http), ("--gcs-out", config.gcs_out)):
             if given is not None:
                 raise ConfigError(
-                    f"{name} serves one vehicle: it cannot be used with --target-system all"
+                    f"{name} serves one vehicle: it cannot be used with --target-system"
+                    f" {self.target_text}"
                 )
         self.config = config
         self.clock: Clock = clock if clock is not None else SystemClock()
@@ -130,13 +208,24 @@ class FleetService:
         )
         self.vehicles: dict[int, GuidanceService] = {}
         self.refused = 0
-        self.unrouted = 0  # packets from systems that are not guided vehicles (other GCSs)
+        #: Heartbeats of autopilots outside ``target_systems`` (another service's vehicles).
+        self.not_owned = 0
+        #: The system ids of those autopilots, as heard.
+        self.not_owned_sysids: set[int] = set()
+        # Packets from systems that are not guided vehicles: other GCSs, vehicles not owned
+        # (their heartbeats counted in not_owned too) or refused.
+        self.unrouted = 0
         self._runner = runner
         self._on_vehicle = on_vehicle
         self._max_vehicles = max_vehicles
         self._link: Link | None = None
         self._stop: asyncio.Event | None = None
         self._tasks: dict[int, asyncio.Task[None]] = {}
+
+    @property
+    def target_text(self) -> str:
+        """The vehicles this service owns, as ``--target-system`` spells them."""
+        return "all" if self.target_systems is None else format_sysid_set(self.target_systems)
 
     @property
     def link(self) -> Link | None:
@@ -175,6 +264,16 @@ class FleetService:
         ):
             return False
         sysid = msg.get_srcSystem()
+        if self.target_systems is not None and sysid not in self.target_systems:
+            self.not_owned += 1
+            if sysid not in self.not_owned_sysids:
+                self.not_owned_sysids.add(sysid)
+                log.info(
+                    "sys %d is not in --target-system %s: left to another service",
+                    sysid,
+                    self.target_text,
+                )
+            return False
         if len(self.vehicles) >= self._max_vehicles:
             self.refused += 1
             if self.refused == 1:
@@ -253,6 +352,8 @@ class FleetService:
         try:
             async with open_link(spec, on_data=self._on_data, on_event=self._on_link_event) as link:
                 self._link, self._stop = link, stop
+                if self.target_systems is not None:
+                    log.info("guiding the autopilots of --target-system %s only", self.target_text)
                 heartbeat = asyncio.create_task(self._heartbeat_loop())
                 try:
                     await stop.wait()

@@ -1,8 +1,9 @@
 """Readers of the repository's Docker files, shared by the tests in ``tests/docker``.
 
-Nothing here needs a Docker engine: the Dockerfile, ``.dockerignore`` and ``compose.yaml``
-are parsed the way the Docker tools read them (as far as these tests need), and commands are
-checked against the real argument parsers of the project's entry points.
+Nothing here needs a Docker engine: the Dockerfile, ``.dockerignore``, ``compose.yaml`` and
+``compose.fleet.yaml`` are parsed the way the Docker tools read them (as far as these tests
+need), and commands are checked against the real argument parsers of the project's entry
+points.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ REPO = Path(__file__).resolve().parents[2]
 DOCKERFILE = REPO / "Dockerfile"
 DOCKERIGNORE = REPO / ".dockerignore"
 COMPOSE = REPO / "compose.yaml"
+#: The example of several guidance services, each owning a set of vehicles, on one link.
+COMPOSE_FLEET = REPO / "compose.fleet.yaml"
+COMPOSE_FILES = (COMPOSE, COMPOSE_FLEET)
 MOSQUITTO_CONF = REPO / "docker" / "mosquitto" / "mosquitto.conf"
 MOSQUITTO_PASSWD = REPO / "docker" / "mosquitto" / "passwd"
 MOSQUITTO_ACL = REPO / "docker" / "mosquitto" / "acl"
@@ -226,17 +230,27 @@ class DockerIgnore:
         return not excluded
 
 
-# -- compose.yaml -----------------------------------------------------------------------------
+# -- compose.yaml, compose.fleet.yaml ---------------------------------------------------------
 @cache
-def compose_text() -> str:
-    return COMPOSE.read_text(encoding="utf-8")
+def compose_text(path: Path = COMPOSE) -> str:
+    return path.read_text(encoding="utf-8")
 
 
-def compose() -> dict[str, Any]:
-    """compose.yaml as YAML data (anchors and ``<<`` merge keys resolved, as Compose does)."""
-    data = yaml.safe_load(compose_text())
-    assert isinstance(data, dict), "compose.yaml: top level is not a mapping"
+def compose(path: Path = COMPOSE) -> dict[str, Any]:
+    """A compose file (default compose.yaml) as YAML data (anchors and ``<<`` merge keys
+    resolved, as Compose does)."""
+    data = yaml.safe_load(compose_text(path))
+    assert isinstance(data, dict), f"{path.name}: top level is not a mapping"
     return data
+
+
+def project_commands(path: Path = COMPOSE) -> dict[str, list[str]]:
+    """Service name -> argv of every service of a compose file that runs the project's image."""
+    return {
+        name: service_command(service)
+        for name, service in compose(path)["services"].items()
+        if "build" in service
+    }
 
 
 _INTERPOLATION = re.compile(r"\$\$|\$\{(?P<name>\w+)(?::?[-?](?P<default>[^}]*))?\}")

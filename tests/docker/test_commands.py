@@ -1,14 +1,18 @@
-"""Every command in compose.yaml is a real entry point whose own parser accepts its options,
-and whose values (connection strings, scenario, broker URL) the program itself accepts."""
+"""Every command in compose.yaml and compose.fleet.yaml is a real entry point whose own parser
+accepts its options, and whose values (connection strings, scenario, broker URL) the program
+itself accepts."""
 
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from tests.docker.files import (
+    COMPOSE,
+    COMPOSE_FLEET,
     DOCKERFILE,
     CommandError,
     compose,
@@ -18,18 +22,24 @@ from tests.docker.files import (
     executable,
     healthcheck_command,
     parse_command,
-    service_command,
+    project_commands,
     service_environment,
 )
 
+#: Every service that runs the project's image, as (compose file, service name).
+PROJECT_SERVICES = [
+    (COMPOSE, "sitl"),
+    (COMPOSE, "guidance"),
+    (COMPOSE_FLEET, "sitl"),
+    (COMPOSE_FLEET, "guidance-a"),
+    (COMPOSE_FLEET, "guidance-b"),
+]
+IDS = [f"{path.name}:{name}" for path, name in PROJECT_SERVICES]
+
 
 def _commands() -> dict[str, list[str]]:
-    """Service name -> argv of every service that runs the project's image."""
-    return {
-        name: service_command(service)
-        for name, service in compose()["services"].items()
-        if "build" in service
-    }
+    """Service name -> argv of every service of compose.yaml that runs the project's image."""
+    return project_commands(COMPOSE)
 
 
 def _dockerfile_commands() -> dict[str, list[str]]:
@@ -42,21 +52,32 @@ def _dockerfile_commands() -> dict[str, list[str]]:
     return out
 
 
-def test_both_project_services_have_commands() -> None:
+def test_every_project_service_has_a_command() -> None:
     assert set(_commands()) == {"sitl", "guidance"}
+    assert set(project_commands(COMPOSE_FLEET)) == {"sitl", "guidance-a", "guidance-b"}
+    assert {(p, n) for p in (COMPOSE, COMPOSE_FLEET) for n in project_commands(p)} == set(
+        PROJECT_SERVICES
+    )
 
 
-@pytest.mark.parametrize("name", ["sitl", "guidance"])
-def test_compose_command_parses_with_the_real_parser(name: str) -> None:
-    argv = _commands()[name]
+@pytest.mark.parametrize(("path", "name"), PROJECT_SERVICES, ids=IDS)
+def test_compose_command_parses_with_the_real_parser(path: Path, name: str) -> None:
+    argv = project_commands(path)[name]
     assert argv[0] in entry_points(), f"{argv[0]} is no [project.scripts] entry"
     parse_command(argv)  # raises CommandError with argparse's message
 
 
-@pytest.mark.parametrize("name", ["sitl", "guidance"])
-def test_an_unknown_option_would_be_caught(name: str) -> None:
+@pytest.mark.parametrize(("path", "name"), PROJECT_SERVICES, ids=IDS)
+def test_an_unknown_option_would_be_caught(path: Path, name: str) -> None:
     with pytest.raises(CommandError, match="unrecognized arguments"):
-        parse_command([*_commands()[name], "--no-such-option"])
+        parse_command([*project_commands(path)[name], "--no-such-option"])
+
+
+def test_a_bad_target_system_set_would_be_caught() -> None:
+    argv = project_commands(COMPOSE_FLEET)["guidance-a"]
+    i = argv.index("--target-system")
+    with pytest.raises(CommandError, match="argument --target-system: '2-1'"):
+        parse_command([*argv[: i + 1], "2-1", *argv[i + 2 :]])
 
 
 def test_an_unknown_program_would_be_caught() -> None:
@@ -79,7 +100,8 @@ def test_sitl_values_are_accepted_by_the_sitl() -> None:
 
 def test_guidance_values_are_accepted_by_the_service(monkeypatch: pytest.MonkeyPatch) -> None:
     from gcs_guidance.shell.cli import _mqtt_settings
-    from gcs_guidance.shell.links import ConnectionSpec, LinkKind
+    from gcs_guidance.shell.links import ConnectionSpec
+    from mavcommon.connection import LinkKind
     from virtual_obstacles.scenario import load_scenario
 
     args = parse_command(_commands()["guidance"])
@@ -105,10 +127,17 @@ def _help_argv(argv: list[str]) -> list[str]:
 
 
 def _all_commands() -> dict[str, list[str]]:
-    return {**_commands(), **_dockerfile_commands()}
+    fleet = {
+        f"{COMPOSE_FLEET.name}:{n}": argv for n, argv in project_commands(COMPOSE_FLEET).items()
+    }
+    return {**_commands(), **fleet, **_dockerfile_commands()}
 
 
-@pytest.mark.parametrize("where", ["sitl", "guidance", "CMD", "HEALTHCHECK"])
+@pytest.mark.parametrize(
+    "where",
+    ["sitl", "guidance", "CMD", "HEALTHCHECK"]
+    + [f"{COMPOSE_FLEET.name}:{n}" for n in ("sitl", "guidance-a", "guidance-b")],
+)
 def test_help_of_each_command_runs_and_lists_its_options(where: str) -> None:
     argv = _all_commands()[where]
     help_argv = _help_argv(argv)

@@ -1,5 +1,6 @@
 """compose.yaml: valid against the Compose Specification schema (vendored in data/), and its
-three services wired to each other consistently."""
+three services wired to each other consistently; compose.fleet.yaml too, as far as the two
+files share their rules (its own wiring: test_fleet_compose.py)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ import jsonschema
 import pytest
 
 from tests.docker.files import (
+    COMPOSE,
+    COMPOSE_FILES,
     DOCKERFILE,
     MOSQUITTO_ACL,
     MOSQUITTO_CONF,
@@ -53,8 +56,12 @@ def test_vendored_schema_is_the_recorded_one() -> None:
     assert SCHEMA_SHA256 in (SCHEMA.parent / "README.md").read_text(encoding="utf-8")
 
 
-def test_compose_file_validates_against_the_compose_specification() -> None:
-    errors = _errors(compose())
+FILES = pytest.mark.parametrize("path", COMPOSE_FILES, ids=[p.name for p in COMPOSE_FILES])
+
+
+@FILES
+def test_compose_file_validates_against_the_compose_specification(path: Path) -> None:
+    errors = _errors(compose(path))
     assert errors == [], "\n".join(errors)
 
 
@@ -84,8 +91,8 @@ def test_schema_rejects_broken_variants(path: str, value: Any) -> None:
     assert _errors(_mutate(path, value)), f"{path} = {value!r} passed the schema"
 
 
-def _services() -> dict[str, dict[str, Any]]:
-    services: dict[str, dict[str, Any]] = compose()["services"]
+def _services(path: Path = COMPOSE) -> dict[str, dict[str, Any]]:
+    services: dict[str, dict[str, Any]] = compose(path)["services"]
     return services
 
 
@@ -93,22 +100,29 @@ def test_the_three_services() -> None:
     assert set(_services()) == {"mosquitto", "sitl", "guidance"}
 
 
-def test_services_restart_on_their_own() -> None:
-    for name, service in _services().items():
+@FILES
+def test_services_restart_on_their_own(path: Path) -> None:
+    for name, service in _services(path).items():
         assert service.get("restart") in ("always", "unless-stopped", "on-failure"), name
 
 
 def test_sitl_and_guidance_run_the_image_built_from_the_repository() -> None:
+    """Every service of either file that runs the project's image builds it from the
+    Dockerfile (paths relative to the repository root, where both files are) and tags it
+    alike, so the two stacks share one image."""
     images = set()
-    for name in ("sitl", "guidance"):
-        service = _services()[name]
-        build = service["build"]
-        if isinstance(build, str):
-            build = {"context": build}
-        context, dockerfile = build.get("context", "."), build.get("dockerfile", "Dockerfile")
-        assert (REPO / context / dockerfile).resolve() == DOCKERFILE, name
-        images.add(service.get("image"))
-    assert len(images) == 1, f"sitl and guidance tag different images: {images}"
+    for path in COMPOSE_FILES:
+        for name, service in _services(path).items():
+            if "image" in service and "build" not in service:
+                assert not str(service["image"]).startswith("gcs-guidance"), (path.name, name)
+                continue
+            build = service["build"]
+            if isinstance(build, str):
+                build = {"context": build}
+            context, dockerfile = build.get("context", "."), build.get("dockerfile", "Dockerfile")
+            assert (path.parent / context / dockerfile).resolve() == DOCKERFILE, name
+            images.add(service.get("image"))
+    assert len(images) == 1, f"the services tag different images: {images}"
 
 
 def _mounts(service: dict[str, Any]) -> dict[str, Path]:
@@ -162,16 +176,18 @@ def test_the_broker_host_port_is_configurable() -> None:
     assert moved == ["127.0.0.1:18830:1883"], ports
 
 
-def test_compose_v1_reads_the_file() -> None:
+@FILES
+def test_compose_v1_reads_the_file(path: Path) -> None:
     """Compose v1.29 (Debian's docker-compose) refuses a top-level `name:` and needs no
     `version:`; v2 takes both forms."""
-    data = compose()
+    data = compose(path)
     assert "name" not in data, "Compose v1.29 rejects a top-level name:"
     assert "version" not in data
 
 
-def test_depends_on_waits_for_health_where_a_health_check_exists() -> None:
-    services = _services()
+@FILES
+def test_depends_on_names_real_services_and_their_health_checks(path: Path) -> None:
+    services = _services(path)
     for name, service in services.items():
         for target, cond in (service.get("depends_on") or {}).items():
             assert target in services, f"{name} depends on unknown {target}"
@@ -179,6 +195,10 @@ def test_depends_on_waits_for_health_where_a_health_check_exists() -> None:
                 check = services[target].get("healthcheck", {})
                 assert not check.get("disable"), f"{name} waits for {target}, which has no check"
                 assert "build" in services[target] or check.get("test"), target
+
+
+def test_depends_on_waits_for_health_where_a_health_check_exists() -> None:
+    services = _services()
     assert services["guidance"]["depends_on"]["mosquitto"]["condition"] == "service_healthy"
     assert "sitl" not in (services["guidance"].get("depends_on") or {})
     assert services["sitl"]["healthcheck"] == {"disable": True}
@@ -207,9 +227,10 @@ def test_guidance_uses_the_broker_with_credentials_from_the_environment() -> Non
     assert env == service_environment(_services()["mosquitto"]), "one login for both"
 
 
-def test_no_password_in_any_command() -> None:
+@FILES
+def test_no_password_in_any_command(path: Path) -> None:
     password = service_environment(_services()["guidance"])["MQTT_PASSWORD"]
-    for name, service in _services().items():
+    for name, service in _services(path).items():
         assert password not in " ".join(service_command(service) if "command" in service else [])
         test = " ".join(service.get("healthcheck", {}).get("test", []))
         assert password not in test, f"{name}: the health check shows the password in ps"
@@ -217,7 +238,8 @@ def test_no_password_in_any_command() -> None:
 
 def test_demo_credentials_are_labelled_and_documented() -> None:
     env = service_environment(_services()["guidance"])
-    assert re.search(r"demo credential", compose_text(), re.I)
+    for path in COMPOSE_FILES:
+        assert re.search(r"demo credential", compose_text(path), re.I), path.name
     assert re.search(r"demo credential", MOSQUITTO_CONF.read_text(encoding="utf-8"), re.I)
     docs = (REPO / "docs" / "docker.md").read_text(encoding="utf-8")
     assert env["MQTT_USERNAME"] in docs and env["MQTT_PASSWORD"] in docs

@@ -208,6 +208,7 @@ def test_build_context_is_only_what_the_image_needs() -> None:
         "tests/__init__.py",
         "docker/mosquitto/passwd",
         "compose.yaml",
+        "compose.fleet.yaml",
         "gcs_guidance.egg-info/PKG-INFO",
         "gcs_guidance/__pycache__/cli.cpython-311.pyc",
         "sitl/core/model.pyc",

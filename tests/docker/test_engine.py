@@ -1,7 +1,9 @@
 """The compose stack under a real Docker engine: build the image with the legacy builder, bring
 the three services up, wait for their health checks, read the service's state on the broker
 through the published port, inject an obstacle from inside the guidance container, and take
-the stack down again.
+the stack down again. Then compose.fleet.yaml beside it, on the same image: both guidance
+services healthy (each guiding both its vehicles), every vehicle's state on the broker, and
+each service's log naming the other's vehicles as left to another service.
 
 Skipped, with the reason, where no Docker engine answers (or its base images can neither be
 found nor pulled). .ci/run provides an engine on the CI machines before the tests run and sets
@@ -28,7 +30,7 @@ from typing import Any, NoReturn
 import pytest
 
 from gcs_guidance._version import __version__
-from tests.docker.files import DEMO_LOGINS, REPO, compose
+from tests.docker.files import COMPOSE, COMPOSE_FLEET, DEMO_LOGINS, REPO, compose
 
 pytestmark = [pytest.mark.docker, pytest.mark.timeout(1800)]
 
@@ -108,9 +110,10 @@ def _wait(what: str, timeout: float, probe: Callable[[], Any], describe: Callabl
 
 @dataclass
 class Stack:
-    """One compose project of the repository's compose.yaml, on its own broker port and its
-    own image tag (an override file points both services at it), so runs of this test from
-    other checkouts on the same engine never swap images under each other."""
+    """One compose project of the repository's compose.yaml (or ``file``), on its own broker
+    port and its own image tag (an override file points the project's services at it), so
+    runs of this test from other checkouts on the same engine never swap images under each
+    other."""
 
     compose_cmd: list[str]
     project: str
@@ -118,10 +121,14 @@ class Stack:
     override: Path
     build_s: float = 0.0
     figures: dict[str, Any] = field(default_factory=dict)
+    file: Path = COMPOSE
+    services: tuple[str, ...] = ("mosquitto", "guidance", "sitl")
+    #: Another stack's image tag to run (default: this project's own, which it builds).
+    image_tag: str | None = None
 
     @property
     def image(self) -> str:
-        return f"gcs-guidance:{self.project}"
+        return self.image_tag or f"gcs-guidance:{self.project}"
 
     @property
     def env(self) -> dict[str, str]:
@@ -141,7 +148,7 @@ class Stack:
     def compose(
         self, *args: str, timeout: float = 300.0, check: bool = True
     ) -> subprocess.CompletedProcess[str]:
-        files = ["-f", str(REPO / "compose.yaml"), "-f", str(self.override)]
+        files = ["-f", str(self.file), "-f", str(self.override)]
         argv = [*self.compose_cmd, "-p", self.project, *files, *args]
         return _run(argv, timeout=timeout, env=self.env, check=check)
 
@@ -157,7 +164,7 @@ class Stack:
 
     def logs(self) -> str:
         proc = self.compose("logs", "--no-color", "--tail", "40", timeout=120, check=False)
-        states = {s: self.health(s) for s in ("mosquitto", "guidance", "sitl")}
+        states = {s: self.health(s) for s in self.services}
         return f"states: {states}\n{proc.stdout[-6000:]}{proc.stderr[-2000:]}"
 
 
@@ -231,10 +238,13 @@ class _Subscriber:
 
     def __init__(self, port: int, topic: str) -> None:
         import paho.mqtt.client as mqtt
+        from paho.mqtt.enums import CallbackAPIVersion
 
         self.messages: list[dict[str, Any]] = []
+        #: The topic of each message, in the same order.
+        self.topics: list[str] = []
         self._lock = threading.Lock()
-        self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+        self.client = mqtt.Client(CallbackAPIVersion.VERSION2)
         self.client.username_pw_set("viewer", DEMO_LOGINS["viewer"])
         self.client.on_connect = lambda c, *_: c.subscribe(topic, qos=0)
         self.client.on_message = self._on_message
@@ -248,10 +258,16 @@ class _Subscriber:
             return
         with self._lock:
             self.messages.append(payload)
+            self.topics.append(str(msg.topic))
 
     def seen(self) -> list[dict[str, Any]]:
         with self._lock:
             return list(self.messages)
+
+    def seen_on(self) -> list[tuple[str, dict[str, Any]]]:
+        """(topic, payload) of every message so far."""
+        with self._lock:
+            return list(zip(self.topics, self.messages, strict=True))
 
     def close(self) -> None:
         self.client.loop_stop()
@@ -299,3 +315,61 @@ def test_injected_obstacle_is_applied(stack: Stack) -> None:
     assert proc.returncode == 0, f"{proc.stdout}{proc.stderr}\n{stack.logs()}"
     event = json.loads(proc.stdout.strip().splitlines()[-1])
     assert event["type"] == "injection_applied" and event["id"] == "T1", event
+
+
+# -- compose.fleet.yaml -------------------------------------------------------------------------
+FLEET_SERVICES = ("mosquitto", "sitl", "guidance-a", "guidance-b")
+#: Each guidance service's vehicles, as compose.fleet.yaml's --target-system gives them.
+OWNED = {"guidance-a": (1, 2), "guidance-b": (3, 4)}
+
+
+@pytest.fixture(scope="module")
+def fleet(stack: Stack, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """compose.fleet.yaml as a project of its own, on its own broker port, running the image
+    the demo stack's fixture built (so nothing is built twice)."""
+    override = tmp_path_factory.mktemp("compose-fleet") / "override.yaml"
+    project = f"{stack.project}fleet"
+    fl = Stack(stack.compose_cmd, project, _free_tcp_port(), override, file=COMPOSE_FLEET,
+               services=FLEET_SERVICES, image_tag=stack.image)  # fmt: skip
+    services = {name: {"image": stack.image} for name in ("sitl", *OWNED)}
+    override.write_text(json.dumps({"services": services}), encoding="utf-8")
+    assert {compose(COMPOSE_FLEET)["services"][n]["image"] for n in services} == {IMAGE}
+    t0 = time.monotonic()
+    try:
+        fl.compose("up", "-d", "--no-build", timeout=600)
+        yield fl
+    finally:
+        fl.compose("down", "--volumes", "--remove-orphans", "--timeout", "30", check=False)
+        stack.figures["fleet_s"] = round(time.monotonic() - t0)
+
+
+def test_fleet_services_each_guide_their_own_vehicles(fleet: Stack) -> None:
+    for service in ("mosquitto", *OWNED):
+        # A guidance service is healthy once both its vehicles' status files are fresh.
+        _wait(
+            f"{service} healthy",
+            HEALTHY_TIMEOUT_S,
+            lambda s=service: fleet.health(s) == "healthy",  # type: ignore[misc]
+            fleet.logs,
+        )
+    sub = _Subscriber(fleet.mqtt_port, "gcs/+/state")
+    wanted = {f"gcs/sys{n}/state" for owned in OWNED.values() for n in owned}
+    try:
+        _wait(
+            "a state message with the vehicle linked from each of the four vehicles",
+            STATE_TIMEOUT_S,
+            lambda: wanted <= {t for t, m in sub.seen_on() if m.get("link") == "ok"},
+            lambda: f"topics: {sorted({t for t, _ in sub.seen_on()})}\n{fleet.logs()}",
+        )
+    finally:
+        sub.close()
+    for service, owned in OWNED.items():
+        log = fleet.compose("logs", "--no-color", service).stdout
+        spelt = f"{owned[0]}-{owned[-1]}"
+        for n in range(1, 5):
+            adopted = f"guiding vehicle sysid {n} "
+            left = f"sys {n} is not in --target-system {spelt}: left to another service"
+            if n in owned:
+                assert adopted in log and left not in log, (service, n, log[-3000:])
+            else:
+                assert adopted not in log and log.count(left) == 1, (service, n, log[-3000:])

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -310,14 +310,14 @@ async def test_only_the_operator_injects_obstacles_or_switches_avoidance_off(
             await viewer.subscribe(prefix + "#", qos=1)
             events: list[dict[str, object]] = []
 
-            async def until(pred: object, what: str) -> None:
+            async def until(pred: Callable[[], bool], what: str) -> None:
                 async with asyncio.timeout(30):
                     async for message in viewer.messages:
                         if str(message.topic) == prefix + "events":
-                            events.append(json.loads(message.payload))  # type: ignore[arg-type]
+                            events.append(json.loads(message.payload))
                         elif str(message.topic) == prefix + "status":
                             events.append({"type": "status", "text": message.payload})
-                        if pred():  # type: ignore[operator]
+                        if pred():
                             return
                 raise AssertionError(what)
 

@@ -178,6 +178,16 @@ def _retained(mosquitto: Broker, topic: str) -> str | None:
     return out.stdout.strip() or None
 
 
+def wait_retained(mosquitto: Broker, topic: str, expected: str) -> str | None:
+    """The retained message on ``topic`` once it is ``expected``, else the last one seen
+    after ``WAIT_S``: on a loaded machine a vehicle's MQTT bridge may connect well after
+    the vehicle is guided."""
+    deadline = time.monotonic() + WAIT_S
+    while (got := _retained(mosquitto, topic)) != expected and time.monotonic() < deadline:
+        time.sleep(0.5)
+    return got
+
+
 @pytest.mark.timeout(600)
 def test_run_target_system_all_guides_every_vehicle_and_hands_each_back(
     tmp_path: Path,
@@ -214,7 +224,7 @@ def test_run_target_system_all_guides_every_vehicle_and_hands_each_back(
     try:
         assert _sysids_in(watch, GUIDED, {1, 2}, WAIT_S) == {1, 2}, log_tail()
         for sysid in (1, 2):
-            assert _retained(broker, f"gcs/sys{sysid}/status") == "online"
+            assert wait_retained(broker, f"gcs/sys{sysid}/status", "online") == "online"
             status = json.loads((tmp_path / f"status-sys{sysid}.json").read_text())
             assert status["link"] == "ok"
         guidance.send_signal(signal.SIGTERM)
@@ -227,7 +237,7 @@ def test_run_target_system_all_guides_every_vehicle_and_hands_each_back(
             if msg is not None and msg.get_srcSystem() in (1, 2):
                 assert msg.custom_mode == AUTO, (msg.get_srcSystem(), msg.custom_mode)
         for sysid in (1, 2):
-            assert _retained(broker, f"gcs/sys{sysid}/status") == "offline"
+            assert wait_retained(broker, f"gcs/sys{sysid}/status", "offline") == "offline"
     finally:
         stop_processes(guidance, sitl)
         watch.close()
