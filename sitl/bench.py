@@ -123,7 +123,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--realtime-s", type=float, default=20.0, help="wall seconds of the 1x run (default 20)"
     )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="also print the figures as JSON, after the text (default: the text only)",
+    )
     return p
 
 

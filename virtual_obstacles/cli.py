@@ -136,7 +136,8 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="write the depth map image (Fig. 1; needs the [plot] extra);"
                    " default: print the depth map as text")  # fmt: skip
     p.add_argument("--json", action="store_true",
-                   help='print {"ttc_s": [[...]], "pixels": [rx, ry], "focal_px": f}')  # fmt: skip
+                   help='print {"ttc_s": [[...]], "pixels": [rx, ry], "focal_px": f} instead'
+                   " (default: the depth map as text, none with --png)")  # fmt: skip
 
     p = sub.add_parser("plot", help="plot a scenario from above (needs the [plot] extra)")
     p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE",
@@ -155,8 +156,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, metavar="N", help="integer >= 0 (required)")
     p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: stdout)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="a family parameter, repeatable (see --list)")  # fmt: skip
-    p.add_argument("--list", action="store_true", help="list the families and parameters")
+                   help="a family parameter, repeatable (see --list); default: the family's own"
+                   " values")  # fmt: skip
+    p.add_argument("--list", action="store_true",
+                   help="list the families and parameters instead"
+                   " (default: generate FAMILY)")  # fmt: skip
 
     p = sub.add_parser("bench", help="time the camera (prints figures; asserts nothing)")
     p.add_argument("--repeat", type=int, default=2000, help="renders per case (default 2000)")

@@ -377,7 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="capacity of the vehicle link in bytes/s each way (a SiK radio at 57600 baud:"
         " 5700): the telemetry rates asked for are fitted to half of it (default: no limit)",
     )
-    run.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
+    run.add_argument(
+        "-v", "--verbose", action="store_true", help="log at DEBUG level (default: INFO)"
+    )
 
     health = sub.add_parser(
         "health",
