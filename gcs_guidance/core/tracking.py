@@ -19,11 +19,18 @@ now (outside its horizontal field of view), so the part of an obstacle that slid
 during a turn is not forgotten.
 
 Forgetting rule (documented, configurable): an obstacle is dropped when every one of its
-points is more than ``forget_behind_m`` behind the MAV (it can no longer be reached without a
-half turn, and it would be seen again then), when its nearest point is beyond
+points is more than ``forget_behind_m`` behind the MAV, when its nearest point is beyond
 ``forget_range_m``, when it has not been seen for ``max_age_s``, or when the camera looked
 straight at it, unoccluded and within half its range, ``max_misses`` frames in a row
 without seeing it (it was removed or was a false detection).
+
+``forget_behind_m`` is 150 m, not the few tens of metres a multicopter's map would keep: a
+fixed wing that turns round in clutter flies back over what it passed, and the camera
+sees an obstacle behind it again only once the nose points there, by when the plan may
+already run through it. With 40 m, memory dropped the trees behind while the MAV turned,
+the plan turned back into them, they were seen again, and the MAV circled in front of the
+cluster (forest-s9 in waypoint mode: five loops, 2.9 times the optimal length; the eval
+went from 7 loop runs to 3 over 330 fields; docs/evaluation.md, session 12).
 """
 
 from __future__ import annotations
@@ -64,7 +71,7 @@ class FieldOfView:
 @dataclass(frozen=True, slots=True)
 class TrackerConfig:
     gate_m: float = 10.0
-    forget_behind_m: float = 40.0
+    forget_behind_m: float = 150.0
     forget_range_m: float = 450.0
     max_age_s: float = 120.0
     max_misses: int = 10

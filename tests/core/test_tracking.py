@@ -108,8 +108,13 @@ def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
     mem = update_memory(mem, pose, (), fov=FOV)
     assert len(mem.obstacles) == 1
     assert mem.obstacles[0].centroid_xy[1] < -50  # now on the left wing side
-    # Fly on past it: once all of it is > 40 m behind, it is dropped.
+    # Fly on past it: 100 m behind it is still held (a MAV turning round in clutter flies
+    # back towards what it passed), and once all of it is more than ``forget_behind_m``
+    # (150 m) behind, it is dropped.
     pose = Pose2D(200.0, 60.0, 0.0, 20.0)
+    mem = update_memory(mem, pose, (), fov=FOV)
+    assert len(mem.obstacles) == 1
+    pose = Pose2D(100.0 + TrackerConfig().forget_behind_m + 15.0, 60.0, 0.0, 30.0)
     mem = update_memory(mem, pose, (), fov=FOV)
     assert mem.obstacles == ()
 
