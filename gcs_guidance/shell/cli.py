@@ -687,6 +687,10 @@ async def _run_service(args: argparse.Namespace) -> int:
         await FleetService(config, runner=bridged(mqtt), target_systems=owned).run(stop)
         return 0
     service = GuidanceService(config)
+    if config.http is not None:  # the live page, on the service's page port (shell/ports.py)
+        from gcs_guidance.shell.web import WebServer
+
+        service.web = WebServer(config.http, service)
     # The service publishes to its bus port; the MQTT bridge (if any) runs beside it.
     await run_with_bridge(service.run, service, mqtt, stop)
     return 0

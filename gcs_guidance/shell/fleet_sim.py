@@ -22,11 +22,10 @@ import numpy as np
 from gcs_guidance.errors import ConfigError
 from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.fleet import FleetService, bridged
+from gcs_guidance.shell.lockstep import LockstepBarrier, SimError
 from gcs_guidance.shell.service import GuidanceService, Track
 from gcs_guidance.shell.sim import (
     RUN_OUT_S,
-    LockstepBarrier,
-    SimError,
     SimOptions,
     _FrameRecorder,
     _report,

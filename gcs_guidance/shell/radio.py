@@ -39,7 +39,7 @@ from gcs_guidance.protocol.link_model import (
     profile_from_mapping,
 )
 from gcs_guidance.shell.clock import VirtualClock
-from gcs_guidance.shell.sim import LockstepBarrier
+from gcs_guidance.shell.lockstep import LockstepBarrier
 
 if TYPE_CHECKING:  # only ``sim`` wires the SITL and the service together
     from gcs_guidance.shell.service import GuidanceService

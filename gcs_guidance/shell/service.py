@@ -76,6 +76,7 @@ from gcs_guidance.shell.links import (
     open_link,
 )
 from gcs_guidance.shell.parsers import PeerParsers
+from gcs_guidance.shell.ports import LivePage
 from gcs_guidance.shell.session import (
     Action,
     CancelRepositions,
@@ -124,7 +125,9 @@ class ServiceConfig:
     link_timeout_s: float = 3.0
     roll_rate_hz: float = 20.0
     camera_seed: int | None = None
-    http: Any = None  # gcs_guidance.shell.web.WebSettings; None: no live page
+    # gcs_guidance.shell.web.WebSettings; None: no live page. Whoever composes the service
+    # (``run``, ``sim``) builds the page from it and attaches it (``GuidanceService.web``).
+    http: Any = None
     # JSON snapshot of ``state_snapshot()`` rewritten every second (for health checks).
     status_file: Path | None = None
     #: MAVLink 2 signing (None: packets go out unsigned and anything is accepted).
@@ -356,7 +359,9 @@ class GuidanceService:
         self.last_frame: FrameResult | None = None
         # Called after each camera frame (the live page draws the polar map from it).
         self.frame_listeners: list[Callable[[FrameResult], None]] = []
-        self.web: Any = None  # gcs_guidance.shell.web.WebServer while it serves
+        # The live page's port (``shell/ports.py``): a ``gcs_guidance.shell.web.WebServer``
+        # that the composer attached, started and stopped in ``_serve``; None: no page.
+        self.web: LivePage | None = None
 
     # -- the bus (MQTT or anything else) -----------------------------------------------------
     @property
@@ -1089,10 +1094,7 @@ class GuidanceService:
 
     async def _serve(self, link: Link, stop: asyncio.Event, *, heartbeat: bool) -> None:
         self._link = link
-        if self.config.http is not None:  # first: a port in use fails at once
-            from gcs_guidance.shell.web import WebServer
-
-            self.web = WebServer(self.config.http, self)
+        if self.web is not None:  # first: a port in use fails at once
             await self.web.start()
         # The heartbeat's task first, as before the fleet: at one instant of a lockstep
         # flight, the order in which tasks wake decides the order of the bytes sent.

@@ -25,13 +25,15 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from gcs_guidance.core.engine import EngineConfig, FrameResult
-from gcs_guidance.errors import ConfigError, GuidanceError
+from gcs_guidance.errors import ConfigError
 from gcs_guidance.shell.clock import VirtualClock
+from gcs_guidance.shell.lockstep import LockstepBarrier
+from gcs_guidance.shell.lockstep import SimError as SimError  # re-exported: run_sim raises it
 from gcs_guidance.shell.mqtt import MqttSettings, run_with_bridge
 from gcs_guidance.shell.service import GuidanceService, ServiceConfig, Track, summarize_ms
 from gcs_guidance.shell.signing import SigningOptions
@@ -41,7 +43,7 @@ from virtual_obstacles.scenario import Scenario, load_scenario
 if TYPE_CHECKING:
     from gcs_guidance.evaluation.judge import WaypointSequencer
     from gcs_guidance.shell.arduplane import ArduPlane
-    from gcs_guidance.shell.links import Link
+    from gcs_guidance.shell.web import WebSettings
 
 log = logging.getLogger("gcs_guidance.sim")
 
@@ -85,10 +87,6 @@ WALL_CLOCK_KEYS = (
 )
 
 
-class SimError(GuidanceError):
-    """The simulation itself failed (not the flight): e.g. the lockstep barrier stalled."""
-
-
 @dataclass(frozen=True)
 class SimOptions:
     """One ``sim`` run. ``pacing``: ``lockstep`` (default; the SITL steps only once the
@@ -119,7 +117,7 @@ class SimOptions:
     command_delay_s: float | None = None
     # MAVLink 2 signing of both ends with one key (None: unsigned).
     signing: SigningOptions | None = None
-    http: Any = None  # gcs_guidance.shell.web.WebSettings: serve the live page
+    http: WebSettings | None = None  # serve the live page
     # Lockstep only: awaited with the simulated time after every settled step, so a caller
     # can hold or slow the flight (``max_speed_pace``; the browser test holds it) without
     # changing it: nothing in the flight reads the wall clock.
@@ -165,73 +163,6 @@ class SimResult:
     service: GuidanceService
     true_track_ned: np.ndarray
     link_pause: dict[str, Any] | None = None
-
-
-class LinkOwner(Protocol):
-    """What the lockstep barrier reads of the ground side: the vehicle link it has open."""
-
-    @property
-    def link(self) -> Link | None: ...
-
-
-class LockstepBarrier:
-    """Makes the SITL wait, after each physics step, until the service is done with it.
-
-    ``settle(t)`` advances the service's virtual clock to the SITL's time ``t`` (waking its
-    due timers), then yields to the event loop until every byte each side sent has been read
-    by the other (loopback UDP delivers in order and, short of a full buffer, never loses a
-    datagram) and the counts have stayed put for a few loop turns, so that tasks woken by the
-    last packet (a timer, the shutdown) have run too. What the service sends in answer is read
-    by the SITL before its next step; no wall-clock timing enters the flight.
-    """
-
-    #: Loop turns with no new bytes, after the counts balance, before the step is settled:
-    #: covers a wake-up chain (event -> future -> task) that sends only a few hops later.
-    QUIET_TURNS = 3
-    #: Wall seconds without progress after which a stalled barrier is an error, not a wait.
-    STALL_S = 30.0
-
-    def __init__(self, clock: VirtualClock, sitl: SitlEndpoint, service: LinkOwner) -> None:
-        self.clock = clock
-        self.sitl = sitl
-        self.service = service  # the one-vehicle service, or the fleet (``sim --vehicles``)
-        self.turns = 0
-
-    def _counts(self) -> tuple[int, int, int, int] | None:
-        link = self.service.link
-        if link is None:
-            return None  # the service is not (or no longer) listening: nothing to wait for
-        st = link.stats
-        return (self.sitl.bytes_sent, st.bytes_in, st.bytes_out, self.sitl.bytes_received)
-
-    async def settle(self, time_s: float) -> None:
-        self.clock.advance_to(time_s)
-        quiet = 0
-        last: tuple[int, int, int, int] | None = None
-        stall_since: float | None = None
-        while True:
-            await asyncio.sleep(0)
-            self.turns += 1
-            counts = self._counts()
-            if counts is None:
-                return
-            balanced = counts[0] == counts[1] and counts[2] == counts[3]
-            quiet = quiet + 1 if balanced and counts == last else 0
-            last = counts
-            if quiet >= self.QUIET_TURNS:
-                return
-            if not balanced:
-                now = time.perf_counter()
-                if stall_since is None:
-                    stall_since = now
-                elif now - stall_since > self.STALL_S:
-                    sent, read, sent_back, read_back = counts
-                    raise SimError(
-                        f"lockstep stalled: SITL sent {sent} bytes, service read {read};"
-                        f" service sent {sent_back}, SITL read {read_back}"
-                    )
-            else:
-                stall_since = None
 
 
 def max_speed_pace(speedup: float) -> Callable[[float], Awaitable[None]]:
@@ -323,6 +254,7 @@ async def run_sim(options: SimOptions) -> SimResult:
         clock=clock,
     )
     frames.service = service
+    _attach_page(service, options.http)
     relay: Any = None
     # 10 Hz of the 50 Hz physics, bounded by decimation as the service's own track is (a
     # list of tuples grew by 87,000 rows, 20 MiB, in a two-hour soak). The period is a hair
@@ -518,6 +450,7 @@ async def _fly_arduplane(
         on_frame=frames.on_frame,
     )
     frames.service = service
+    _attach_page(service, options.http)
     stop = asyncio.Event()
     svc_task = asyncio.create_task(
         run_with_bridge(service.run, service, options.mqtt, stop), name="guidance-service"
@@ -629,6 +562,15 @@ def _service_config(
         gcs_out=options.gcs_out,
         **extra,
     )
+
+
+def _attach_page(service: GuidanceService, http: WebSettings | None) -> None:
+    """``--http``: the live page for ``service``, on its page port (``shell/ports.py``):
+    the service starts it once its link is open and stops it after the hand-back."""
+    if http is not None:
+        from gcs_guidance.shell.web import WebServer
+
+        service.web = WebServer(http, service)
 
 
 #: Snapshots kept for the plot (it draws 4): when full, every other one goes and the period

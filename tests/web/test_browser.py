@@ -93,6 +93,7 @@ async def test_live_page_during_a_lockstep_sim(browser: Any, artifacts: Path) ->
         page.on("pageerror", lambda err: errors.append(str(err)))
         # Console errors too: a resource the CSP blocks, a failed request.
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        assert service.web is not None  # sim attached the page (``SimOptions.http``)
         await page.goto(service.web.url)
         # --- the vehicle symbol moves -------------------------------------------------------
         await wait_page(page, "window.gcs.drawnTime >= 4")

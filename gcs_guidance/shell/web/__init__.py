@@ -7,7 +7,9 @@ Every WebSocket message is ``{"topic": T, "payload": P}``. For ``state``, ``plan
 builders); ``hello``, ``geometry``, ``mission``, ``track`` and ``polar`` are the page's own
 (``messages``). The page sends ``control``, ``obstacles/add`` and ``obstacles/remove`` with the
 MQTT payloads; they go to the same ``GuidanceService`` methods the MQTT bridge calls, so they
-are validated alike and answered with the same events.
+are validated alike and answered with the same events. The server is written against the
+service's live-page port (``shell/ports.py``: ``WebHost``), and never imports the service;
+whoever composes them (``run``, ``sim``) attaches it as the service's ``web``.
 
 Guidance never waits for a browser: the service's listeners only append to each client's
 bounded queue (the oldest message is dropped when it is full, and counted); one sender task
@@ -35,7 +37,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import Any
 from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
@@ -44,6 +46,7 @@ from gcs_guidance._version import __version__
 from gcs_guidance.core.engine import FrameResult
 from gcs_guidance.errors import ConfigError
 from gcs_guidance.shell.mqtt import CONTROL_TOPIC, INJECTION_TOPICS, encode_json
+from gcs_guidance.shell.ports import WebHost
 from gcs_guidance.shell.web.messages import (
     geometry_message,
     mission_message,
@@ -51,9 +54,6 @@ from gcs_guidance.shell.web.messages import (
     track_message,
 )
 from virtual_obstacles.injection import MAX_PAYLOAD_BYTES
-
-if TYPE_CHECKING:
-    from gcs_guidance.shell.service import GuidanceService
 
 log = logging.getLogger("gcs_guidance.web")
 
@@ -208,11 +208,12 @@ def _envelope(topic: str, payload: Any) -> str:
 
 
 class WebServer:
-    """Serves the page for one ``GuidanceService``: ``await start()``, ``await stop()``.
+    """Serves the page for one ``GuidanceService`` (any :class:`WebHost`): ``await
+    start()``, ``await stop()``; a ``LivePage`` (``shell/ports.py``) for the service.
 
     ``url`` is where it listens once started (with the real port when 0 was asked)."""
 
-    def __init__(self, settings: WebSettings, service: GuidanceService) -> None:
+    def __init__(self, settings: WebSettings, service: WebHost) -> None:
         self.settings = settings
         self.service = service
         self.clients: set[WebClient] = set()
