@@ -6,11 +6,12 @@ flight and watching it.
 
 :class:`ArduPlane` starts the binary in an empty directory on a free instance ``-I N`` (TCP
 5760 + 10 N is SERIAL0, which this module takes; 5762 + 10 N is SERIAL1, for the service;
-5763 + 10 N is SERIAL2), with ``--home`` at a scenario's origin. :meth:`ArduPlane.fly_mission`
-waits for the pre-arm checks, uploads the mission :func:`scenario_mission` builds, arms and
-switches to AUTO. From then on a reader thread records everything ArduPlane sends on SERIAL0
-to ``harness.tlog`` (judged with ``gcs_guidance.evaluation.judge``) and keeps the latest
-state for callers to wait on.
+5763 + 10 N is SERIAL2), with ``--home`` at a scenario's origin (for one vehicle of several
+on one router: on the instance asked for, when free, and with its own ``--sysid``).
+:meth:`ArduPlane.fly_mission` waits for the pre-arm checks, uploads the mission
+:func:`scenario_mission` builds, arms and switches to AUTO. From then on a reader thread
+records everything ArduPlane sends on SERIAL0 to ``harness.tlog`` (judged with
+``gcs_guidance.evaluation.judge``) and keeps the latest state for callers to wait on.
 
 Every wait is on a condition of the vehicle's own telemetry (its mode, mission item, boot
 time), bounded by a generous wall-clock timeout that only turns a hang into a failure: a
@@ -161,15 +162,23 @@ _taken: set[int] = set()
 _taken_lock = threading.Lock()
 
 
-def free_instance() -> int:
-    """An instance number whose three MAVLink ports are free now (first from a pid offset,
-    so two processes on one machine rarely try the same one)."""
+def _instance_free(n: int) -> bool:
+    return n not in _taken and all(_port_free(5760 + 10 * n + d) for d in (0, 2, 3))
+
+
+def free_instance(preferred: int | None = None) -> int:
+    """An instance number whose three MAVLink ports are free now: ``preferred`` if it is,
+    else one of :data:`INSTANCES` (first from a pid offset, so two processes on one machine
+    rarely try the same one)."""
     span = len(INSTANCES)
     first = os.getpid() % span
     with _taken_lock:
+        if preferred is not None and _instance_free(preferred):
+            _taken.add(preferred)
+            return preferred
         for k in range(span):
             n = INSTANCES[(first + k) % span]
-            if n not in _taken and all(_port_free(5760 + 10 * n + d) for d in (0, 2, 3)):
+            if _instance_free(n):
                 _taken.add(n)
                 return n
     raise ArduPlaneError("no free ArduPilot SITL instance (ports 5760 + 10 N)")
@@ -187,7 +196,11 @@ START_SEQ = 3
 
 
 def scenario_mission(
-    scenario: Scenario, takeoff_pitch_deg: float = 15.0, lead_in_m: float = LEAD_IN_M
+    scenario: Scenario,
+    takeoff_pitch_deg: float = 15.0,
+    lead_in_m: float = LEAD_IN_M,
+    *,
+    target_system: int = 1,
 ) -> list[Any]:
     """The mission of a scenario for ArduPlane: item 0 home (the origin), NAV_TAKEOFF to the
     scenario's altitude, then NAV_WAYPOINTs along the scenario's legs (altitudes above home,
@@ -197,6 +210,9 @@ def scenario_mission(
     The lead-in is there because the stub starts the vehicle at the start point, airborne,
     on the first leg's heading: ArduPlane, coming from its take-off, must turn round
     somewhere, and it turns at the lead-in, settling on the leg before the start.
+
+    The items are addressed to ``target_system`` (ArduPilot ignores a mission item
+    addressed to another system id).
     """
     origin = scenario.origin
 
@@ -213,7 +229,7 @@ def scenario_mission(
             la, lo, _ = origin.ned_to_geodetic(*ned)
             lat, lon = round(la * 1e7), round(lo * 1e7)
         return mav.MAVLink_mission_item_int_message(
-            1, 1, seq, frame, command, 0, 1, p1, 0.0, 0.0, 0.0, lat, lon, alt_m,
+            target_system, 1, seq, frame, command, 0, 1, p1, 0.0, 0.0, 0.0, lat, lon, alt_m,
             mav.MAV_MISSION_TYPE_MISSION,
         )  # fmt: skip
 
@@ -316,7 +332,13 @@ class VehicleView:
 
 
 class ArduPlane:
-    """One ArduPlane SITL process and this module's link to it (SERIAL0)."""
+    """One ArduPlane SITL process and this module's link to it (SERIAL0).
+
+    ``instance``: the ``-I N`` wanted, if its ports are free (else a free one, as without
+    it); ``sysid``: the vehicle's MAVLink system id (``--sysid``, which sets the parameter
+    MAV_SYSID, called SYSID_THISMAV before ArduPilot 4.7), for several vehicles behind one
+    router.
+    """
 
     def __init__(
         self,
@@ -326,12 +348,18 @@ class ArduPlane:
         *,
         speedup: float = 5.0,
         params: dict[str, float] | None = None,
+        instance: int | None = None,
+        sysid: int = 1,
     ) -> None:
+        if not 1 <= sysid <= 255:
+            raise ArduPlaneError(f"a MAVLink system id is 1-255, got {sysid}")
         self.binary = binary
         self.workdir = workdir
         self.scenario = scenario
         self.speedup = speedup
         self.params = dict(params or {})
+        self.sysid = sysid
+        self._wanted_instance = instance
         self.instance = -1
         self.proc: subprocess.Popen[bytes] | None = None
         self.link: Any = None
@@ -364,7 +392,8 @@ class ArduPlane:
         extra = self.workdir / "extra.parm"
         extra.write_text("".join(f"{k} {v:g}\n" for k, v in sorted(self.params.items())))
         defaults = self.binary.parent / "plane.parm"
-        self.instance = free_instance()
+        self.instance = free_instance(self._wanted_instance)
+        sysid_args = [] if self.sysid == 1 else ["--sysid", str(self.sysid)]
         try:
             self.proc = subprocess.Popen(
                 [
@@ -376,6 +405,7 @@ class ArduPlane:
                     f"-I{self.instance}",
                     "-w",
                     "--home", f"{origin.lat_deg},{origin.lon_deg},{origin.alt_m},{heading:.1f}",
+                    *sysid_args,
                 ],
                 cwd=self.workdir,
                 stdout=(self.workdir / "arduplane.out").open("wb"),
@@ -464,7 +494,7 @@ class ArduPlane:
             if msg is None or msg.get_type() == "BAD_DATA":
                 continue
             self._tlog.write(_TIMESTAMP.pack(int(time.time() * 1e6)) + bytes(msg.get_msgbuf()))
-            if msg.get_srcSystem() != 1:
+            if msg.get_srcSystem() != self.sysid:
                 continue
             with self._lock:
                 self._update(msg)
@@ -564,7 +594,7 @@ class ArduPlane:
         """PARAM_SET (no PARAM_VALUE is waited for; ArduPilot applies it at once)."""
         with self._send_lock:
             self.link.mav.param_set_send(
-                1, 1, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32
+                self.sysid, 1, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32
             )
 
     def set_speedup(self, speedup: float) -> None:
@@ -577,7 +607,7 @@ class ArduPlane:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         with self._fresh_inbox():
             with self._send_lock:
-                self.link.mav.command_long_send(1, 1, command, 0, *p)
+                self.link.mav.command_long_send(self.sysid, 1, command, 0, *p)
             ack = self.expect(
                 lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
                 timeout_s,
@@ -593,7 +623,9 @@ class ArduPlane:
     def upload_mission(self, items: list[Any], timeout_s: float = 60.0) -> None:
         with self._fresh_inbox():
             with self._send_lock:
-                self.link.mav.mission_count_send(1, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+                self.link.mav.mission_count_send(
+                    self.sysid, 1, len(items), mav.MAV_MISSION_TYPE_MISSION
+                )
             while True:
                 msg = self.expect(
                     lambda m: (
@@ -612,7 +644,7 @@ class ArduPlane:
     def fly_mission(self, timeout_s: float = 180.0) -> None:
         """Pre-arm checks, the scenario's mission, armed, AUTO: ArduPlane takes off."""
         self.wait_for(lambda v: v.prearm_ok, timeout_s, "pre-arm checks passed")
-        self.upload_mission(scenario_mission(self.scenario))
+        self.upload_mission(scenario_mission(self.scenario, target_system=self.sysid))
         deadline = time.monotonic() + timeout_s
         while self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) != mav.MAV_RESULT_ACCEPTED:
             if time.monotonic() > deadline:
@@ -653,7 +685,7 @@ class ArduPlane:
         from gcs_guidance.evaluation.judge import read_tlog_track
 
         self._tlog.flush()
-        full = read_tlog_track(self.tlog_path, self.scenario.origin, vehicle_sysid=1)
+        full = read_tlog_track(self.tlog_path, self.scenario.origin, vehicle_sysid=self.sysid)
         if since_s is None:
             since_s = next(t for t, m in full.modes if m == "AUTO")
         return trim_track(full, since_s)
