@@ -452,7 +452,9 @@ class CommandStep:
 
 
 @dataclass(frozen=True)
-class CommandTrackerStats:
+class PendingCommandStats:
+    """The counts of a :class:`PendingCommands` (its ``stats``)."""
+
     submitted: int = 0
     retransmissions: int = 0
     unmatched_acks: int = 0
@@ -511,11 +513,11 @@ class PendingCommands:
         self.src_component = src_component
         self._pending: dict[_Key, _Pending] = {}
         self._queued: dict[_Key, deque[_Pending]] = {}
-        self._stats: dict[str, int] = dict.fromkeys(CommandTrackerStats.__dataclass_fields__, 0)
+        self._stats: dict[str, int] = dict.fromkeys(PendingCommandStats.__dataclass_fields__, 0)
 
     @property
-    def stats(self) -> CommandTrackerStats:
-        return CommandTrackerStats(**self._stats)
+    def stats(self) -> PendingCommandStats:
+        return PendingCommandStats(**self._stats)
 
     @property
     def pending_count(self) -> int:

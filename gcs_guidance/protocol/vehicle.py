@@ -193,10 +193,11 @@ VehicleEvent = (
 
 
 @dataclass(frozen=True)
-class TrackerStats:
-    """Message counts. ``implausible`` is every dropped sample, ``implausible_<reason>`` by
-    reason (see ``SampleDropped``); ``reanchored``: times a consistent new track was believed
-    (a GPS glitch that stayed, a forward clock jump); ``reboots``: confirmed reboots."""
+class VehicleViewStats:
+    """The message counts of a :class:`VehicleView` (its ``stats``). ``implausible`` is every
+    dropped sample, ``implausible_<reason>`` by reason (see ``SampleDropped``); ``reanchored``:
+    times a consistent new track was believed (a GPS glitch that stayed, a forward clock
+    jump); ``reboots``: confirmed reboots."""
 
     accepted: int = 0
     ignored_other_vehicle: int = 0
@@ -264,7 +265,7 @@ class VehicleView:
         self._target_component = target_component
         self._state: VehicleState | None = None
         self._statustexts: deque[StatusText] = deque(maxlen=statustext_limit)
-        self._stats: dict[str, int] = dict.fromkeys(TrackerStats.__dataclass_fields__, 0)
+        self._stats: dict[str, int] = dict.fromkeys(VehicleViewStats.__dataclass_fields__, 0)
 
     # -- accessors -----------------------------------------------------------------------------
 
@@ -291,8 +292,8 @@ class VehicleView:
         return tuple(self._statustexts)
 
     @property
-    def stats(self) -> TrackerStats:
-        return TrackerStats(**self._stats)
+    def stats(self) -> VehicleViewStats:
+        return VehicleViewStats(**self._stats)
 
     def is_vehicle_heartbeat(self, msg: MavMessage) -> bool:
         """True if ``msg`` is a HEARTBEAT from the tracked vehicle (feed link health with it)."""

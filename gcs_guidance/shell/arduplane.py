@@ -291,8 +291,9 @@ def takeoff_heading_deg(scenario: Scenario, step_deg: float = 10.0) -> float:
 
 
 @dataclass
-class VehicleView:
-    """What ArduPlane last said on SERIAL0 (vehicle time in seconds, NED of the scenario)."""
+class PlaneView:
+    """The harness's view of its ArduPlane (the service's is ``protocol.vehicle.VehicleView``):
+    what ArduPlane last said on SERIAL0 (vehicle time in seconds, NED of the scenario)."""
 
     time_boot_s: float = 0.0
     mode: int | None = None
@@ -363,7 +364,7 @@ class ArduPlane:
         self.instance = -1
         self.proc: subprocess.Popen[bytes] | None = None
         self.link: Any = None
-        self.view = VehicleView()
+        self.view = PlaneView()
         self.tlog_path = workdir / "harness.tlog"
         self._lock = threading.Condition()
         self._inbox: deque[Any] = deque(maxlen=500)
@@ -541,8 +542,8 @@ class ArduPlane:
             return v.time_boot_s, v.mode, v.mission_seq, v.pos_ned
 
     def wait_for(
-        self, predicate: Callable[[VehicleView], bool], timeout_s: float, what: str
-    ) -> VehicleView:
+        self, predicate: Callable[[PlaneView], bool], timeout_s: float, what: str
+    ) -> PlaneView:
         """Block until ``predicate(view)`` holds; AssertionError after ``timeout_s`` (wall),
         or as soon as the process has exited."""
         deadline = time.monotonic() + timeout_s

@@ -99,7 +99,7 @@ CONNECT_FORMS = (
 
 def _connection(text: str) -> str:
     """A ``--connect`` value, checked with the service's own parser before anything starts."""
-    from gcs_guidance.shell.links import ConnectionSpec
+    from gcs_guidance.shell.links import parse_connection_spec
 
     scheme, sep, rest = text.partition("://")
     if sep:
@@ -111,7 +111,7 @@ def _connection(text: str) -> str:
             f" '//'{hint}: {CONNECT_FORMS}"
         )
     try:
-        ConnectionSpec.parse(text)
+        parse_connection_spec(text)
     except ConfigError as err:
         raise argparse.ArgumentTypeError(f"{err}; expected {CONNECT_FORMS}") from None
     return text

@@ -36,12 +36,12 @@ from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.vehicle import is_autopilot_heartbeat
 from gcs_guidance.shell.clock import Clock, SystemClock
 from gcs_guidance.shell.links import (
-    ConnectionSpec,
     Link,
     LinkEvent,
     LinkEventKind,
     log_link_event,
     open_link,
+    parse_connection_spec,
 )
 from gcs_guidance.shell.mqtt import MqttSettings, run_with_bridge
 from gcs_guidance.shell.parsers import PeerParsers
@@ -343,7 +343,7 @@ class FleetService:
             self._link.send(self.codec.encode(msg))
 
     async def run(self, stop: asyncio.Event) -> None:
-        spec = ConnectionSpec.parse(self.config.connect)
+        spec = parse_connection_spec(self.config.connect)
         named = VehicleLogFilter()
         handlers = list(logging.getLogger().handlers)
         for handler in handlers:

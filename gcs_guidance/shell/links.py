@@ -47,27 +47,21 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Self, cast
+from typing import Any, cast
 
 from gcs_guidance.errors import ConfigError
-from mavcommon import connection as _connection
-from mavcommon.connection import ConnectionStringError, LinkKind
+from mavcommon.connection import ConnectionSpec, ConnectionStringError, LinkKind
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class ConnectionSpec(_connection.ConnectionSpec):
-    """A parsed connection string (``mavcommon.connection``, shared with the SITL);
-    ``parse`` raises the service's :class:`ConfigError`."""
-
-    @classmethod
-    def parse(cls, text: str, *, bare_udp: LinkKind = LinkKind.UDPIN) -> Self:
-        """Parse a pymavlink/MAVProxy connection string; raise :class:`ConfigError` if bad."""
-        try:
-            return super().parse(text, bare_udp=bare_udp)
-        except ConnectionStringError as err:
-            raise ConfigError(str(err)) from None
+def parse_connection_spec(text: str, *, bare_udp: LinkKind = LinkKind.UDPIN) -> ConnectionSpec:
+    """Parse a pymavlink/MAVProxy connection string into the ``ConnectionSpec`` of
+    ``mavcommon.connection`` (shared with the SITL); raise :class:`ConfigError` if bad."""
+    try:
+        return ConnectionSpec.parse(text, bare_udp=bare_udp)
+    except ConnectionStringError as err:
+        raise ConfigError(str(err)) from None
 
 
 # -- events, stats, received data ------------------------------------------------------------
@@ -767,7 +761,7 @@ def open_link(
 
     The link opens on ``async with`` (or ``await link.start()``) and closes on exit.
     """
-    parsed = spec if isinstance(spec, ConnectionSpec) else ConnectionSpec.parse(spec)
+    parsed = spec if isinstance(spec, ConnectionSpec) else parse_connection_spec(spec)
     cls = _LINK_CLASSES[parsed.kind]
     return cls(
         parsed,

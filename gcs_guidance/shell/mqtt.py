@@ -29,12 +29,14 @@ retained ``status`` and ``obstacles``.
 
 Hostile or broken input never ends a session: every incoming message is handled inside one
 boundary that answers any error, even an internal one, with a ``command_rejected`` event
-(``topic``, ``reason``). A publisher that stops publishing while messages wait (a task stuck,
-a connection that accepts nothing) is detected after ``publisher_stall_s`` (10 s) and the
-session is restarted like a lost connection. The retained obstacle list goes out on connect
-and then at most once per ``obstacles_min_interval_s`` (1 s), the newest list only: a burst
-of injections costs one publication a second, whatever its size (at most 200 obstacles,
-about 30 KB).
+(``topic``, ``reason``). That name is public (docs/live-view.md): its "command" is a message
+sent to the service on the bus (a control or an injection), not a MAVLink command (those are
+``protocol.commands``) nor an engine ``Command``. A publisher that stops publishing while
+messages wait (a task stuck, a connection that accepts nothing) is detected after
+``publisher_stall_s`` (10 s) and the session is restarted like a lost connection. The retained
+obstacle list goes out on connect and then at most once per ``obstacles_min_interval_s``
+(1 s), the newest list only: a burst of injections costs one publication a second, whatever
+its size (at most 200 obstacles, about 30 KB).
 
 The vehicle id in the default prefix is fixed when the bridge starts (subscribers must not
 see topics move): ``--vehicle-id`` if given, else ``sys<--target-system>``, else ``sys1``

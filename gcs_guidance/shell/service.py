@@ -68,12 +68,12 @@ from gcs_guidance.protocol.vehicle import (
 from gcs_guidance.shell.bus import BusListener
 from gcs_guidance.shell.clock import Clock, SystemClock
 from gcs_guidance.shell.links import (
-    ConnectionSpec,
     Link,
     LinkEvent,
     LinkEventKind,
     log_link_event,
     open_link,
+    parse_connection_spec,
 )
 from gcs_guidance.shell.parsers import PeerParsers
 from gcs_guidance.shell.ports import LivePage
@@ -1049,7 +1049,7 @@ class GuidanceService:
                 )
                 await self._gcs_link.start()
                 log.info("operator ground station: %s", self.config.gcs_out)
-            spec = ConnectionSpec.parse(self.config.connect)
+            spec = parse_connection_spec(self.config.connect)
             self.parsers.per_peer = spec.kind is LinkKind.TCPIN
             async with open_link(spec, on_data=self._on_data, on_event=self._on_link_event) as link:
                 await self._serve(link, stop, heartbeat=True)
@@ -1268,12 +1268,12 @@ def gcs_out_connection(text: str) -> str:
     """The connection string of ``--gcs-out``: as MAVProxy's ``--out``, ``udp:HOST:PORT``
     sends to HOST:PORT (``udpout:``); ``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:`` and serial
     ports as everywhere else. Raises ConfigError for a bad string."""
-    from gcs_guidance.shell.links import ConnectionSpec
+    from gcs_guidance.shell.links import parse_connection_spec
 
     s = text.strip()
     if s.lower().startswith("udp:"):
         s = "udpout:" + s[4:]
-    return ConnectionSpec.parse(s).canonical
+    return parse_connection_spec(s).canonical
 
 
 def summarize_ms(values: Sequence[float]) -> dict[str, float]:

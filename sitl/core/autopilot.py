@@ -57,8 +57,8 @@ class Mode(IntEnum):
 
 
 @dataclass(frozen=True, slots=True)
-class StatusText:
-    """A STATUSTEXT to broadcast."""
+class StatusTextSent:
+    """The autopilot said something: a STATUSTEXT to broadcast."""
 
     severity: int
     text: str
@@ -72,7 +72,7 @@ class WaypointReached:
 
 
 @dataclass(frozen=True, slots=True)
-class MissionCurrentChanged:
+class MissionCurrentSet:
     """The current mission item became ``seq``."""
 
     seq: int
@@ -95,7 +95,7 @@ class Collision:
     pos_ned: tuple[float, float, float]
 
 
-Event = StatusText | WaypointReached | MissionCurrentChanged | ModeSwitched | Collision
+Event = StatusTextSent | WaypointReached | MissionCurrentSet | ModeSwitched | Collision
 
 
 @dataclass(frozen=True, slots=True)
@@ -338,7 +338,7 @@ class Autopilot:
         self.last_gcs_heartbeat_s = self.time_s
         if self.failsafe_active:
             self.failsafe_active = False
-            self.events.append(StatusText(SEVERITY_INFO, "GCS failsafe cleared"))
+            self.events.append(StatusTextSent(SEVERITY_INFO, "GCS failsafe cleared"))
 
     def set_mission(self, items: list[StoredItem]) -> None:
         """Replace the mission (item 0 is home and is kept as the vehicle's own home)."""
@@ -368,7 +368,7 @@ class Autopilot:
         if self.mode == Mode.AUTO:
             self._begin_item()
         if changed:
-            self.events.append(MissionCurrentChanged(self.mission_current))
+            self.events.append(MissionCurrentSet(self.mission_current))
 
     # -- modes ----------------------------------------------------------------------------------
 
@@ -424,7 +424,7 @@ class Autopilot:
             self._finish_mission()
             return
         item = self.mission[self.mission_current]
-        self.events.append(MissionCurrentChanged(self.mission_current))
+        self.events.append(MissionCurrentSet(self.mission_current))
         if item.command == CMD_NAV_RETURN_TO_LAUNCH:
             self._enter_mode(Mode.RTL, "mission RTL")
             return
@@ -449,7 +449,7 @@ class Autopilot:
         if not self.mission_complete:
             self.mission_complete = True
             if len(self.mission) > 1:
-                self.events.append(StatusText(SEVERITY_INFO, "Mission complete, loitering"))
+                self.events.append(StatusTextSent(SEVERITY_INFO, "Mission complete, loitering"))
         self.mission_current = max(0, min(self.mission_current, len(self.mission) - 1))
 
     # -- stepping -------------------------------------------------------------------------------
@@ -505,7 +505,9 @@ class Autopilot:
         else:  # LOITER_UNLIM, LAND (landing is not simulated): orbit for ever
             self._loiter_until_s = None
             if item.command == CMD_NAV_LAND:
-                self.events.append(StatusText(SEVERITY_WARNING, "LAND not simulated: loitering"))
+                self.events.append(
+                    StatusTextSent(SEVERITY_WARNING, "LAND not simulated: loitering")
+                )
 
     def _advance_from(self, reached_ne: tuple[float, float]) -> None:
         self._leg_start_ne = reached_ne
@@ -586,7 +588,7 @@ class Autopilot:
         to_rtl = p["FS_LONG_ACTN"] == 1 or len(self.mission) <= 1
         action = "RTL" if to_rtl else "AUTO"
         self.events.append(
-            StatusText(
+            StatusTextSent(
                 SEVERITY_CRITICAL,
                 f"GCS failsafe: no heartbeat for {p['FS_LONG_TIMEOUT']:g} s, {action}",
             )

@@ -20,10 +20,10 @@ from sitl.core.autopilot import (
     SEVERITY_INFO,
     Autopilot,
     Collision,
-    MissionCurrentChanged,
+    MissionCurrentSet,
     Mode,
     ModeSwitched,
-    StatusText,
+    StatusTextSent,
     WaypointReached,
 )
 from sitl.core.mission import (
@@ -195,11 +195,11 @@ class VehicleProtocol:
 
     def _events(self, out: list[Outbound]) -> None:
         for ev in self.ap.drain_events():
-            if isinstance(ev, StatusText):
+            if isinstance(ev, StatusTextSent):
                 out += self._statustext(None, ev.severity, ev.text)
             elif isinstance(ev, WaypointReached):
                 out.append((None, mav.MAVLink_mission_item_reached_message(ev.seq)))
-            elif isinstance(ev, MissionCurrentChanged):
+            elif isinstance(ev, MissionCurrentSet):
                 out.append((None, mission_current(self.ap, self.ap.time_s)))
             elif isinstance(ev, Collision):
                 n, e, d = ev.pos_ned
@@ -427,7 +427,7 @@ class VehicleProtocol:
         # text goes through the autopilot's queue, so, as from ArduPilot, it follows the ACK.
         if interval_ms and interval_ms < self.loop_period_us // 800:
             self.ap.events.append(
-                StatusText(
+                StatusTextSent(
                     SEVERITY_INFO,
                     f"Requested rate for message ID {mid} too fast. Increase SCHED_LOOP_RATE",
                 )

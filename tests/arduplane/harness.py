@@ -8,7 +8,7 @@ from gcs_guidance.shell.arduplane import (
     MODE_RTL,
     ArduPlane,
     Pacer,
-    VehicleView,
+    PlaneView,
     scenario_mission,
     scenario_params,
 )
@@ -20,7 +20,7 @@ __all__ = [
     "MODE_RTL",
     "ArduPlane",
     "Pacer",
-    "VehicleView",
+    "PlaneView",
     "scenario_mission",
     "scenario_params",
 ]

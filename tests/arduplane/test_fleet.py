@@ -50,7 +50,7 @@ from tests.arduplane.harness import (
     MODE_RTL,
     ArduPlane,
     Pacer,
-    VehicleView,
+    PlaneView,
     scenario_params,
 )
 from virtual_obstacles.scenario import Scenario, load_scenario
@@ -136,7 +136,7 @@ class Fleet:
 
     def wait_each(
         self,
-        predicate: Callable[[ArduPlane, VehicleView], bool],
+        predicate: Callable[[ArduPlane, PlaneView], bool],
         what: str,
         timeout_s: float,
         on_true: Callable[[int], None] | None = None,
@@ -299,7 +299,7 @@ def handed_back(modes: list[tuple[float, int]]) -> bool:
     return MODE_GUIDED in seq and bool(ends) and all(m == MODE_AUTO for m in ends)
 
 
-def mission_over(ap: ArduPlane, v: VehicleView) -> bool:
+def mission_over(ap: ArduPlane, v: PlaneView) -> bool:
     """ArduPlane has reached the goal's item (it then goes to RTL by itself)."""
     last = ap.last_seq
     return last in v.reached or (v.mode == MODE_RTL and (v.mission_seq or 0) >= last)

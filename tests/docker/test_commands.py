@@ -100,13 +100,13 @@ def test_sitl_values_are_accepted_by_the_sitl() -> None:
 
 def test_guidance_values_are_accepted_by_the_service(monkeypatch: pytest.MonkeyPatch) -> None:
     from gcs_guidance.shell.cli import _mqtt_settings
-    from gcs_guidance.shell.links import ConnectionSpec
+    from gcs_guidance.shell.links import parse_connection_spec
     from mavcommon.connection import LinkKind
     from virtual_obstacles.scenario import load_scenario
 
     args = parse_command(_commands()["guidance"])
     assert args.command == "run"
-    spec = ConnectionSpec.parse(args.connect)
+    spec = parse_connection_spec(args.connect)
     assert spec.kind is LinkKind.UDPIN and spec.host == "0.0.0.0"
     load_scenario(args.scenario)
     # The broker settings as the container builds them: URL from argv, login from the env.

@@ -90,7 +90,7 @@ def test_the_sitl_flies_four_vehicles_and_listens_for_ground_stations() -> None:
 
 
 def test_each_guidance_service_connects_to_the_sitls_port() -> None:
-    from gcs_guidance.shell.links import ConnectionSpec
+    from gcs_guidance.shell.links import parse_connection_spec
     from mavcommon.connection import LinkKind
 
     master = option(project_commands(COMPOSE_FLEET)["sitl"], "--master")
@@ -98,7 +98,7 @@ def test_each_guidance_service_connects_to_the_sitls_port() -> None:
     for name in GUIDANCE:
         args = _args(name)
         assert args.command == "run"
-        spec = ConnectionSpec.parse(args.connect)
+        spec = parse_connection_spec(args.connect)
         assert (spec.kind, spec.host, spec.port) == (LinkKind.TCP, "sitl", port), name
         assert args.scenario == _args("sitl").scenario, name
 

@@ -13,7 +13,7 @@ Targets (``TARGETS``):
   filter, fresh per input. Checked: nothing raises; the state only ever holds finite values
   within the filter's ranges (an implausible sample is dropped, never believed).
 - ``service_mavlink``: bytes -> ``MavCodec`` -> ``GuidanceService._on_message`` (vehicle
-  tracker with its plausibility filter, link health, mission download, command tracker,
+  view with its plausibility filter, link health, mission download, pending commands,
   stream negotiation, engine frames) plus the service's timer pass. Well-framed messages
   built from the input, corrupted ones and raw noise. Checked: nothing raises; every
   attitude command is finite; at most ``ModeRequestLimiter``'s 10 mode requests in any 10 s
@@ -150,7 +150,7 @@ class _Wire:
             q.append(now)
             while q and now - q[0] >= 10.0:
                 q.popleft()
-            # Retries of one request are the command tracker's, not new requests: allow 3 each.
+            # A request's retries (by PendingCommands) are not new requests: allow 3 each.
             if len(q) > 3 * MAX_MODE_REQUESTS_PER_10S:
                 raise Finding(f"{len(q)} mode packets within 10 s of service time")
 
@@ -269,7 +269,7 @@ def service_mavlink(data: bytes) -> None:
 
 
 def _check_state(st: Any) -> None:
-    """What the tracker believes is something an airframe can report (finite, in range)."""
+    """What the vehicle view believes is something an airframe can report (finite, in range)."""
     if st is None:
         return
     checks = (
@@ -292,7 +292,7 @@ def vehicle_state(data: bytes) -> None:
     """bytes -> ``MavCodec`` -> ``VehicleView`` (fresh per input; no engine): fast, so
     the receive path up to the vehicle state gets the full budget."""
     codec = MavCodec(255, 190)
-    tracker = VehicleView()
+    view = VehicleView()
     vehicle = mav.MAVLink(None, 1, 1)
     r = Reader(data)
     now = 0.0
@@ -319,8 +319,8 @@ def vehicle_state(data: bytes) -> None:
             now += 0.02
             boot_ms += 20
         for msg in codec.feed(chunk):
-            tracker.on_message(msg, now)
-            _check_state(tracker.state)
+            view.on_message(msg, now)
+            _check_state(view.state)
 
 
 # -- the SITL's receive path ----------------------------------------------------------------------

@@ -50,7 +50,7 @@ async def test_backwards_timestamps_are_no_reboot_and_cause_no_storm() -> None:
     stats = res.service.vehicle_view.stats
     assert stats.reboots == 0
     # Every rewritten sample is dropped: as implausible, or (one that comes first, before the
-    # tracker has locked onto the vehicle, which depends on start-up order) as not yet ours.
+    # vehicle view has locked onto the vehicle, which depends on start-up order) as not yet ours.
     sent = layer.counter["backwards_time"]
     assert stats.implausible_time <= sent <= stats.implausible_time + stats.ignored_before_lock
     assert layer.figures()["mission_downloads"] == 1

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from gcs_guidance.core.depth_map import focal_px_from_fov
 from gcs_guidance.protocol.codec import MavCodec
 from gcs_guidance.protocol.vehicle import ARDUPLANE_MODES
-from gcs_guidance.shell.links import ConnectionSpec
+from gcs_guidance.shell.links import parse_connection_spec
 from gcs_guidance.shell.mqtt import MqttSettings
 from mavcommon import modes
 from mavcommon.mqtt_url import parse_broker_url, redact
@@ -59,7 +59,7 @@ def test_sitl_connection_strings_take_ipv6() -> None:
     assert (spec.kind, spec.host, spec.port) == ("udpout", "::1", 14550)
     assert parse_connection("udp:127.0.0.1:14550").kind == "udpout"
     assert parse_connection("udp:127.0.0.1:14550", option="--master").kind == "udpin"
-    gcs = ConnectionSpec.parse("udpout:[::1]:14550")
+    gcs = parse_connection_spec("udpout:[::1]:14550")
     assert (gcs.host, gcs.port) == (spec.host, spec.port)
 
 

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.timeout(120)
 
 
 @dataclass
-class _Tracker:
+class _VehicleView:
     sysid: int | None = 1
 
 
@@ -41,7 +41,7 @@ class BusService:
 
     fail: BaseException | None = None
     listeners: list[Any] = field(default_factory=list)
-    tracker: _Tracker = field(default_factory=_Tracker)
+    vehicle_view: _VehicleView = field(default_factory=_VehicleView)
     config: _Config = field(default_factory=_Config)
     obstacles: list[dict[str, Any]] = field(default_factory=list)
     handled: int = 0
@@ -52,7 +52,7 @@ class BusService:
 
     @property
     def vehicle_sysid(self) -> int | None:
-        return self.tracker.sysid
+        return self.vehicle_view.sysid
 
     def emit(self, kind: str, payload: dict[str, Any]) -> None:
         for listener in list(self.listeners):

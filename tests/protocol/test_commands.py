@@ -163,18 +163,18 @@ def test_telemetry_requests_and_rejoin() -> None:
 # -- PendingCommands -----------------------------------------------------------------------------
 
 
-def test_tracker_accepts() -> None:
-    tr = PendingCommands()
-    step = tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0, tag="avoid")
+def test_pending_accepts() -> None:
+    pending = PendingCommands()
+    step = pending.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0, tag="avoid")
     assert len(step.send) == 1 and step.events == ()
-    assert tr.next_deadline_s == 1.0
+    assert pending.next_deadline_s == 1.0
     assert (
-        tr.on_message(
+        pending.on_message(
             through_wire(mavlink2.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3)), 0.1
         ).events
         == ()
     )
-    (res,) = results_of(tr.on_message(ack(176, mavlink2.MAV_RESULT_ACCEPTED), 0.2))
+    (res,) = results_of(pending.on_message(ack(176, mavlink2.MAV_RESULT_ACCEPTED), 0.2))
     assert res.outcome is CommandOutcome.ACCEPTED and res.accepted
     assert (res.command_name, res.result_name, res.attempts, res.tag) == (
         "MAV_CMD_DO_SET_MODE",
@@ -182,94 +182,94 @@ def test_tracker_accepts() -> None:
         1,
         "avoid",
     )
-    assert tr.pending_count == 0 and tr.next_deadline_s is None
+    assert pending.pending_count == 0 and pending.next_deadline_s is None
     # a late duplicate ACK is counted, not reported
-    assert tr.on_message(ack(176, 0), 0.3).events == ()
-    assert tr.stats.unmatched_acks == 1
+    assert pending.on_message(ack(176, 0), 0.3).events == ()
+    assert pending.stats.unmatched_acks == 1
 
 
-def test_tracker_refused_names_result() -> None:
-    tr = PendingCommands()
-    tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0, change_mode=False), 0.0)
-    (res,) = results_of(tr.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1))
+def test_pending_refused_names_result() -> None:
+    pending = PendingCommands()
+    pending.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0, change_mode=False), 0.0)
+    (res,) = results_of(pending.on_message(ack(192, mavlink2.MAV_RESULT_FAILED), 0.1))
     assert res.outcome is CommandOutcome.REFUSED and res.result_name == "MAV_RESULT_FAILED"
     assert res.describe() == "MAV_CMD_DO_REPOSITION refused: MAV_RESULT_FAILED (1 attempt)"
 
 
-def test_tracker_retries_with_confirmation_then_times_out() -> None:
-    tr = PendingCommands(timeout_s=1.0, retries=3)
-    sent = list(tr.submit(cmd.set_mission_current(1, 1, 3), 0.0).send)
-    assert tr.poll(0.99).send == ()
+def test_pending_retries_with_confirmation_then_times_out() -> None:
+    pending = PendingCommands(timeout_s=1.0, retries=3)
+    sent = list(pending.submit(cmd.set_mission_current(1, 1, 3), 0.0).send)
+    assert pending.poll(0.99).send == ()
     t = 1.0
     for _ in range(3):
-        step = tr.poll(t)
+        step = pending.poll(t)
         assert step.events == ()
         sent += step.send
         t += 1.0
     wire = [wire_roundtrip(m) for m in sent]
     assert [m.confirmation for m in wire] == [0, 1, 2, 3]
     assert all(m.command == 224 and m.param1 == 3.0 for m in wire)
-    step = tr.poll(t)
+    step = pending.poll(t)
     assert step.send == ()
     (res,) = results_of(step)
     assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 4
-    assert tr.stats.retransmissions == 3
+    assert pending.stats.retransmissions == 3
 
 
-def test_tracker_retry_then_ack() -> None:
-    tr = PendingCommands()
-    tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0)
-    assert len(tr.poll(1.0).send) == 1
-    (res,) = results_of(tr.on_message(ack(176, 0), 1.5))
+def test_pending_retry_then_ack() -> None:
+    pending = PendingCommands()
+    pending.submit(cmd.set_mode(1, 1, "AUTO"), 0.0)
+    assert len(pending.poll(1.0).send) == 1
+    (res,) = results_of(pending.on_message(ack(176, 0), 1.5))
     assert res.accepted and res.attempts == 2
 
 
-def test_tracker_command_int_retry_is_identical() -> None:
-    tr = PendingCommands()
-    first = tr.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0), 0.0).send[0]
-    (again,) = tr.poll(1.0).send
+def test_pending_command_int_retry_is_identical() -> None:
+    pending = PendingCommands()
+    first = pending.submit(cmd.reposition(1, 1, 1.0, 2.0, 100.0), 0.0).send[0]
+    (again,) = pending.poll(1.0).send
     assert MavCodec().encode(first)[10:] == MavCodec().encode(again)[10:]
 
 
-def test_tracker_in_progress_stops_retries_until_final_ack() -> None:
-    tr = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
-    tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
-    (prog,) = tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=40), 0.5).events
+def test_pending_in_progress_stops_retries_until_final_ack() -> None:
+    pending = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
+    pending.submit(cmd.arm_disarm(1, 1, True), 0.0)
+    (prog,) = pending.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=40), 0.5).events
     assert isinstance(prog, CommandProgress) and prog.progress_pct == 40
-    assert tr.poll(2.0).send == ()  # no retransmission while in progress
-    (res,) = results_of(tr.on_message(ack(400, mavlink2.MAV_RESULT_ACCEPTED), 3.0))
+    assert pending.poll(2.0).send == ()  # no retransmission while in progress
+    (res,) = results_of(pending.on_message(ack(400, mavlink2.MAV_RESULT_ACCEPTED), 3.0))
     assert res.accepted
 
 
-def test_tracker_in_progress_then_silence_times_out() -> None:
-    tr = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
-    tr.submit(cmd.arm_disarm(1, 1, True), 0.0)
-    tr.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=255), 0.5)
-    assert tr.poll(5.4).events == ()
-    (res,) = results_of(tr.poll(5.5))
+def test_pending_in_progress_then_silence_times_out() -> None:
+    pending = PendingCommands(timeout_s=1.0, in_progress_timeout_s=5.0)
+    pending.submit(cmd.arm_disarm(1, 1, True), 0.0)
+    pending.on_message(ack(400, mavlink2.MAV_RESULT_IN_PROGRESS, progress=255), 0.5)
+    assert pending.poll(5.4).events == ()
+    (res,) = results_of(pending.poll(5.5))
     assert res.outcome is CommandOutcome.TIMED_OUT and res.attempts == 1
 
 
-def test_tracker_supersedes_same_command() -> None:
-    tr = PendingCommands()
-    tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
-    tr.submit(cmd.set_mode(1, 1, "LOITER"), 0.1)  # queued behind GUIDED
-    step = tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.5, supersede=True)
+def test_pending_supersedes_same_command() -> None:
+    pending = PendingCommands()
+    pending.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
+    pending.submit(cmd.set_mode(1, 1, "LOITER"), 0.1)  # queued behind GUIDED
+    step = pending.submit(cmd.set_mode(1, 1, "AUTO"), 0.5, supersede=True)
     assert [e.outcome for e in results_of(step)] == [CommandOutcome.SUPERSEDED] * 2
     assert wire_roundtrip(step.send[0]).param2 == 10.0
-    assert (tr.pending_count, tr.queued_count) == (1, 0)
+    assert (pending.pending_count, pending.queued_count) == (1, 0)
 
 
-def test_tracker_queues_same_command_until_previous_finishes() -> None:
-    tr = PendingCommands()
-    first = tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0, tag="gpi")
+def test_pending_queues_same_command_until_previous_finishes() -> None:
+    pending = PendingCommands()
+    first = pending.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0, tag="gpi")
     assert len(first.send) == 1
-    assert tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0, tag="att").send == ()
-    assert tr.submit(cmd.set_message_rate(1, 1, 74, 10), 0.0, tag="hud").send == ()
+    assert pending.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0, tag="att").send == ()
+    assert pending.submit(cmd.set_message_rate(1, 1, 74, 10), 0.0, tag="hud").send == ()
     # a different command is independent
-    assert len(tr.submit(cmd.set_mode(1, 1, "AUTO"), 0.0).send) == 1
-    assert (tr.pending_count, tr.queued_count) == (2, 2)
-    step = tr.on_message(ack(511, 0), 0.1)
+    assert len(pending.submit(cmd.set_mode(1, 1, "AUTO"), 0.0).send) == 1
+    assert (pending.pending_count, pending.queued_count) == (2, 2)
+    step = pending.on_message(ack(511, 0), 0.1)
     assert [e.tag for e in step.events] == ["gpi"]
     assert wire_roundtrip(step.send[0]).param1 == 30.0  # the next one goes out at once
     # the second one times out; the third is launched when it does
@@ -277,33 +277,33 @@ def test_tracker_queues_same_command_until_previous_finishes() -> None:
     sent: list[MavMessage] = []
     while not sent or wire_roundtrip(sent[-1]).param1 != 74.0:
         t += 1.0
-        step = tr.poll(t)
+        step = pending.poll(t)
         sent += step.send
     timed_out = [e for e in results_of(step) if e.command == 511]
     assert [(e.outcome, e.tag) for e in timed_out] == [(CommandOutcome.TIMED_OUT, "att")]
-    (res,) = results_of(tr.on_message(ack(511, 0), t + 0.1))
+    (res,) = results_of(pending.on_message(ack(511, 0), t + 0.1))
     assert res.tag == "hud" and res.accepted and res.submitted_s == 0.0
 
 
-def test_tracker_cancel_all() -> None:
-    tr = PendingCommands()
-    tr.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0)
-    tr.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0)
-    step = tr.cancel_all(1.0)
+def test_pending_cancel_all() -> None:
+    pending = PendingCommands()
+    pending.submit(cmd.set_message_rate(1, 1, 33, 50), 0.0)
+    pending.submit(cmd.set_message_rate(1, 1, 30, 50), 0.0)
+    step = pending.cancel_all(1.0)
     assert [e.outcome for e in results_of(step)] == [CommandOutcome.CANCELLED] * 2
     assert [e.attempts for e in results_of(step)] == [1, 0]
-    assert (tr.pending_count, tr.queued_count, tr.next_deadline_s) == (0, 0, None)
+    assert (pending.pending_count, pending.queued_count, pending.next_deadline_s) == (0, 0, None)
 
 
-def test_tracker_ignores_acks_for_other_gcs_and_other_commands() -> None:
-    tr = PendingCommands(src_system=255)
-    tr.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
-    assert tr.on_message(ack(176, 0, target_system=254), 0.1).events == ()
-    assert tr.on_message(ack(400, 0), 0.1).events == ()
-    assert tr.pending_count == 1 and tr.stats.unmatched_acks == 2
+def test_pending_ignores_acks_for_other_gcs_and_other_commands() -> None:
+    pending = PendingCommands(src_system=255)
+    pending.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
+    assert pending.on_message(ack(176, 0, target_system=254), 0.1).events == ()
+    assert pending.on_message(ack(400, 0), 0.1).events == ()
+    assert pending.pending_count == 1 and pending.stats.unmatched_acks == 2
 
 
-def test_tracker_rejects_non_commands() -> None:
+def test_pending_rejects_non_commands() -> None:
     with pytest.raises(InvalidCommandError, match="SET_ATTITUDE_TARGET"):
         PendingCommands().submit(cmd.roll_target(1, 1, 0.1), 0.0)
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 import pytest
 
 from gcs_guidance.errors import ConfigError
-from gcs_guidance.shell.links import ConnectionSpec, open_link
-from mavcommon.connection import LinkKind
+from gcs_guidance.shell.links import open_link, parse_connection_spec
+from mavcommon.connection import ConnectionSpec, LinkKind
 
 
 @pytest.mark.parametrize(
@@ -24,14 +24,21 @@ from mavcommon.connection import LinkKind
     ],
 )
 def test_socket_specs(text: str, kind: LinkKind, host: str, port: int) -> None:
-    spec = ConnectionSpec.parse(text)
+    spec = parse_connection_spec(text)
     assert (spec.kind, spec.host, spec.port, spec.text) == (kind, host, port, text)
 
 
+def test_the_service_parses_into_the_shared_spec() -> None:
+    """One ``ConnectionSpec`` (mavcommon's); the shell only turns its errors into ConfigError."""
+    spec = parse_connection_spec("udp:127.0.0.1:14550", bare_udp=LinkKind.UDPOUT)
+    assert type(spec) is ConnectionSpec
+    assert spec == ConnectionSpec.parse("udp:127.0.0.1:14550", bare_udp=LinkKind.UDPOUT)
+
+
 def test_canonical() -> None:
-    assert str(ConnectionSpec.parse("udp:0.0.0.0:14550")) == "udpin:0.0.0.0:14550"
-    assert str(ConnectionSpec.parse("udpout:[::1]:1")) == "udpout:[::1]:1"
-    assert str(ConnectionSpec.parse("/dev/ttyUSB0")) == "/dev/ttyUSB0,115200"
+    assert str(parse_connection_spec("udp:0.0.0.0:14550")) == "udpin:0.0.0.0:14550"
+    assert str(parse_connection_spec("udpout:[::1]:1")) == "udpout:[::1]:1"
+    assert str(parse_connection_spec("/dev/ttyUSB0")) == "/dev/ttyUSB0,115200"
 
 
 @pytest.mark.parametrize(
@@ -48,7 +55,7 @@ def test_canonical() -> None:
     ],
 )
 def test_serial_specs(text: str, device: str, baud: int) -> None:
-    spec = ConnectionSpec.parse(text)
+    spec = parse_connection_spec(text)
     assert (spec.kind, spec.device, spec.baud) == (LinkKind.SERIAL, device, baud)
 
 
@@ -70,7 +77,7 @@ def test_serial_specs(text: str, device: str, baud: int) -> None:
 )
 def test_bad_specs_name_string_and_reason(text: str, reason: str) -> None:
     with pytest.raises(ConfigError) as info:
-        ConnectionSpec.parse(text)
+        parse_connection_spec(text)
     msg = str(info.value)
     assert reason in msg
     if text:

@@ -246,7 +246,7 @@ def test_an_unanswered_item_is_retried_then_handed_back_without_its_ack() -> Non
     wire = Wire()
     guided(wire)
     wire.execute([SetMissionCurrent(2), AUTO], now_s=10.0)
-    # Radio silence: the tracker resends after each 1 s timeout, 3 retries, then gives up at
+    # Radio silence: PendingCommands resends after each 1 s timeout, 3 retries, then gives up at
     # 10 + 4 * 1 s. Nothing is delivered meanwhile.
     for t in (10.5, 11.0, 12.0, 13.0):
         wire.poll(t)
@@ -396,31 +396,31 @@ def test_back_in_auto_needs_auto_at_or_past_the_item() -> None:
 def tracked_after(wire: Wire, seconds: float) -> VehicleView:
     """A ``VehicleView`` fed every packet the SITL streams (its default rates) while the
     vehicle flies ``seconds`` of its AUTO mission."""
-    tracker = VehicleView()
+    view = VehicleView()
     ap = wire.autopilot
     while ap.time_s < seconds - 1e-9:
         ap.step()
         for _link, msg in wire.vehicle.poll(ap.time_s):
             for parsed in wire.gcs_codec.feed(wire.vehicle_codec.pack(msg)):
-                tracker.on_message(parsed, ap.time_s)
-    return tracker
+                view.on_message(parsed, ap.time_s)
+    return view
 
 
 def test_telemetry_is_none_until_position_and_attitude_arrived() -> None:
     assert telemetry_from_state(None, ORIGIN) is None
     wire = Wire()
-    tracker = VehicleView()
+    view = VehicleView()
     (heartbeat,) = [m for _, m in wire.vehicle.poll(0.0) if m.get_type() == "HEARTBEAT"]
     for parsed in wire.gcs_codec.feed(wire.vehicle_codec.pack(heartbeat)):
-        tracker.on_message(parsed, 0.0)
-    assert tracker.state is not None
-    assert telemetry_from_state(tracker.state, ORIGIN) is None
+        view.on_message(parsed, 0.0)
+    assert view.state is not None
+    assert telemetry_from_state(view.state, ORIGIN) is None
 
 
 def test_telemetry_from_the_sitls_packets_matches_its_true_state() -> None:
     wire = Wire()
-    tracker = tracked_after(wire, 10.0)
-    tel = telemetry_from_state(tracker.state, ORIGIN)
+    view = tracked_after(wire, 10.0)
+    tel = telemetry_from_state(view.state, ORIGIN)
     assert tel is not None
     model = wire.autopilot.model
     # The last GLOBAL_POSITION_INT is at most one stream period (the SITL's default 10 Hz

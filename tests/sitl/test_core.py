@@ -12,7 +12,7 @@ from sitl.core.autopilot import (
     Autopilot,
     Collision,
     Mode,
-    StatusText,
+    StatusTextSent,
     WaypointReached,
     line_course,
     orbit_course,
@@ -138,7 +138,7 @@ def test_auto_flies_the_flight_test_mission_and_hits_c() -> None:
     assert [h.obstacle_id for h in hits] == ["C"]
     assert ap.collisions == hits
     assert 70.0 <= hits[0].pos_ned[1] <= 71.0
-    assert any(isinstance(ev, StatusText) and "Mission complete" in ev.text for ev in events)
+    assert any(isinstance(ev, StatusTextSent) and "Mission complete" in ev.text for ev in events)
     # After the last item it loiters around it.
     run(ap, 60.0)
     n, e, _ = ap.model.pos_ned
@@ -196,7 +196,7 @@ def test_gcs_failsafe_in_guided(action: int, expected: Mode) -> None:
     run(ap, 0.2)
     assert ap.mode == expected
     assert ap.failsafe_active
-    texts = [ev for ev in ap.drain_events() if isinstance(ev, StatusText)]
+    texts = [ev for ev in ap.drain_events() if isinstance(ev, StatusTextSent)]
     assert any(t.severity == 2 and "failsafe" in t.text for t in texts)
     ap.gcs_heartbeat()
     assert not ap.failsafe_active

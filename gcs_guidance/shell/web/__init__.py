@@ -435,7 +435,8 @@ class WebServer:
 
     # -- from the page -----------------------------------------------------------------------------
     def _refuse(self, client: WebClient, topic: str | None, reason: str) -> None:
-        """Answer only the page that sent it, in the ``events`` shape (``command_rejected``)."""
+        """Answer only the page that sent it, in the ``events`` shape (``command_rejected``,
+        the bus's public name: the "command" is the page's message, not a MAVLink command)."""
         self.commands_refused += 1
         log.warning("web command refused (%s): %s", topic, reason)
         st = self.service.vehicle_view.state
