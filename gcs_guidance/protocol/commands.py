@@ -485,8 +485,11 @@ class PendingCommands:
     is. MAV_RESULT_IN_PROGRESS stops retransmission and waits up to ``in_progress_timeout_s``
     after the last progress ACK for the final result.
 
-    ``src_system`` is our own system id: ACKs addressed to another GCS (non-zero
-    ``target_system`` that is not ours) are ignored.
+    ``src_system`` and ``src_component`` are our own ids: ACKs addressed to another GCS
+    (a non-zero ``target_system`` or ``target_component`` that is not ours) are ignored.
+    ArduPilot addresses each ACK to the sender of its command, and MAVProxy in front of
+    several autopilots is a GCS of the same system id 255 (component 230) whose own
+    commands' ACKs reach our link too.
     """
 
     def __init__(
@@ -602,7 +605,8 @@ class PendingCommands:
         if msg.get_type() != "COMMAND_ACK":
             return CommandStep()
         ack_target = int(getattr(msg, "target_system", 0) or 0)
-        if ack_target not in (0, self.src_system):
+        ack_component = int(getattr(msg, "target_component", 0) or 0)
+        if ack_target not in (0, self.src_system) or ack_component not in (0, self.src_component):
             self._stats["unmatched_acks"] += 1
             return CommandStep()
         key = self._match(msg)

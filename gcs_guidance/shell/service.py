@@ -307,7 +307,7 @@ class GuidanceService:
         )
         self.vehicle_view = VehicleView(target_system=config.target_system)
         self.health = LinkHealth(timeout_s=config.link_timeout_s)
-        self.commands = cmds.PendingCommands(src_system=config.sysid)
+        self.commands = cmds.PendingCommands(src_system=config.sysid, src_component=config.compid)
         self.mission_dl: MissionDownloader | None = None
         # Telemetry rates: one negotiation per vehicle boot (SCHED_LOOP_RATE may change
         # across a reboot, and ArduPilot forgets requested rates).

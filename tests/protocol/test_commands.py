@@ -20,9 +20,18 @@ class RollTargetArgs(TypedDict, total=False):
     throttle: float
 
 
-def ack(command: int, result: int, *, progress: int = 0, target_system: int = 255) -> object:
+def ack(
+    command: int,
+    result: int,
+    *,
+    progress: int = 0,
+    target_system: int = 255,
+    target_component: int = 190,
+) -> object:
     return through_wire(
-        mavlink2.MAVLink_command_ack_message(command, result, progress, 0, target_system, 190)
+        mavlink2.MAVLink_command_ack_message(
+            command, result, progress, 0, target_system, target_component
+        )
     )
 
 
@@ -300,7 +309,12 @@ def test_pending_ignores_acks_for_other_gcs_and_other_commands() -> None:
     pending.submit(cmd.set_mode(1, 1, "GUIDED"), 0.0)
     assert pending.on_message(ack(176, 0, target_system=254), 0.1).events == ()
     assert pending.on_message(ack(400, 0), 0.1).events == ()
-    assert pending.pending_count == 1 and pending.stats.unmatched_acks == 2
+    # MAVProxy is system 255 too (component 230): the ACK of its own DO_SET_MODE is not ours.
+    assert pending.on_message(ack(176, 0, target_component=230), 0.1).events == ()
+    assert pending.pending_count == 1 and pending.stats.unmatched_acks == 3
+    # An ACK addressed to no component in particular still counts as ours.
+    (res,) = results_of(pending.on_message(ack(176, 0, target_component=0), 0.2))
+    assert res.accepted
 
 
 def test_pending_rejects_non_commands() -> None:
