@@ -137,6 +137,18 @@ class EngineConfig:
     roll_rejoin_horizon_m: float = 200.0
     waypoint_block_horizon_m: float = math.inf
     waypoint_rejoin_horizon_m: float = math.inf
+    # An experiment, off by default (``far_block_frames`` 1): a leg blocked only by
+    # obstacle points farther than ``far_block_m`` takes over (or cuts a rejoin short)
+    # once it has stayed blocked for ``far_block_frames`` frames in a row; nearer points
+    # at once. 250-300 m out a new obstacle's points scatter by tens of metres from frame
+    # to frame, and single frames in which one grazed the keep-out of the line started
+    # GUIDED episodes of 1-3 s in waypoint mode (whose horizon is the whole map; roll
+    # mode's 150 m block horizon never sees such points). With 5 frames the eval's
+    # waypoint runs over one GUIDED episode per group went from 6 to 2, but those closer
+    # than 5 m from 1 to 4 (crosswind-s4 0.83 m, after a first take-over 0.3 s later
+    # than before): left off until that is understood (docs/evaluation.md, session 12).
+    far_block_m: float = 200.0
+    far_block_frames: int = 1
     # No collision-free path at the full margin: the paper's least-risk heading (the start
     # cell farthest from any obstacle point), flown ``escape_reach_m`` out. With
     # ``escape_bearings`` > 0 (an experiment, off by default), instead the escape target: a
@@ -197,6 +209,8 @@ class EngineConfig:
             )
         if self.acceptance_radius_m <= 0 or self.clear_frames_to_rejoin < 1:
             raise InvalidInputError("EngineConfig: acceptance radius > 0, clear frames >= 1")
+        if self.far_block_frames < 1 or not self.far_block_m > 0.0:
+            raise InvalidInputError("EngineConfig: far block frames >= 1, far block m > 0")
         if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
             raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
 
@@ -285,6 +299,22 @@ class FrameResult:
     obstacles: int
 
 
+@dataclass(frozen=True, slots=True)
+class _Leg:
+    """One frame's plan to the target waypoint, the path to fly (NED, (K, 3)), the goal in
+    the planning frame, and AUTO's own way to it: how many obstacle points lie within their
+    keep-out of it, whether it is clear, and whether its block may take over
+    (``EngineConfig.far_block_m``)."""
+
+    plan: PlanResult | None
+    path_ned: FloatArray
+    goal_xy: FloatArray
+    line_points: int
+    clear: bool
+    blocking: bool
+    narrowed: bool
+
+
 class AvoidanceEngine:
     """See the module docstring. Feed ``on_frame`` at the camera rate and ``on_telemetry``
     at the telemetry rate (it yields roll commands while avoiding in roll mode)."""
@@ -340,6 +370,8 @@ class AvoidanceEngine:
         # that frame's heading less the nose's (rad).
         self._obstacles: tuple[TrackedObstacle, ...] = ()
         self._crab_rad = 0.0
+        # Frames in a row the leg has been blocked by far points only (``far_block_m``).
+        self._far_block_frames = 0
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -446,115 +478,13 @@ class AvoidanceEngine:
         if self.state != "monitor":
             self._advance_if_reached(tel)
         wp = None if self.mission_complete and self.state == "monitor" else self.target()
-        plan: PlanResult | None = None
-        path_ned = np.zeros((0, 3))
-        leg_clear = True
-        line_cells = 0
-        goal_xy = np.zeros(2)
-        narrowed = False
-        if wp is not None:
-            goal_xy = ned_to_unrolled_xy(
-                np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), frame_rad
-            )
-            plan = self.planner.plan(
-                self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
-            )
-            if plan.status == "no_path" and self._narrow is not None:
-                narrow = self._narrow.plan(
-                    self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
-                )
-                if narrow.status == "ok":
-                    plan, narrowed = narrow, True
-            # Blocked means an obstacle point within its inflation radius of what AUTO flies
-            # from here (the turn toward the waypoint, then the line), nothing else: a plan
-            # that curves for its own reasons is no obstacle on the leg. Right after a
-            # hand-back, that turn is the one the rejoin checked with extra margin, so the
-            # leg does not block again at once.
-            line_cells = self._points_near_auto_path(ptel, goal_xy)
-            leg_clear = plan.status == "at_goal" or line_cells == 0
-            if plan.status == "ok":
-                ne = unrolled_xy_to_ned(plan.smoothed_xy, frame_rad) + np.array(tel.pos_ned[:2])
-                if self.state != "monitor":
-                    ne = self._commit(ptel, wp, ne, plan)
-                path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
-            elif plan.status == "no_path":
-                # Fly away for a stretch (the escape target, or the paper's least-risk
-                # heading); the next frame replans.
-                p0 = np.array(tel.pos_ned[:2])
-                crab = abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
-                if cfg.escape_bearings > 0 and crab <= cfg.escape_max_crab_rad:
-                    p1 = self._escape_target(ptel, goal_xy)
-                else:
-                    head = frame_rad + plan.heading_rad
-                    p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
-                path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
-        self._path_ned = path_ned
+        leg = self._plan_leg(tel, ptel, frame_rad, wp)
+        plan = leg.plan
+        self._path_ned = leg.path_ned
         self._occupied = plan.occupied if plan is not None else None
         if plan is None or plan.status != "ok" or self.state == "monitor":
             self._committed = None
-
-        taken_over = tel.mode not in ("AUTO", "GUIDED")
-        if self.state != "monitor" and taken_over:
-            # The pilot or a failsafe (RTL, say) chose a mode: never fight it.
-            why = f"{tel.mode} selected by the pilot or a failsafe: not overriding it"
-            self._transition(tel.time_s, "monitor", why, events)
-        elif self.state == "avoiding" and not cfg.avoidance_enabled:
-            commands += self._hand_back(tel, "avoidance switched off", events)
-        elif self.state == "monitor":
-            holding = tel.mission_seq is not None and tel.mission_seq in self.hold_seqs
-            if (
-                cfg.avoidance_enabled
-                and wp is not None
-                and not leg_clear
-                and tel.mode == "AUTO"
-                and not holding
-            ):
-                why = (
-                    f"line to waypoint {wp.seq} blocked ({line_cells} obstacle points within"
-                    " the margin of it)"
-                )
-                if plan is not None and plan.status == "no_path":
-                    why += ", no collision-free path"
-                elif narrowed:
-                    why += f", a path only at the {cfg.no_path_margin_m:g} m margin"
-                self._count_bounce(tel, wp)
-                self._transition(tel.time_s, "avoiding", why, events)
-                self._clear_frames = 0
-                self._last_reposition = None
-                self._mission_done = False
-                commands.append(SetMode("GUIDED", why))
-        elif self.state == "avoiding":
-            if tel.mode == "AUTO":
-                # Not switched yet (or the request was lost): ask again; the shell rate-limits.
-                commands.append(SetMode("GUIDED", "still avoiding"))
-            if self._mission_done or wp is None:
-                commands += self._hand_back(tel, "mission complete while avoiding", events)
-            elif leg_clear and self._rejoin_clear(ptel, goal_xy):
-                self._clear_frames += 1
-                if self._clear_frames >= cfg.clear_frames_to_rejoin:
-                    commands += self._hand_back(
-                        tel,
-                        f"past the obstacles: line to waypoint {wp.seq} clear for "
-                        f"{self._clear_frames} frames",
-                        events,
-                    )
-            else:
-                self._clear_frames = 0
-            if self.state == "avoiding" and cfg.command == "waypoint":
-                commands += self._reposition(ptel)
-        elif self.state == "rejoining":
-            at_item = self._handback_seq is None or tel.mission_seq == self._handback_seq
-            if tel.mode == "AUTO" and at_item and tel.time_s - self._rejoin_sent_s > 0.5:
-                self._transition(tel.time_s, "monitor", "vehicle back in AUTO", events)
-            elif not leg_clear and cfg.avoidance_enabled:
-                why = "line blocked again while rejoining"
-                if wp is not None:
-                    self._count_bounce(tel, wp)
-                self._transition(tel.time_s, "avoiding", why, events)
-                self._clear_frames = 0
-                commands.append(SetMode("GUIDED", why))
-            elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
-                commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
+        self._decide(tel, ptel, wp, leg, events, commands)
         self._pursuit = None
         if (
             self.state == "avoiding"
@@ -573,10 +503,138 @@ class AvoidanceEngine:
             tuple(events),
             plan,
             pose,
-            path_ned,
-            leg_clear,
+            leg.path_ned,
+            leg.clear,
             len(self.memory.obstacles),
         )
+
+    def _plan_leg(
+        self, tel: Telemetry, ptel: Telemetry, frame_rad: float, wp: Waypoint | None
+    ) -> _Leg:
+        """The plan to ``wp`` (planning frame ``frame_rad``), the path to fly (NED), and
+        whether AUTO's own way to it is clear: nothing to plan without a waypoint."""
+        cfg = self.config
+        if wp is None:
+            self._far_block_frames = 0
+            return _Leg(None, np.zeros((0, 3)), np.zeros(2), 0, True, False, False)
+        goal_xy = ned_to_unrolled_xy(
+            np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), frame_rad
+        )
+        plan = self.planner.plan(self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel))
+        narrowed = False
+        if plan.status == "no_path" and self._narrow is not None:
+            narrow = self._narrow.plan(
+                self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
+            )
+            if narrow.status == "ok":
+                plan, narrowed = narrow, True
+        # Blocked means an obstacle point within its inflation radius of what AUTO flies
+        # from here (the turn toward the waypoint, then the line), nothing else: a plan
+        # that curves for its own reasons is no obstacle on the leg.
+        line_points, nearest_m = self._points_near_auto_path(ptel, goal_xy)
+        clear = plan.status == "at_goal" or line_points == 0
+        path_ned = np.zeros((0, 3))
+        if plan.status == "ok":
+            ne = unrolled_xy_to_ned(plan.smoothed_xy, frame_rad) + np.array(tel.pos_ned[:2])
+            if self.state != "monitor":
+                ne = self._commit(ptel, wp, ne, plan)
+            path_ned = np.column_stack([ne, np.full(ne.shape[0], wp.pos_ned[2])])
+        elif plan.status == "no_path":
+            # Fly away for a stretch (the escape target, or the paper's least-risk
+            # heading); the next frame replans.
+            p0 = np.array(tel.pos_ned[:2])
+            crab = abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad)))
+            if cfg.escape_bearings > 0 and crab <= cfg.escape_max_crab_rad:
+                p1 = self._escape_target(ptel, goal_xy)
+            else:
+                head = frame_rad + plan.heading_rad
+                p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
+            path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
+        # What may take over: a blocked leg, at once if an intruding point is near, else
+        # once it has stayed blocked (``far_block_m``).
+        if clear or nearest_m <= cfg.far_block_m:
+            self._far_block_frames = 0
+        else:
+            self._far_block_frames += 1
+        blocking = not clear and (
+            nearest_m <= cfg.far_block_m or self._far_block_frames >= cfg.far_block_frames
+        )
+        return _Leg(plan, path_ned, goal_xy, line_points, clear, blocking, narrowed)
+
+    def _decide(
+        self,
+        tel: Telemetry,
+        ptel: Telemetry,
+        wp: Waypoint | None,
+        leg: _Leg,
+        events: list[Transition],
+        commands: list[Command],
+    ) -> None:
+        """The avoidance state machine for one frame: appends its transitions and commands."""
+        cfg = self.config
+        plan = leg.plan
+        taken_over = tel.mode not in ("AUTO", "GUIDED")
+        if self.state != "monitor" and taken_over:
+            # The pilot or a failsafe (RTL, say) chose a mode: never fight it.
+            why = f"{tel.mode} selected by the pilot or a failsafe: not overriding it"
+            self._transition(tel.time_s, "monitor", why, events)
+        elif self.state == "avoiding" and not cfg.avoidance_enabled:
+            commands += self._hand_back(tel, "avoidance switched off", events)
+        elif self.state == "monitor":
+            holding = tel.mission_seq is not None and tel.mission_seq in self.hold_seqs
+            if (
+                cfg.avoidance_enabled
+                and wp is not None
+                and leg.blocking
+                and tel.mode == "AUTO"
+                and not holding
+            ):
+                why = (
+                    f"line to waypoint {wp.seq} blocked ({leg.line_points} obstacle points"
+                    " within the margin of it)"
+                )
+                if plan is not None and plan.status == "no_path":
+                    why += ", no collision-free path"
+                elif leg.narrowed:
+                    why += f", a path only at the {cfg.no_path_margin_m:g} m margin"
+                self._count_bounce(tel, wp)
+                self._transition(tel.time_s, "avoiding", why, events)
+                self._clear_frames = 0
+                self._last_reposition = None
+                self._mission_done = False
+                commands.append(SetMode("GUIDED", why))
+        elif self.state == "avoiding":
+            if tel.mode == "AUTO":
+                # Not switched yet (or the request was lost): ask again; the shell rate-limits.
+                commands.append(SetMode("GUIDED", "still avoiding"))
+            if self._mission_done or wp is None:
+                commands += self._hand_back(tel, "mission complete while avoiding", events)
+            elif leg.clear and self._rejoin_clear(ptel, leg.goal_xy):
+                self._clear_frames += 1
+                if self._clear_frames >= cfg.clear_frames_to_rejoin:
+                    commands += self._hand_back(
+                        tel,
+                        f"past the obstacles: line to waypoint {wp.seq} clear for "
+                        f"{self._clear_frames} frames",
+                        events,
+                    )
+            else:
+                self._clear_frames = 0
+            if self.state == "avoiding" and cfg.command == "waypoint":
+                commands += self._reposition(ptel)
+        elif self.state == "rejoining":
+            at_item = self._handback_seq is None or tel.mission_seq == self._handback_seq
+            if tel.mode == "AUTO" and at_item and tel.time_s - self._rejoin_sent_s > 0.5:
+                self._transition(tel.time_s, "monitor", "vehicle back in AUTO", events)
+            elif leg.blocking and cfg.avoidance_enabled:
+                why = "line blocked again while rejoining"
+                if wp is not None:
+                    self._count_bounce(tel, wp)
+                self._transition(tel.time_s, "avoiding", why, events)
+                self._clear_frames = 0
+                commands.append(SetMode("GUIDED", why))
+            elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
+                commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
 
     def _update_completion(self, tel: Telemetry) -> None:
         """Monitor: latch the mission as complete once the vehicle is at its last waypoint;
@@ -632,6 +690,14 @@ class AvoidanceEngine:
         extra_margin_m: float,
         inflated: tuple[FloatArray, FloatArray] | None = None,
     ) -> int:
+        return self._near_path(pts, extra_margin_m, inflated)[0]
+
+    def _near_path(
+        self,
+        pts: FloatArray,
+        extra_margin_m: float,
+        inflated: tuple[FloatArray, FloatArray] | None = None,
+    ) -> tuple[int, float]:
         """How many obstacle points lie within their keep-out radius (``Planner.inflated_points``)
         of the polyline ``pts`` (K, 2), body frame. 0: the way is clear.
 
@@ -641,20 +707,24 @@ class AvoidanceEngine:
         same obstacle, and the engine takes over again a second after handing back."""
         p, rho = inflated or self.planner.inflated_points(self._obstacles, extra_margin_m)
         if p.shape[0] == 0 or pts.shape[0] < 2:
-            return 0
+            return 0, math.inf
         sq = _segment_sq_distances(pts[:-1], pts[1:] - pts[:-1], p)
         near = np.any(sq < (rho * rho)[None, :], axis=0)
-        return int(np.count_nonzero(near))
+        count = int(np.count_nonzero(near))
+        if count == 0:
+            return 0, math.inf
+        return count, float(np.min(np.hypot(p[near, 0], p[near, 1])))
 
-    def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> int:
-        """Obstacle points too near AUTO's way to the goal (inside the block horizon)."""
+    def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> tuple[int, float]:
+        """Obstacle points too near AUTO's way to the goal (inside the block horizon): how
+        many, and the range (m) of the nearest of them from the MAV (inf: none)."""
         if not self._obstacles:
-            return 0
+            return 0, math.inf
         reach = self.config.horizons()[0]
         pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
             pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
-        return self._points_near_path(pts, 0.0)
+        return self._near_path(pts, 0.0)
 
     def _rejoin_clear(self, tel: Telemetry, goal_xy: FloatArray) -> bool:
         """AUTO's own way to the waypoint from here (turn, then line) is clear with the

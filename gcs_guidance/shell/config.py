@@ -66,6 +66,8 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "escape_tolerance_m": (float, 0.0, 1000.0, True),
         "escape_max_crab_deg": (float, 0.0, 180.0, True),
         "no_path_margin_m": (float, 0.0, 1000.0, True),
+        "far_block_m": (float, 0.0, math.inf, False),
+        "far_block_frames": (int, 1, 10000, True),
     },
 }
 # key -> the words it may be.

@@ -146,6 +146,37 @@ def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     assert waypoint.state == "avoiding"
 
 
+def test_a_far_block_takes_over_only_once_it_persists() -> None:
+    """Waypoint mode with the far-block experiment on (``far_block_frames`` 5; off by
+    default): a pole 250 m down the line (beyond ``far_block_m``) takes over once the leg
+    has been blocked ``far_block_frames`` frames in a row; a block that lasts fewer frames
+    (far detections scatter) starts nothing; a pole within ``far_block_m`` takes over at
+    the first frame."""
+    cfg = EngineConfig(command="waypoint", far_block_frames=5)
+    assert 130.0 < cfg.far_block_m < 250.0
+    far = render_poles([(250.0, 0.0, 8.0)])
+    eng = AvoidanceEngine(MISSION, cfg)
+    t, east = 0.0, 0.0
+    for _ in range(cfg.far_block_frames - 1):
+        assert eng.on_frame(tel(t, east, "AUTO"), far).commands == ()
+        t, east = t + 0.1, east + 1.3
+    assert eng.state == "monitor"
+    eng.memory = type(eng.memory)()  # the far points moved off the line
+    eng.on_frame(tel(t, east, "AUTO"), clear_view())
+    t, east = t + 0.1, east + 1.3
+    for _ in range(cfg.far_block_frames - 1):  # the count starts again
+        eng.on_frame(tel(t, east, "AUTO"), far)
+        t, east = t + 0.1, east + 1.3
+    assert eng.state == "monitor"
+    res = eng.on_frame(tel(t, east, "AUTO"), far)
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
+    assert eng.state == "avoiding"
+    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
+    near = AvoidanceEngine(MISSION, cfg)
+    near.on_frame(tel(0.0, 0.0, "AUTO"), render_poles([(130.0, 0.0, 8.0)]))
+    assert near.state == "avoiding"
+
+
 def test_no_take_over_during_the_take_off() -> None:
     """The leg is blocked while the current item is the NAV_TAKEOFF (seq 1): the engine waits
     (ArduPlane in GUIDED on the runway never takes off) and takes over once AUTO flies the
