@@ -635,7 +635,7 @@ class MapGeometry:
         nodes, node 0 being the MAV (origin) and node i + 1 the centre of cell i. Built once:
         on a small map every segment a plan can try between its waypoints is known up front,
         so a cycle tests them with a few bitwise ANDs instead of trigonometry."""
-        table = getattr(self, "_pair_table_cache", None)
+        table: NDArray[np.uint8] | None = getattr(self, "_pair_table_cache", None)
         if table is not None:
             return table
         key = self._layout_key()
@@ -848,9 +848,9 @@ class PolarGeometry(MapGeometry):
         # Straight borders are the sector lines through the origin: the segment's line must
         # pass through the origin with the bearing of a finest-level border.
         norm = np.hypot(d[:, 0], d[:, 1])
-        through_origin = np.abs(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]) <= 1e-9 * np.maximum(
-            norm * np.hypot(a[:, 0], a[:, 1]), 1e-12
-        )
+        through_origin: BoolArray = np.abs(
+            a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]
+        ) <= 1e-9 * np.maximum(norm * np.hypot(a[:, 0], a[:, 1]), 1e-12)
         if not through_origin.any():  # the usual case: no bearing to compare
             return through_origin
         step = self._dtheta[0]
