@@ -91,4 +91,4 @@ async def test_a_read_only_page_says_why_and_sends_nothing(browser: Any, artifac
         assert await page.is_disabled("#obstacle-list li[data-id=T] button")
         await page.screenshot(path=str(artifacts / "read-only.png"))
         assert service.engine.config.avoidance_enabled is True
-        assert server.commands_refused == 0  # the page never even tried
+        assert server.page_messages_refused == 0  # the page never even tried

@@ -219,7 +219,7 @@ class WebServer:
         self.clients: set[WebClient] = set()
         self.events: deque[str] = deque(maxlen=EVENT_HISTORY)
         self.port: int | None = None
-        self.commands_refused = 0
+        self.page_messages_refused = 0  # refused messages from the page (not MAVLink)
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._next_polar_s = -math.inf
@@ -437,7 +437,7 @@ class WebServer:
     def _refuse(self, client: WebClient, topic: str | None, reason: str) -> None:
         """Answer only the page that sent it, in the ``events`` shape (``command_rejected``,
         the bus's public name: the "command" is the page's message, not a MAVLink command)."""
-        self.commands_refused += 1
+        self.page_messages_refused += 1
         log.warning("web command refused (%s): %s", topic, reason)
         st = self.service.vehicle_view.state
         event = {
