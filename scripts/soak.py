@@ -145,7 +145,7 @@ class SoakMonitor:
     def on_frame(self, _result: Any) -> None:
         self.frames += 1
         engine = self.service.engine
-        cfg = engine.config.tracker
+        cfg = engine.config.memory
         mem = engine.memory
         now = mem.pose.time_s if mem.pose is not None else 0.0
         obs = mem.obstacles

@@ -46,10 +46,10 @@ from gcs_guidance.core.planner import Planner, PlannerConfig, PlanResult
 from gcs_guidance.core.polar_map import PolarGeometry, PolarMapConfig
 from gcs_guidance.core.tracking import (
     FieldOfView,
+    MemoryConfig,
     ObstacleMemory,
     Pose2D,
     TrackedObstacle,
-    TrackerConfig,
     rotated,
     update_memory,
 )
@@ -67,7 +67,7 @@ class EngineConfig:
     map: PolarMapConfig = field(default_factory=PolarMapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     acceptance_radius_m: float = 30.0
     clear_frames_to_rejoin: int = 10
@@ -459,7 +459,7 @@ class AvoidanceEngine:
         body = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
-        self.memory = update_memory(self.memory, body, detections, cfg.tracker, self.fov)
+        self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
         # Everything below plans in the planning frame: ``ptel`` is the telemetry with that
         # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
         frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad

@@ -69,7 +69,7 @@ class FieldOfView:
 
 
 @dataclass(frozen=True, slots=True)
-class TrackerConfig:
+class MemoryConfig:
     gate_m: float = 10.0
     forget_behind_m: float = 150.0
     forget_range_m: float = 450.0
@@ -124,7 +124,7 @@ def _frozen(a: FloatArray) -> FloatArray:
     return a
 
 
-def propagate(memory: ObstacleMemory, pose: Pose2D, config: TrackerConfig) -> ObstacleMemory:
+def propagate(memory: ObstacleMemory, pose: Pose2D, config: MemoryConfig) -> ObstacleMemory:
     """Eq. (5): express every remembered obstacle in the body frame of ``pose``."""
     if memory.pose is None:
         return replace(memory, pose=pose)
@@ -238,7 +238,7 @@ def associate(
     memory: ObstacleMemory,
     detections: tuple[Detection, ...],
     time_s: float,
-    config: TrackerConfig,
+    config: MemoryConfig,
     fov: FieldOfView | None = None,
 ) -> ObstacleMemory:
     """Algorithm 1: fuse each detection into the closest remembered obstacle under the
@@ -360,7 +360,7 @@ def _fuse(
     ob: TrackedObstacle,
     det: Detection,
     time_s: float,
-    config: TrackerConfig,
+    config: MemoryConfig,
     fov: FieldOfView | None,
     seen_now: bool = False,
 ) -> TrackedObstacle:
@@ -402,7 +402,7 @@ _EYE2 = np.eye(2)
 _EYE2.flags.writeable = False
 
 
-def prune(memory: ObstacleMemory, config: TrackerConfig) -> ObstacleMemory:
+def prune(memory: ObstacleMemory, config: MemoryConfig) -> ObstacleMemory:
     """Apply the forgetting rule of the module docstring."""
     now = memory.pose.time_s if memory.pose is not None else 0.0
     obs = memory.obstacles
@@ -432,11 +432,11 @@ def update_memory(
     memory: ObstacleMemory,
     pose: Pose2D,
     detections: tuple[Detection, ...],
-    config: TrackerConfig | None = None,
+    config: MemoryConfig | None = None,
     fov: FieldOfView | None = None,
 ) -> ObstacleMemory:
     """One cycle: propagate (eq. 5), associate (Algorithm 1), prune."""
-    cfg = config or TrackerConfig()
+    cfg = config or MemoryConfig()
     mem = propagate(memory, pose, cfg)
     mem = associate(mem, detections, pose.time_s, cfg, fov)
     return prune(mem, cfg)

@@ -278,7 +278,7 @@ def replay(
                 t0 = time.perf_counter()
                 detections = detect_obstacles(fr.depth, config=cfg.perception)
                 t1 = time.perf_counter()
-                memory = update_memory(memory, _pose(tel), detections, cfg.tracker, rec.fov)
+                memory = update_memory(memory, _pose(tel), detections, cfg.memory, rec.fov)
                 t2 = time.perf_counter()
                 if fr.goal_xy is None:
                     continue

@@ -138,7 +138,7 @@ def compute(frames: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
                     ),
                 )
             )
-            memory = update_memory(memory, pose, dets, cfg.tracker, fov)
+            memory = update_memory(memory, pose, dets, cfg.memory, fov)
             obs = memory.obstacles
             rows["memory"].append(
                 _digest(

@@ -7,9 +7,9 @@ from gcs_guidance.core.geometry import ned_to_unrolled_xy
 from gcs_guidance.core.perception import Detection, detect_obstacles
 from gcs_guidance.core.tracking import (
     FieldOfView,
+    MemoryConfig,
     ObstacleMemory,
     Pose2D,
-    TrackerConfig,
     update_memory,
 )
 
@@ -96,7 +96,7 @@ def test_a_second_obstacle_in_the_same_gate_keeps_both_in_memory() -> None:
     for det in dets:
         gaps = np.hypot(*(det.points_xy[:, None, :] - held[None, :, :]).T).min(axis=0)
         # Thinned to a 1 m voxel grid: every detected point has a kept one within a voxel.
-        assert float(np.max(gaps)) <= TrackerConfig().voxel_m * math.sqrt(2.0)
+        assert float(np.max(gaps)) <= MemoryConfig().voxel_m * math.sqrt(2.0)
 
 
 def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
@@ -114,7 +114,7 @@ def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
     pose = Pose2D(200.0, 60.0, 0.0, 20.0)
     mem = update_memory(mem, pose, (), fov=FOV)
     assert len(mem.obstacles) == 1
-    pose = Pose2D(100.0 + TrackerConfig().forget_behind_m + 15.0, 60.0, 0.0, 30.0)
+    pose = Pose2D(100.0 + MemoryConfig().forget_behind_m + 15.0, 60.0, 0.0, 30.0)
     mem = update_memory(mem, pose, (), fov=FOV)
     assert mem.obstacles == ()
 
@@ -122,7 +122,7 @@ def test_obstacle_out_of_view_is_remembered_then_forgotten_behind() -> None:
 def test_obstacle_missing_in_plain_view_is_dropped() -> None:
     pole = (120.0, 0.0)
     pose = Pose2D(0.0, 0.0, 0.0, 0.0)
-    cfg = TrackerConfig(max_misses=3)
+    cfg = MemoryConfig(max_misses=3)
     mem = update_memory(ObstacleMemory(), pose, seen_from(pole, pose), cfg, FOV)
     for k in range(1, 3):
         mem = update_memory(mem, Pose2D(float(k), 0.0, 0.0, 0.1 * k), (), cfg, FOV)
