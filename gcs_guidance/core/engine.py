@@ -690,14 +690,6 @@ class AvoidanceEngine:
         extra_margin_m: float,
         inflated: tuple[FloatArray, FloatArray] | None = None,
     ) -> int:
-        return self._near_path(pts, extra_margin_m, inflated)[0]
-
-    def _near_path(
-        self,
-        pts: FloatArray,
-        extra_margin_m: float,
-        inflated: tuple[FloatArray, FloatArray] | None = None,
-    ) -> tuple[int, float]:
         """How many obstacle points lie within their keep-out radius (``Planner.inflated_points``)
         of the polyline ``pts`` (K, 2), body frame. 0: the way is clear.
 
@@ -705,15 +697,21 @@ class AvoidanceEngine:
         far cell that holds an obstacle may cover the leg after a turn and not before. The
         leg test and the rejoin test (the same with extra margin) then disagree about the
         same obstacle, and the engine takes over again a second after handing back."""
+        return int(np.count_nonzero(self._near_path(pts, extra_margin_m, inflated)[1]))
+
+    def _near_path(
+        self,
+        pts: FloatArray,
+        extra_margin_m: float,
+        inflated: tuple[FloatArray, FloatArray] | None = None,
+    ) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Every obstacle point (M, 2) and whether it lies within its keep-out radius of the
+        polyline ``pts`` (``_points_near_path``)."""
         p, rho = inflated or self.planner.inflated_points(self._obstacles, extra_margin_m)
         if p.shape[0] == 0 or pts.shape[0] < 2:
-            return 0, math.inf
+            return p, np.zeros(p.shape[0], dtype=bool)
         sq = _segment_sq_distances(pts[:-1], pts[1:] - pts[:-1], p)
-        near = np.any(sq < (rho * rho)[None, :], axis=0)
-        count = int(np.count_nonzero(near))
-        if count == 0:
-            return 0, math.inf
-        return count, float(np.min(np.hypot(p[near, 0], p[near, 1])))
+        return p, np.any(sq < (rho * rho)[None, :], axis=0)
 
     def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> tuple[int, float]:
         """Obstacle points too near AUTO's way to the goal (inside the block horizon): how
@@ -724,7 +722,11 @@ class AvoidanceEngine:
         pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
             pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
-        return self._near_path(pts, 0.0)
+        p, near = self._near_path(pts, 0.0)
+        count = int(np.count_nonzero(near))
+        if count == 0:
+            return 0, math.inf
+        return count, float(np.min(np.hypot(p[near, 0], p[near, 1])))
 
     def _rejoin_clear(self, tel: Telemetry, goal_xy: FloatArray) -> bool:
         """AUTO's own way to the waypoint from here (turn, then line) is clear with the
