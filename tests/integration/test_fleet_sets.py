@@ -220,7 +220,8 @@ def test_two_services_share_one_link_each_guiding_only_its_own_vehicles(
         # machine: the vehicle is guided all the same).
         guided = _watch_modes(
             watch,
-            lambda m: _all_in(GUIDED, {1, 2, 3})(m) and topics.said("online", {1, 2, 3}),
+            # Vehicle 4 heard too, so the check below has its modes to judge.
+            lambda m: _all_in(GUIDED, {1, 2, 3})(m) and 4 in m and topics.said("online", {1, 2, 3}),
             WAIT_S,
         )
         assert _all_in(GUIDED, {1, 2, 3})(guided), (guided, logs())
@@ -230,8 +231,10 @@ def test_two_services_share_one_link_each_guiding_only_its_own_vehicles(
             proc.terminate()
         for proc in services:
             assert proc.wait(timeout=60) == 0, logs()
-        handed_back = _watch_modes(watch, _all_in(AUTO, {1, 2, 3}), WAIT_S)
-        assert _all_in(AUTO, {1, 2, 3})(handed_back), (handed_back, logs())
+        # Until every vehicle, 4 included, has been heard in AUTO: a window that closed on 1-3
+        # alone could miss 4's heartbeat on a loaded machine.
+        handed_back = _watch_modes(watch, _all_in(AUTO, {1, 2, 3, 4}), WAIT_S)
+        assert _all_in(AUTO, {1, 2, 3, 4})(handed_back), (handed_back, logs())
         assert topics.wait("offline", {1, 2, 3}), topics.messages()
     finally:
         stop_processes(*procs)
