@@ -190,6 +190,19 @@ class EngineConfig:
     # (the right-hand circle sits on its track, the left-hand one well off it), so it
     # turned upwind, away from a waypoint on the downwind side, for 30 s at a time.
     plan_frame: PlanFrame = "course"
+    # A shortcut past the plan (``AvoidanceEngine._shortcut``): a point ``shortcut_ranges_m``
+    # out, within ``shortcut_half_angle_rad`` of the track, that a turn then a line from here
+    # reaches and whose own line to the waypoint is clear of every keep-out radius (plus
+    # ``shortcut_extra_margin_m``), by exact geometry. Flown instead of the plan when the way
+    # through it is at least ``shortcut_gain`` shorter. The map's cells 40-60 m out are 15 m
+    # wide, so a 50 m gap in a wall, less a keep-out each side, shows as occupied until the
+    # MAV is beside it, and the plan went round the wall's end (wall-gap: 1.3-1.7 times the
+    # optimal length). Empty ranges, or a gain of 1: off.
+    shortcut_ranges_m: tuple[float, ...] = (60.0, 90.0, 120.0, 150.0)
+    shortcut_half_angle_rad: float = math.radians(90.0)
+    shortcut_step_rad: float = math.radians(5.0)
+    shortcut_extra_margin_m: float = 8.0
+    shortcut_gain: float = 0.15
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -372,6 +385,8 @@ class AvoidanceEngine:
         self._crab_rad = 0.0
         # Frames in a row the leg has been blocked by far points only (``far_block_m``).
         self._far_block_frames = 0
+        # The shortcut point in force (NED north, east, down), see ``_shortcut``.
+        self._shortcut_ne: FloatArray | None = None
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -496,6 +511,8 @@ class AvoidanceEngine:
             <= cfg.roll_pursuit_max_crab_rad
         ):
             point = self._farthest_clear_point(ptel, cfg.roll_pursuit_min_m)
+            if wp is not None:
+                point = self._shortcut_or(ptel, wp, point)
             if point is not None:
                 self._pursuit = point[:2]
         return FrameResult(
@@ -601,6 +618,7 @@ class AvoidanceEngine:
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._last_reposition = None
+                self._shortcut_ne = None
                 self._mission_done = False
                 commands.append(SetMode("GUIDED", why))
         elif self.state == "avoiding":
@@ -632,6 +650,7 @@ class AvoidanceEngine:
                     self._count_bounce(tel, wp)
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
+                self._shortcut_ne = None
                 commands.append(SetMode("GUIDED", why))
             elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
                 commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
@@ -905,13 +924,11 @@ class AvoidanceEngine:
             ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
         return ok
 
-    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
-        """The farthest point along the smoothed plan (every 10 m and at its corners, up to
-        ``reposition_max_m`` along it, at least ``min_m`` from the vehicle) whose turn then
-        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
+    def _plan_stations(self, tel: Telemetry, min_m: float) -> tuple[FloatArray, FloatArray]:
+        """Points along the smoothed plan, every 10 m and at its corners, up to
+        ``reposition_max_m`` along it and at least ``min_m`` from the vehicle: NED (north,
+        east) (K, 2) and the down of each (K,)."""
         path = self._path_ned
-        if path.shape[0] < 2:
-            return None
         pos = np.array(tel.pos_ned[:2])
         seg = np.diff(path[:, :2], axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])
@@ -923,24 +940,130 @@ class AvoidanceEngine:
         frac = np.where(seg_len[k] > 0, (stations - cum[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
         cands = path[k, :2] + frac[:, None] * seg[k]
         far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
-        cands, k = cands[far], k[far]
+        return cands[far], path[k[far] + 1, 2]
+
+    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
+        """The farthest point along the smoothed plan (``_plan_stations``) whose turn then
+        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
+        if self._path_ned.shape[0] < 2:
+            return None
+        cands, down = self._plan_stations(tel, min_m)
         if cands.shape[0]:
             ok = np.flatnonzero(self._flights_clear(tel, cands))
             if ok.size:
                 best = int(ok.max())  # the farthest along the plan
-                return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
+                return np.array([cands[best, 0], cands[best, 1], down[best]])
         return None
+
+    def _shortcut_candidates(self) -> FloatArray:
+        """The shortcut points (``EngineConfig.shortcut_ranges_m``) inside the map, planning
+        frame (K, 2)."""
+        cfg = self.config
+        limit = self._reach_limit_m(None)
+        ranges = np.array([r for r in cfg.shortcut_ranges_m if r < limit])
+        half = cfg.shortcut_half_angle_rad
+        bearings = np.arange(-half, half + 1e-9, cfg.shortcut_step_rad)
+        r, b = np.meshgrid(ranges, bearings, indexing="ij")
+        return np.column_stack([(r * np.cos(b)).ravel(), (r * np.sin(b)).ravel()])
+
+    def _first_clear_shortcut(
+        self, tel: Telemetry, goal_xy: FloatArray, cands: FloatArray
+    ) -> int | None:
+        """The first of ``cands`` (planning frame (K, 2), in the order to try them) that a
+        turn then a line reach clear and whose line on to the goal is clear, with every
+        keep-out radius grown by ``shortcut_extra_margin_m``; None: none of them."""
+        inflated = self.planner.inflated_points(
+            self._obstacles, self.config.shortcut_extra_margin_m
+        )
+        p, rho = inflated
+        rho_sq = (rho * rho)[None, :]
+        # The line on to the waypoint, as far as the map reaches: beyond it nothing is known.
+        end = self._clip_to_map(goal_xy)
+        turns_left = 8  # AUTO's turn onto the line rarely matters where the line is clear
+        for chunk in np.array_split(np.arange(cands.shape[0]), -(-cands.shape[0] // 16)):
+            c = cands[chunk]
+            out_clear = ~np.any(_segment_sq_distances(np.zeros_like(c), c, p) < rho_sq, axis=1)
+            on_clear = ~np.any(_segment_sq_distances(c, end - c, p) < rho_sq, axis=1)
+            for k in chunk[out_clear & on_clear]:
+                path = self._auto_path_xy(tel, cands[k])
+                if path is not None and self._points_near_path(path, 0.0, inflated) == 0:
+                    return int(k)
+                turns_left -= 1
+                if turns_left == 0:
+                    return None
+        return None
+
+    def _shortcut(
+        self, tel: Telemetry, wp: Waypoint, max_cost_m: float, keep_cost_m: float | None = None
+    ) -> tuple[FloatArray, float] | None:
+        """The shortcut point whose way to ``wp`` (out to it, then on) is at most
+        ``max_cost_m`` long: NED (north, east, down) and that length (m); None: no such
+        point is clear. The one in force is kept while it stays clear, at least the nearest
+        shortcut range away, and at most ``keep_cost_m`` long (default ``max_cost_m``);
+        else the cheapest. Two ways round a tree can cost within metres of each other, and
+        a choice made afresh each frame swung the MAV from one to the other."""
+        cfg = self.config
+        if not cfg.shortcut_ranges_m or not self._obstacles:
+            return None
+        pos = np.array(tel.pos_ned[:2])
+        goal = ned_to_unrolled_xy(np.array(wp.pos_ned[:2]) - pos, tel.yaw_rad)
+        held = self._shortcut_ne
+        if held is not None:
+            c = ned_to_unrolled_xy(held[:2] - pos, tel.yaw_rad)
+            r = float(np.hypot(c[0], c[1]))
+            cost = r + float(np.hypot(*(goal - c)))
+            keep = max_cost_m if keep_cost_m is None else keep_cost_m
+            if (
+                r >= min(cfg.shortcut_ranges_m)
+                and r < self._reach_limit_m(None)
+                and cost <= keep
+                and self._first_clear_shortcut(tel, goal, c[None, :]) is not None
+            ):
+                return held, cost
+        cands = self._shortcut_candidates()
+        cost = np.hypot(cands[:, 0], cands[:, 1]) + np.hypot(*(goal - cands).T)
+        # Cheapest first, and only those short enough to be flown: where the plan is near the
+        # best way (most frames) nothing is left to check.
+        order = np.argsort(cost, kind="stable")
+        order = order[cost[order] <= max_cost_m]
+        k = self._first_clear_shortcut(tel, goal, cands[order]) if order.size else None
+        if k is None:
+            return None
+        best = int(order[k])
+        ne = unrolled_xy_to_ned(cands[best], tel.yaw_rad) + pos
+        return np.array([ne[0], ne[1], wp.pos_ned[2]]), float(cost[best])
+
+    def _shortcut_or(
+        self, tel: Telemetry, wp: Waypoint, point: FloatArray | None
+    ) -> FloatArray | None:
+        """``point`` (the plan's farthest clear point), or the shortcut (``_shortcut``) when
+        the way through it is ``shortcut_gain`` shorter than the plan's way to ``wp`` (half
+        that to keep the one in force)."""
+        gain = self.config.shortcut_gain
+        path = self._path_ned
+        if gain >= 1.0 or path.shape[0] < 2:
+            self._shortcut_ne = None
+            return point
+        plan_m = _length_m(path[:, :2]) + float(
+            np.hypot(*(np.array(wp.pos_ned[:2]) - path[-1, :2]))
+        )
+        found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
+        self._shortcut_ne = None if found is None else found[0]
+        return point if found is None else found[0]
 
     def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
         """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies
         straight at it from wherever it is, not along our plan, so the target is the farthest
         clear point along the plan (``_farthest_clear_point``, at least ``reposition_min_m``
-        away); else the plan's first corner, which the plan's own first segment reaches
-        clear."""
+        away), or the shortcut past the plan where that is much shorter (``_shortcut_or``);
+        else the plan's first corner, which the plan's own first segment reaches clear."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
         point = self._farthest_clear_point(tel, self.config.reposition_min_m)
+        wp = self.target()
+        if wp is not None:
+            point = self._shortcut_or(tel, wp, point)
         return point if point is not None else np.asarray(path[1], dtype=np.float64)
 
     def _reposition(self, tel: Telemetry) -> list[Command]:

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -519,3 +520,139 @@ def test_after_a_bounce_the_rejoin_wants_the_waypoint_in_view_of_the_nose(
     eng._crab_rad = math.radians(crab_deg)
     goal = 300.0 * np.array([math.cos(math.radians(20.0)), math.sin(math.radians(20.0))])
     assert eng._rejoin_clear(tel(1.0, 0.0, "GUIDED"), goal) is clear
+
+
+def _gapped_wall_engine(gap_m: float, **config: Any) -> AvoidanceEngine:
+    """Waypoint mode heading east at the origin, memory holding a wall 80 m ahead across the
+    whole way (body y from -200 to 200 m, points 1 m apart) but for a gap ``gap_m`` wide
+    whose near edge is 5 m right of the nose. ``config``: more ``EngineConfig`` fields."""
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", **config))
+    ys = np.concatenate([np.arange(-200.0, 5.01, 1.0), np.arange(5.0 + gap_m, 200.01, 1.0)])
+    pts = np.column_stack([np.full(ys.shape, 80.0), ys])
+    wall = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
+    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (wall,), 1)
+    eng._obstacles = eng.memory.obstacles  # the planning frame: the course is the heading
+    return eng
+
+
+def test_a_shortcut_flies_through_a_gap_the_cells_close() -> None:
+    # A 50 m gap: less a keep-out each side (8 m + 2 sigma = 9 m, plus the shortcut's 8 m)
+    # 16 m of it is free. The way (out to the shortcut point, then on to the waypoint)
+    # crosses the wall inside the gap, and both lines pass every wall point outside its
+    # keep-out plus the extra margin (hand check, sampled every 0.25 m).
+    eng = _gapped_wall_engine(50.0)
+    t = tel(0.0, 0.0, "GUIDED")
+    found = eng._shortcut(t, MISSION[0], math.inf)
+    assert found is not None
+    target_ne, cost_m = found
+    pos, goal = np.array([0.0, 0.0]), np.array(MISSION[0].pos_ned[:2])
+    target = np.asarray(target_ne[:2])
+    assert cost_m == pytest.approx(float(np.hypot(*target) + np.hypot(*(goal - target))))
+    edge_m = eng._reach_limit_m(None)  # the line on is judged as far as the map reaches
+    on_end = goal * min(1.0, edge_m / float(np.hypot(*goal)))
+    # Where the way crosses the wall (east 80 m, x ahead is east): its body y (right: south).
+    a, b = (pos, target) if target[1] >= 80.0 else (target, on_end)
+    south_m = -(a[0] + (b[0] - a[0]) * (80.0 - a[1]) / (b[1] - a[1]))
+    assert 5.0 < south_m < 55.0
+    pts = eng.memory.obstacles[0].points_xy
+    pc, cfg = eng.config.planner, eng.config
+    keep_out = pc.safety_margin_m + pc.k_sigma * 0.5 + cfg.shortcut_extra_margin_m
+    edge_m = eng._reach_limit_m(None)  # the line on is judged as far as the map reaches
+    on_end = target + (goal - target) * min(1.0, edge_m / float(np.hypot(*(goal - target))))
+    for a, b in ((pos, target), (target, on_end)):
+        a_body = np.array([a[1], -a[0]])  # NED (north, east) -> body (x east, y south)
+        b_body = np.array([b[1], -b[0]])
+        n = int(np.hypot(*(b - a)) / 0.25) + 2
+        samples = np.linspace(a_body, b_body, n)
+        nearest = np.min(np.hypot(*(samples[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)))
+        assert nearest >= keep_out - 0.3  # 0.25 m sampling, 1 m point spacing
+    # Bounded below the cheapest clear way: none.
+    assert eng._shortcut(t, MISSION[0], cost_m - 1.0) is None
+    # A 15 m gap is closed at every margin: no shortcut.
+    assert _gapped_wall_engine(15.0)._shortcut(t, MISSION[0], math.inf) is None
+
+
+def _chosen(eng: AvoidanceEngine, t: Telemetry, plan_point: np.ndarray) -> np.ndarray:
+    chosen = eng._shortcut_or(t, MISSION[0], plan_point)
+    assert chosen is not None
+    return chosen
+
+
+def _plan_of_length(length_m: float) -> np.ndarray:
+    """A plan (NED, (3, 3)) from the origin to the waypoint 600 m east, over an apex north of
+    the line, ``length_m`` long (at least 600 m)."""
+    apex_north = math.sqrt(max((length_m / 2.0) ** 2 - 300.0**2, 0.0))
+    return np.array([[0.0, 0.0, -40.0], [apex_north, 300.0, -40.0], [0.0, 600.0, -40.0]])
+
+
+def test_the_shortcut_replaces_the_plan_only_when_it_is_much_shorter() -> None:
+    t = tel(0.0, 0.0, "GUIDED")
+    eng = _gapped_wall_engine(50.0)
+    found = eng._shortcut(t, MISSION[0], math.inf)
+    assert found is not None
+    shortcut, cost_m = found
+    plan_point = np.array([-100.0, 100.0, -40.0])
+    gain = eng.config.shortcut_gain
+    # A plan round the wall's end (250 m north, then to the waypoint): far longer.
+    eng._path_ned = np.array([[0.0, 0.0, -40.0], [250.0, 80.0, -40.0], [0.0, 600.0, -40.0]])
+    assert np.allclose(_chosen(eng, t, plan_point), shortcut)
+    # A plan that the shortcut beats by less than the gain, more than half of it: a fresh
+    # engine flies the plan, the one already on the shortcut stays on it...
+    between = cost_m / (1.0 - 0.75 * gain)
+    fresh = _gapped_wall_engine(50.0)
+    fresh._path_ned = _plan_of_length(between)
+    assert np.allclose(_chosen(fresh, t, plan_point), plan_point)
+    eng._path_ned = _plan_of_length(between)
+    assert np.allclose(_chosen(eng, t, plan_point), shortcut)
+    # ... until it beats the plan by less than half the gain.
+    eng._path_ned = _plan_of_length(cost_m / (1.0 - 0.25 * gain))
+    assert np.allclose(_chosen(eng, t, plan_point), plan_point)
+    eng._path_ned = _plan_of_length(between)
+    assert np.allclose(_chosen(eng, t, plan_point), plan_point)
+    # Off: the plan's point, whatever the plan.
+    off = _gapped_wall_engine(50.0, shortcut_ranges_m=())
+    assert off._shortcut(t, MISSION[0], math.inf) is None
+    off._path_ned = eng._path_ned
+    assert np.allclose(_chosen(off, t, plan_point), plan_point)
+
+
+def _flown_to(eng: AvoidanceEngine, t: float, north_m: float, east_m: float) -> Telemetry:
+    """The vehicle of ``_gapped_wall_engine`` moved to (north, east), still heading east:
+    the wall's points shifted into its new body frame (x east, y south); its telemetry."""
+    from dataclasses import replace
+
+    (wall,) = eng.memory.obstacles
+    shift = np.array([east_m, -north_m])
+    eng._obstacles = (replace(wall, points_xy=wall.points_xy - shift),)
+    return Telemetry(
+        t, (north_m, east_m, -40.0), 0.0, 0.0, math.pi / 2, math.pi / 2, 13.0, "GUIDED", 1
+    )
+
+
+def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
+    # A shortcut point 150 m out in force (the cheapest of those 150 m out), where a fresh
+    # choice takes one 60 m out. The vehicle flies on towards it: it stays the target while
+    # the way to it and on stays clear; once the vehicle is nearer to it than the nearest
+    # shortcut range (60 m), a fresh one is chosen.
+    plan = np.array([[0.0, 0.0, -40.0], [250.0, 80.0, -40.0], [0.0, 600.0, -40.0]])
+    far = _gapped_wall_engine(50.0, shortcut_ranges_m=(150.0,))
+    far._path_ned = plan
+    first = _chosen(far, _flown_to(far, 0.0, 0.0, 0.0), np.zeros(3))
+    away_m = float(np.hypot(*first[:2]))
+    assert away_m == pytest.approx(150.0)
+    eng = _gapped_wall_engine(50.0)
+    eng._path_ned = plan
+    eng._shortcut_ne = first
+    for k, f in enumerate((0.0, 0.1, 0.2, 0.35)):
+        fresh = _gapped_wall_engine(50.0)
+        fresh._path_ned = plan
+        here = _flown_to(fresh, 1.0 + k, f * first[0], f * first[1])
+        assert not np.allclose(_chosen(fresh, here, np.zeros(3)), first)
+        at = _flown_to(eng, 1.0 + k, f * first[0], f * first[1])
+        assert np.allclose(_chosen(eng, at, np.zeros(3)), first)
+    near = 1.0 - 59.0 / away_m
+    close = _flown_to(eng, 9.0, near * first[0], near * first[1])
+    again = eng._shortcut_or(close, MISSION[0], np.zeros(3))
+    assert again is None or not np.allclose(again, first)
