@@ -924,11 +924,13 @@ class AvoidanceEngine:
             ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
         return ok
 
-    def _plan_stations(self, tel: Telemetry, min_m: float) -> tuple[FloatArray, FloatArray]:
-        """Points along the smoothed plan, every 10 m and at its corners, up to
-        ``reposition_max_m`` along it and at least ``min_m`` from the vehicle: NED (north,
-        east) (K, 2) and the down of each (K,)."""
+    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
+        """The farthest point along the smoothed plan (every 10 m and at its corners, up to
+        ``reposition_max_m`` along it, at least ``min_m`` from the vehicle) whose turn then
+        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
         path = self._path_ned
+        if path.shape[0] < 2:
+            return None
         pos = np.array(tel.pos_ned[:2])
         seg = np.diff(path[:, :2], axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])
@@ -940,19 +942,12 @@ class AvoidanceEngine:
         frac = np.where(seg_len[k] > 0, (stations - cum[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
         cands = path[k, :2] + frac[:, None] * seg[k]
         far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
-        return cands[far], path[k[far] + 1, 2]
-
-    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
-        """The farthest point along the smoothed plan (``_plan_stations``) whose turn then
-        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
-        if self._path_ned.shape[0] < 2:
-            return None
-        cands, down = self._plan_stations(tel, min_m)
+        cands, k = cands[far], k[far]
         if cands.shape[0]:
             ok = np.flatnonzero(self._flights_clear(tel, cands))
             if ok.size:
                 best = int(ok.max())  # the farthest along the plan
-                return np.array([cands[best, 0], cands[best, 1], down[best]])
+                return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
         return None
 
     def _shortcut_candidates(self) -> FloatArray:
