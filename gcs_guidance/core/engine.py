@@ -18,8 +18,11 @@ no clock; ``time_s`` is always vehicle time handed in):
   for AUTO, then waits for it. Checking the turn, not only the line, is what keeps AUTO from
   turning back across the obstacles and re-blocking its own line.
 
-Outputs are command values (``SetMode``, ``RollCommand``, ``Reposition``,
-``SetMissionCurrent``) for the shell to encode, and ``Transition`` events with reasons.
+Outputs are requests (``Request``: ``SetMode``, ``RollCommand``, ``Reposition``,
+``SetMissionCurrent``) for the shell to turn into MAVLink commands and messages, and
+``Transition`` events with reasons. "Request" is the engine's word; "command" is kept for
+the command mode (``EngineConfig.command``: roll or waypoint, and its roll commands) and
+for MAVLink's COMMAND_LONG / COMMAND_INT (``protocol.commands``).
 """
 
 from __future__ import annotations
@@ -286,7 +289,8 @@ class SetMissionCurrent:
     seq: int
 
 
-Command = SetMode | RollCommand | Reposition | SetMissionCurrent
+# What the engine asks of the vehicle in one step, for the shell to encode.
+Request = SetMode | RollCommand | Reposition | SetMissionCurrent
 
 
 @dataclass(frozen=True, slots=True)
@@ -303,7 +307,7 @@ class FrameResult:
     ``path_ned`` its smoothed path in NED (m). The core reads no clock: the shell times
     ``on_frame`` itself."""
 
-    commands: tuple[Command, ...]
+    requests: tuple[Request, ...]
     events: tuple[Transition, ...]
     plan: PlanResult | None
     pose: Pose2D
@@ -483,7 +487,7 @@ class AvoidanceEngine:
         self._crab_rad = float(wrap_angle_rad(frame_rad - tel.yaw_rad))
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
-        commands: list[Command] = []
+        requests: list[Request] = []
 
         if self.state == "monitor" and tel.mission_seq is not None:
             # Past the last NAV_WAYPOINT (an RTL or loiter item, say) there is no leg to guard.
@@ -499,7 +503,7 @@ class AvoidanceEngine:
         self._occupied = plan.occupied if plan is not None else None
         if plan is None or plan.status != "ok" or self.state == "monitor":
             self._committed = None
-        self._decide(tel, ptel, wp, leg, events, commands)
+        self._decide(tel, ptel, wp, leg, events, requests)
         self._pursuit = None
         if (
             self.state == "avoiding"
@@ -516,7 +520,7 @@ class AvoidanceEngine:
             if point is not None:
                 self._pursuit = point[:2]
         return FrameResult(
-            tuple(commands),
+            tuple(requests),
             tuple(events),
             plan,
             pose,
@@ -585,9 +589,9 @@ class AvoidanceEngine:
         wp: Waypoint | None,
         leg: _Leg,
         events: list[Transition],
-        commands: list[Command],
+        requests: list[Request],
     ) -> None:
-        """The avoidance state machine for one frame: appends its transitions and commands."""
+        """The avoidance state machine for one frame: appends its transitions and requests."""
         cfg = self.config
         plan = leg.plan
         taken_over = tel.mode not in ("AUTO", "GUIDED")
@@ -596,7 +600,7 @@ class AvoidanceEngine:
             why = f"{tel.mode} selected by the pilot or a failsafe: not overriding it"
             self._transition(tel.time_s, "monitor", why, events)
         elif self.state == "avoiding" and not cfg.avoidance_enabled:
-            commands += self._hand_back(tel, "avoidance switched off", events)
+            requests += self._hand_back(tel, "avoidance switched off", events)
         elif self.state == "monitor":
             holding = tel.mission_seq is not None and tel.mission_seq in self.hold_seqs
             if (
@@ -620,17 +624,17 @@ class AvoidanceEngine:
                 self._last_reposition = None
                 self._shortcut_ne = None
                 self._mission_done = False
-                commands.append(SetMode("GUIDED", why))
+                requests.append(SetMode("GUIDED", why))
         elif self.state == "avoiding":
             if tel.mode == "AUTO":
                 # Not switched yet (or the request was lost): ask again; the shell rate-limits.
-                commands.append(SetMode("GUIDED", "still avoiding"))
+                requests.append(SetMode("GUIDED", "still avoiding"))
             if self._mission_done or wp is None:
-                commands += self._hand_back(tel, "mission complete while avoiding", events)
+                requests += self._hand_back(tel, "mission complete while avoiding", events)
             elif leg.clear and self._rejoin_clear(ptel, leg.goal_xy):
                 self._clear_frames += 1
                 if self._clear_frames >= cfg.clear_frames_to_rejoin:
-                    commands += self._hand_back(
+                    requests += self._hand_back(
                         tel,
                         f"past the obstacles: line to waypoint {wp.seq} clear for "
                         f"{self._clear_frames} frames",
@@ -639,7 +643,7 @@ class AvoidanceEngine:
             else:
                 self._clear_frames = 0
             if self.state == "avoiding" and cfg.command == "waypoint":
-                commands += self._reposition(ptel)
+                requests += self._reposition(ptel)
         elif self.state == "rejoining":
             at_item = self._handback_seq is None or tel.mission_seq == self._handback_seq
             if tel.mode == "AUTO" and at_item and tel.time_s - self._rejoin_sent_s > 0.5:
@@ -651,9 +655,9 @@ class AvoidanceEngine:
                 self._transition(tel.time_s, "avoiding", why, events)
                 self._clear_frames = 0
                 self._shortcut_ne = None
-                commands.append(SetMode("GUIDED", why))
+                requests.append(SetMode("GUIDED", why))
             elif tel.time_s - self._rejoin_sent_s > cfg.rejoin_timeout_s:
-                commands += self._hand_back(tel, "AUTO not confirmed: asking again", events)
+                requests += self._hand_back(tel, "AUTO not confirmed: asking again", events)
 
     def _update_completion(self, tel: Telemetry) -> None:
         """Monitor: latch the mission as complete once the vehicle is at its last waypoint;
@@ -843,7 +847,7 @@ class AvoidanceEngine:
         elif not same:
             self._bounces = 0
 
-    def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Command]:
+    def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Request]:
         """Set the mission's current item, then AUTO (the shell sends AUTO once the first is
         acknowledged). Past the last waypoint the item after it, if the mission has one."""
         wp = self.target()
@@ -1061,7 +1065,7 @@ class AvoidanceEngine:
             point = self._shortcut_or(tel, wp, point)
         return point if point is not None else np.asarray(path[1], dtype=np.float64)
 
-    def _reposition(self, tel: Telemetry) -> list[Command]:
+    def _reposition(self, tel: Telemetry) -> list[Request]:
         target = self._reposition_target(tel)
         if target is None:
             return []

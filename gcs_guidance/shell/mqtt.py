@@ -31,7 +31,7 @@ Hostile or broken input never ends a session: every incoming message is handled 
 boundary that answers any error, even an internal one, with a ``command_rejected`` event
 (``topic``, ``reason``). That name is public (docs/live-view.md): its "command" is a message
 sent to the service on the bus (a control or an injection), not a MAVLink command (those are
-``protocol.commands``) nor an engine ``Command``. A publisher that stops publishing while
+``protocol.commands``) nor an engine ``Request``. A publisher that stops publishing while
 messages wait (a task stuck, a connection that accepts nothing) is detected after
 ``publisher_stall_s`` (10 s) and the session is restarted like a lost connection. The retained
 obstacle list goes out on connect and then at most once per ``obstacles_min_interval_s``

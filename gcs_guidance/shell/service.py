@@ -6,7 +6,7 @@ Wiring (all I/O here; the decisions are in ``core.engine``, ``protocol`` and
     link bytes -> MavCodec -> VehicleView / LinkHealth / MissionDownloader / PendingCommands
     GLOBAL_POSITION_INT (vehicle time) -> virtual camera at the camera rate -> engine.on_frame
                                        -> engine.on_telemetry (roll commands, >= 10 Hz)
-    engine commands -> session.Commander (mode-request limit, hand-back) -> actions
+    engine requests -> session.RequestDispatcher (mode-request limit, hand-back) -> actions
                     -> PendingCommands (ACKed ones) / link
 
 Guidance intervals follow vehicle time (``time_boot_ms``), so an accelerated SITL is flown
@@ -32,9 +32,9 @@ import numpy as np
 
 from gcs_guidance.core.engine import (
     AvoidanceEngine,
-    Command,
     EngineConfig,
     FrameResult,
+    Request,
     RollCommand,
     Telemetry,
     Transition,
@@ -80,9 +80,9 @@ from gcs_guidance.shell.ports import LivePage
 from gcs_guidance.shell.session import (
     Action,
     CancelRepositions,
-    Commander,
     ControlRejected,
     HandBackIdle,
+    RequestDispatcher,
     Send,
     Submit,
     back_in_auto,
@@ -331,9 +331,9 @@ class GuidanceService:
         # command was settled (``_note_exit_answer``).
         self._exit_target: tuple[int, int] | None = None
         self._exit_settled_at: int | None = None
-        # What the engine's commands become on the wire, within a few mode requests per
+        # What the engine's requests become on the wire, within a few mode requests per
         # 10 s whatever the vehicle sends, and the hand-back to AUTO (``shell.session``).
-        self.commander = Commander(self.origin)
+        self.dispatcher = RequestDispatcher(self.origin)
         # One round of stream and mission re-requests per 10 s after reboots
         # (``protocol.limits``; service clock).
         self.rerequest = HoldOff(10.0)
@@ -371,8 +371,8 @@ class GuidanceService:
 
     @property
     def mode_limiter(self) -> ModeRequestLimiter:
-        """The limit on mode requests (``commander.mode_limiter``)."""
-        return self.commander.mode_limiter
+        """The limit on mode requests (``dispatcher.mode_limiter``)."""
+        return self.dispatcher.mode_limiter
 
     @property
     def vehicle_sysid(self) -> int | None:
@@ -551,7 +551,7 @@ class GuidanceService:
                     log.warning("command %s", ev.describe())
                 if is_item_result(ev):
                     self._apply(
-                        self.commander.hand_back.on_item_result(
+                        self.dispatcher.hand_back.on_item_result(
                             ev, self._target(), self.link_ok, self._vehicle_mode()
                         )
                     )
@@ -599,12 +599,12 @@ class GuidanceService:
             if isinstance(ev, cmds.CommandResult):
                 log.debug("handing back: %s", ev.describe())
 
-    def _execute(self, commands: tuple[Command, ...] | list[Command], tel: Telemetry) -> None:
+    def _execute(self, requests: tuple[Request, ...] | list[Request], tel: Telemetry) -> None:
         target = self._target()
         if target is None or not self.link_ok or self._stopping:
             return  # nothing is commanded while the link is down, nor once shutdown began
-        self._apply(self.commander.execute(commands, target, tel.time_s, self.clock.now()))
-        self.stats.roll_commands += sum(isinstance(c, RollCommand) for c in commands)
+        self._apply(self.dispatcher.execute(requests, target, tel.time_s, self.clock.now()))
+        self.stats.roll_commands += sum(isinstance(c, RollCommand) for c in requests)
 
     # -- receiving ---------------------------------------------------------------------------
     def _on_gcs_data(self, data: bytes, peer: Any) -> None:
@@ -847,7 +847,7 @@ class GuidanceService:
             self._announce(ev)
         self.last_frame = result
         self._publish_plan(result, engine_ms)
-        self._execute(result.commands, tel)
+        self._execute(result.requests, tel)
         self._publish_oa_db()
         self._publish_obstacle_distance(tel)
         self.stats.frames += 1
@@ -1131,7 +1131,7 @@ class GuidanceService:
         target = self._exit_target
         if target is None or self._exit_settled_at is not None:
             return
-        if isinstance(self.commander.hand_back.state, HandBackIdle) and not any(
+        if isinstance(self.dispatcher.hand_back.state, HandBackIdle) and not any(
             self.commands.is_pending(command, *target)
             for command in (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_DO_SET_MODE)
         ):
@@ -1139,7 +1139,7 @@ class GuidanceService:
 
     async def _hand_back_on_exit(self) -> None:
         """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
-        if not self.commander.took_vehicle or self.engine.state == "monitor" or not self.link_ok:
+        if not self.dispatcher.took_vehicle or self.engine.state == "monitor" or not self.link_ok:
             return
         target = self._target()
         if target is None:
@@ -1153,7 +1153,7 @@ class GuidanceService:
         log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
         self._send_operator(cmds.statustext(f"stopping -> AUTO at item {seq}"))
         # Same order as in flight: the current item first, AUTO once it is acknowledged.
-        self._apply(self.commander.hand_back_on_exit(target, seq))
+        self._apply(self.dispatcher.hand_back_on_exit(target, seq))
         # Room for both commands' full retry budgets (the item, then AUTO) and a heartbeat.
         c = self.commands
         deadline = self.clock.now() + 2 * c.timeout_s * (c.retries + 1) + 2.0

@@ -1,7 +1,7 @@
 """The guidance session's decisions, sans I/O: commanding the vehicle, reading its
 telemetry for the engine, and reading control and injection messages from the bus.
 
-Pure: the engine's commands, command results, vehicle state, bus payloads and ``now_s`` (the
+Pure: the engine's requests, command results, vehicle state, bus payloads and ``now_s`` (the
 service's clock) in; typed actions and parsed values out. Nothing here reads a clock, opens
 a socket or sends a byte. The service
 (``shell/service.py``) carries each action out on its link, in the order given:
@@ -36,8 +36,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from gcs_guidance.core.engine import (
-    Command,
     Reposition,
+    Request,
     RollCommand,
     SetMissionCurrent,
     SetMode,
@@ -202,12 +202,12 @@ def back_in_auto(mode: str | None, mission_seq: int | None, seq: int) -> bool:
     return mode == "AUTO" and (mission_seq or 0) >= seq
 
 
-# -- the engine's commands -----------------------------------------------------------------
+# -- the engine's requests -----------------------------------------------------------------
 
 
 @dataclass
-class Commander:
-    """Turns the engine's commands into MAVLink actions for the vehicle ``target``, within
+class RequestDispatcher:
+    """Turns the engine's requests into MAVLink actions for the vehicle ``target``, within
     the mode-request limit, and runs the hand-back. ``took_vehicle``: the service asked for
     GUIDED at least once (so it owes the vehicle a hand-back on exit)."""
 
@@ -218,22 +218,22 @@ class Commander:
 
     def execute(
         self,
-        commands: Sequence[Command],
+        requests: Sequence[Request],
         target: tuple[int, int],
         time_boot_s: float,
         now_s: float,
     ) -> list[Action]:
-        """The actions for ``commands`` of one engine step, in order; ``time_boot_s`` is the
+        """The actions for ``requests`` of one engine step, in order; ``time_boot_s`` is the
         telemetry's vehicle time (roll targets carry it)."""
         out: list[Action] = []
-        sets_current = any(isinstance(c, SetMissionCurrent) for c in commands)
+        sets_current = any(isinstance(c, SetMissionCurrent) for c in requests)
         if any(
             isinstance(c, SetMissionCurrent) or (isinstance(c, SetMode) and c.mode == "AUTO")
-            for c in commands
+            for c in requests
         ):
             out.append(CancelRepositions(target))
         ts, tc = target
-        for c in commands:
+        for c in requests:
             if isinstance(c, SetMode) and c.mode == "AUTO" and sets_current:
                 continue  # the hand-back sends it once the item is set
             if isinstance(c, SetMode):
@@ -247,7 +247,7 @@ class Commander:
                 # The AUTO that follows the item is counted now: no item without its AUTO.
                 if not self.mode_limiter.allow("AUTO", now_s):
                     continue  # the engine hands back again after its rejoin timeout
-                reason = next((m.reason for m in commands if isinstance(m, SetMode)), "")
+                reason = next((m.reason for m in requests if isinstance(m, SetMode)), "")
                 out += self.hand_back.begin(target, c.seq, reason)
             elif isinstance(c, Reposition):
                 lat, lon, alt = self.origin.ned_to_geodetic(*c.pos_ned)

@@ -10,10 +10,10 @@ import pytest
 from gcs_guidance.core.depth_map import DepthMap
 from gcs_guidance.core.engine import (
     AvoidanceEngine,
-    Command,
     EngineConfig,
     PlanFrame,
     Reposition,
+    Request,
     SetMissionCurrent,
     SetMode,
     Telemetry,
@@ -44,11 +44,11 @@ def test_blocked_leg_takes_guided_and_clear_leg_hands_back_at_the_item() -> None
     eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3))
     res = eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
     assert eng.state == "avoiding"
-    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
+    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.requests)
     eng.memory = type(eng.memory)()  # the obstacle is gone (behind, forgotten)
-    out: list[Command] = []
+    out: list[Request] = []
     for k in range(1, 6):
-        out += eng.on_frame(tel(0.1 * k, 10.0, "GUIDED"), clear_view()).commands
+        out += eng.on_frame(tel(0.1 * k, 10.0, "GUIDED"), clear_view()).requests
     eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "rejoining"
     assert SetMissionCurrent(1) in out
@@ -64,9 +64,9 @@ def test_pilot_or_failsafe_mode_is_never_overridden() -> None:
     res = eng.on_frame(tel(0.1, 1.0, "RTL"), blocked_view())
     eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "monitor"
-    assert res.commands == ()
+    assert res.requests == ()
     # And it does not take the vehicle again while it stays in RTL.
-    assert eng.on_frame(tel(0.2, 2.0, "RTL"), blocked_view()).commands == ()
+    assert eng.on_frame(tel(0.2, 2.0, "RTL"), blocked_view()).requests == ()
 
 
 def test_avoidance_off_hands_back_once() -> None:
@@ -75,9 +75,9 @@ def test_avoidance_off_hands_back_once() -> None:
     eng = AvoidanceEngine(MISSION)
     eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
     eng.config = replace(eng.config, avoidance_enabled=False)
-    first = eng.on_frame(tel(0.1, 1.0, "GUIDED"), blocked_view()).commands
+    first = eng.on_frame(tel(0.1, 1.0, "GUIDED"), blocked_view()).requests
     assert SetMissionCurrent(1) in first
-    again = eng.on_frame(tel(0.2, 2.0, "GUIDED"), blocked_view()).commands
+    again = eng.on_frame(tel(0.2, 2.0, "GUIDED"), blocked_view()).requests
     assert not any(isinstance(c, SetMissionCurrent) for c in again)
 
 
@@ -86,7 +86,7 @@ def test_past_the_last_waypoint_there_is_no_leg_to_guard() -> None:
     eng.set_mission(MISSION, items=4)  # home, two waypoints, an RTL item
     res = eng.on_frame(tel(0.0, 1300.0, "AUTO", seq=3), blocked_view())
     assert eng.target() is None
-    assert eng.state == "monitor" and res.commands == ()
+    assert eng.state == "monitor" and res.requests == ()
 
 
 def test_mission_complete_latches_no_avoidance_at_the_last_waypoint() -> None:
@@ -97,7 +97,7 @@ def test_mission_complete_latches_no_avoidance_at_the_last_waypoint() -> None:
     assert eng.mission_complete
     for k in range(1, 20):
         res = eng.on_frame(tel(0.1 * k, 1190.0 + 13.0 * 0.1 * k, "AUTO", seq=2), blocked_view())
-        assert res.commands == () and eng.state == "monitor"
+        assert res.requests == () and eng.state == "monitor"
     eng.on_frame(tel(3.0, 0.0, "AUTO", seq=1), blocked_view())
     assert not eng.mission_complete and eng.state == "avoiding"
 
@@ -108,7 +108,7 @@ def test_waypoint_behind_with_nothing_in_the_way_is_not_blocked() -> None:
     heading_west = Telemetry(0.0, (0.0, 300.0, -40.0), 0.0, 0.0, -math.pi / 2, -math.pi / 2,
                              13.0, "AUTO", 1)  # fmt: skip
     res = eng.on_frame(heading_west, clear_view())
-    assert eng.state == "monitor" and res.commands == ()
+    assert eng.state == "monitor" and res.requests == ()
 
 
 def test_blocked_reason_counts_the_obstacle_points_near_the_line() -> None:
@@ -136,7 +136,7 @@ def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     over at once."""
     far = render_poles([(250.0, 0.0, 8.0)])
     roll = AvoidanceEngine(MISSION)
-    assert roll.on_frame(tel(0.0, 0.0, "AUTO"), far).commands == ()
+    assert roll.on_frame(tel(0.0, 0.0, "AUTO"), far).requests == ()
     assert roll.state == "monitor"
     near = render_poles([(130.0, 0.0, 8.0)])
     roll.on_frame(tel(9.2, 120.0, "AUTO"), near)
@@ -159,7 +159,7 @@ def test_a_far_block_takes_over_only_once_it_persists() -> None:
     eng = AvoidanceEngine(MISSION, cfg)
     t, east = 0.0, 0.0
     for _ in range(cfg.far_block_frames - 1):
-        assert eng.on_frame(tel(t, east, "AUTO"), far).commands == ()
+        assert eng.on_frame(tel(t, east, "AUTO"), far).requests == ()
         t, east = t + 0.1, east + 1.3
     assert eng.state == "monitor"
     eng.memory = type(eng.memory)()  # the far points moved off the line
@@ -172,7 +172,7 @@ def test_a_far_block_takes_over_only_once_it_persists() -> None:
     res = eng.on_frame(tel(t, east, "AUTO"), far)
     eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "avoiding"
-    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
+    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.requests)
     near = AvoidanceEngine(MISSION, cfg)
     near.on_frame(tel(0.0, 0.0, "AUTO"), render_poles([(130.0, 0.0, 8.0)]))
     assert near.state == "avoiding"
@@ -186,11 +186,11 @@ def test_no_take_over_during_the_take_off() -> None:
     eng = AvoidanceEngine(mission)
     eng.set_mission(mission, items=4, hold_seqs=[1])
     res = eng.on_frame(tel(0.0, 0.0, "AUTO", seq=1), blocked_view())
-    assert eng.state == "monitor" and not res.commands and not res.leg_clear
+    assert eng.state == "monitor" and not res.requests and not res.leg_clear
     res = eng.on_frame(tel(0.1, 1.0, "AUTO", seq=2), blocked_view())
     eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
     assert eng.state == "avoiding"
-    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.commands)
+    assert any(isinstance(c, SetMode) and c.mode == "GUIDED" for c in res.requests)
 
 
 def _heading(t: float, east: float, mode: str, yaw_deg: float) -> Telemetry:
@@ -415,7 +415,7 @@ def test_the_reposition_point_sent_lies_beyond_the_target_on_its_bearing() -> No
     assert eng.state == "avoiding"
     sent = [
         c
-        for c in eng.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).commands
+        for c in eng.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).requests
         if isinstance(c, Reposition)
     ]
     assert len(sent) == 1
@@ -433,7 +433,7 @@ def test_the_reposition_point_sent_lies_beyond_the_target_on_its_bearing() -> No
     off.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
     plain = [
         c
-        for c in off.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).commands
+        for c in off.on_frame(tel(0.1, 1.3, "GUIDED"), blocked_view()).requests
         if isinstance(c, Reposition)
     ]
     assert off._last_reposition is not None

@@ -114,7 +114,7 @@ async def test_mode_requests_stay_limited_even_if_the_engine_flaps() -> None:
             res = on_frame(tel, depth)
             frames[0] += 1
             mode = "GUIDED" if frames[0] % 2 else "AUTO"
-            return replace(res, commands=(*res.commands, SetMode(mode, "flapping")))
+            return replace(res, requests=(*res.requests, SetMode(mode, "flapping")))
 
         service.engine.on_frame = flapping
 

@@ -1,10 +1,10 @@
 """The session's commanding (``shell/session.py``) against the SITL's own protocol object.
 
-No sockets and no clock: the ground-station side (``Commander`` + ``PendingCommands``) and the
-vehicle side (``sitl.protocol.vehicle.VehicleProtocol`` over an ``Autopilot``) exchange real
-MAVLink bytes through a ``Wire`` that holds each direction until the test delivers it, so a
-test can look at what is in flight between the two steps of a hand-back. Times are passed
-in by the test.
+No sockets and no clock: the ground-station side (``RequestDispatcher`` + ``PendingCommands``)
+and the vehicle side (``sitl.protocol.vehicle.VehicleProtocol`` over an ``Autopilot``)
+exchange real MAVLink bytes through a ``Wire`` that holds each direction until the test
+delivers it, so a test can look at what is in flight between the two steps of a hand-back.
+Times are passed in by the test.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from gcs_guidance.core.engine import Command, Reposition, RollCommand, SetMissionCurrent, SetMode
+from gcs_guidance.core.engine import Reposition, Request, RollCommand, SetMissionCurrent, SetMode
 from gcs_guidance.errors import InvalidInputError
 from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import MavCodec, mavlink
@@ -29,10 +29,10 @@ from gcs_guidance.shell.session import (
     Action,
     AwaitingItem,
     CancelRepositions,
-    Commander,
     ControlRejected,
     ControlRequest,
     HandBackIdle,
+    RequestDispatcher,
     Send,
     Submit,
     back_in_auto,
@@ -82,8 +82,10 @@ class Wire:
         self.vehicle_codec = LinkCodec(*VEHICLE)
         self.gcs_codec = MavCodec(255, 190)
         self.pending = cmds.PendingCommands(src_system=255)
-        self.commander = (
-            Commander(ORIGIN) if limiter is None else Commander(ORIGIN, mode_limiter=limiter)
+        self.dispatcher = (
+            RequestDispatcher(ORIGIN)
+            if limiter is None
+            else RequestDispatcher(ORIGIN, mode_limiter=limiter)
         )
         self.uplink: list[bytes] = []  # sent by the ground station, not yet delivered
         self.downlink: list[bytes] = []  # sent by the vehicle, not yet delivered
@@ -93,8 +95,10 @@ class Wire:
         self.heard_mode: str | None = None
 
     # -- the ground station (what GuidanceService does with the session's actions) ----------
-    def execute(self, commands: Sequence[Command], now_s: float) -> None:
-        self.apply(self.commander.execute(commands, VEHICLE, time_boot_s=now_s, now_s=now_s), now_s)
+    def execute(self, requests: Sequence[Request], now_s: float) -> None:
+        self.apply(
+            self.dispatcher.execute(requests, VEHICLE, time_boot_s=now_s, now_s=now_s), now_s
+        )
 
     def apply(self, actions: list[Action], now_s: float) -> None:
         for action in actions:
@@ -118,7 +122,7 @@ class Wire:
             if isinstance(ev, cmds.CommandResult):
                 self.results.append(ev)
                 if is_item_result(ev):
-                    actions = self.commander.hand_back.on_item_result(
+                    actions = self.dispatcher.hand_back.on_item_result(
                         ev, VEHICLE, True, self.heard_mode
                     )
                     self.apply(actions, now_s)
@@ -175,7 +179,7 @@ def guided(wire: Wire) -> None:
     wire.round_trip(0.0)
     wire = wire  # mypy: drop the narrowing of wire.autopilot.mode (mypy#17537)
     assert wire.autopilot.mode == Mode.GUIDED
-    assert wire.commander.took_vehicle
+    assert wire.dispatcher.took_vehicle
 
 
 def test_hand_back_sends_auto_only_after_the_item_is_acknowledged() -> None:
@@ -185,15 +189,15 @@ def test_hand_back_sends_auto_only_after_the_item_is_acknowledged() -> None:
     wire.execute([SetMissionCurrent(3), AUTO], now_s=5.0)
     # Step one only: the engine's AUTO waits for the item's ACK.
     assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MISSION_CURRENT, 3.0)]
-    assert wire.commander.hand_back.state == AwaitingItem(3, "past the obstacles")
+    assert wire.dispatcher.hand_back.state == AwaitingItem(3, "past the obstacles")
     wire.deliver(5.1)
     # The vehicle has moved its resume point but, still in GUIDED, keeps flying its target.
     assert wire.autopilot.mission_current == 3
     assert wire.autopilot.mode == Mode.GUIDED
     wire.receive(5.2)  # the ACK
     assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MODE, AUTO_NUMBER)]
-    wire = wire  # mypy: drop the narrowing of wire.commander.hand_back.state (mypy#17537)
-    assert wire.commander.hand_back.state == HandBackIdle()
+    wire = wire  # mypy: drop the narrowing of wire.dispatcher.hand_back.state (mypy#17537)
+    assert wire.dispatcher.hand_back.state == HandBackIdle()
     wire.round_trip(5.3)
     wire = wire  # mypy: drop the narrowing of wire.autopilot.mode (mypy#17537)
     assert wire.autopilot.mode == Mode.AUTO
@@ -215,7 +219,7 @@ def test_a_pilots_mode_before_the_items_ack_ends_the_hand_back_without_auto() ->
     wire.heard_mode = "FBWA"
     wire.receive(5.2)  # the ACK
     assert wire.in_flight() == []
-    assert wire.commander.hand_back.state == HandBackIdle()
+    assert wire.dispatcher.hand_back.state == HandBackIdle()
     wire.round_trip(5.3)
     assert wire.autopilot.mode == Mode.FBWA
     # In GUIDED (the mode the service set), the same ACK is followed by AUTO.
@@ -251,7 +255,7 @@ def test_an_unanswered_item_is_retried_then_handed_back_without_its_ack() -> Non
     for t in (10.5, 11.0, 12.0, 13.0):
         wire.poll(t)
     assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MISSION_CURRENT, 2.0)] * 4
-    assert wire.commander.hand_back.state == AwaitingItem(2, "past the obstacles")
+    assert wire.dispatcher.hand_back.state == AwaitingItem(2, "past the obstacles")
     wire.uplink.clear()  # all four lost
     wire.poll(14.0)
     assert wire.results[-1].outcome is cmds.CommandOutcome.TIMED_OUT
@@ -280,14 +284,14 @@ def test_a_newer_item_request_supersedes_and_auto_follows_it() -> None:
     wire.round_trip(7.1)
     assert (wire.autopilot.mode, wire.autopilot.mission_current) == (Mode.AUTO, 2)
     # The late ACK of item 2 finds no hand-back waiting: no second AUTO.
-    assert wire.commander.hand_back.state == HandBackIdle()
+    assert wire.dispatcher.hand_back.state == HandBackIdle()
     assert wire.in_flight() == []
 
 
 def test_the_hand_back_on_exit_uses_the_same_two_steps() -> None:
     wire = Wire()
     guided(wire)
-    wire.apply(wire.commander.hand_back_on_exit(VEHICLE, 2), now_s=30.0)
+    wire.apply(wire.dispatcher.hand_back_on_exit(VEHICLE, 2), now_s=30.0)
     assert wire.in_flight() == [("COMMAND_LONG", DO_SET_MISSION_CURRENT, 2.0)]
     wire.round_trip(30.1)
     wire.round_trip(30.2)
@@ -295,28 +299,28 @@ def test_the_hand_back_on_exit_uses_the_same_two_steps() -> None:
 
 
 def test_a_lost_link_abandons_the_hand_back() -> None:
-    commander = Commander(ORIGIN)
-    commander.execute([SetMissionCurrent(2)], VEHICLE, 0.0, 0.0)
-    assert commander.hand_back.state == AwaitingItem(2, "")
+    dispatcher = RequestDispatcher(ORIGIN)
+    dispatcher.execute([SetMissionCurrent(2)], VEHICLE, 0.0, 0.0)
+    assert dispatcher.hand_back.state == AwaitingItem(2, "")
     result = cmds.CommandResult(
         DO_SET_MISSION_CURRENT, "", 1, 1, cmds.CommandOutcome.CANCELLED, None, None, 1, 0.0, 1.0
     )
-    assert commander.hand_back.on_item_result(result, VEHICLE, link_ok=False) == []
-    commander = commander  # mypy: drop the narrowing of commander.hand_back.state (mypy#17537)
-    assert commander.hand_back.state == HandBackIdle()
+    assert dispatcher.hand_back.on_item_result(result, VEHICLE, link_ok=False) == []
+    dispatcher = dispatcher  # mypy: drop the narrowing of dispatcher.hand_back.state (mypy#17537)
+    assert dispatcher.hand_back.state == HandBackIdle()
     # And with no hand-back waiting, a result asks for nothing.
-    assert commander.hand_back.on_item_result(result, VEHICLE, link_ok=True) == []
+    assert dispatcher.hand_back.on_item_result(result, VEHICLE, link_ok=True) == []
 
 
 def test_every_hand_back_and_auto_cancels_reposition_retries_first() -> None:
-    commander = Commander(ORIGIN)
-    actions = commander.execute([SetMissionCurrent(2), AUTO], VEHICLE, 0.0, 0.0)
+    dispatcher = RequestDispatcher(ORIGIN)
+    actions = dispatcher.execute([SetMissionCurrent(2), AUTO], VEHICLE, 0.0, 0.0)
     assert actions[0] == CancelRepositions(VEHICLE)
     assert isinstance(actions[1], Submit) and actions[1].tag == "mission current 2"
     assert len(actions) == 2  # AUTO follows the item's result
-    assert commander.execute([AUTO], VEHICLE, 0.0, 5.0)[0] == CancelRepositions(VEHICLE)
+    assert dispatcher.execute([AUTO], VEHICLE, 0.0, 5.0)[0] == CancelRepositions(VEHICLE)
     assert not any(
-        isinstance(a, CancelRepositions) for a in commander.execute([GUIDED], VEHICLE, 0.0, 9.0)
+        isinstance(a, CancelRepositions) for a in dispatcher.execute([GUIDED], VEHICLE, 0.0, 9.0)
     )
 
 
@@ -335,8 +339,8 @@ def test_mode_requests_are_limited_per_mode_and_per_window() -> None:
     # A hand-back counts its AUTO when the item is asked for: refused too, nothing sent.
     wire.execute([SetMissionCurrent(2), AUTO], now_s=9.99)
     assert len(wire.in_flight()) == 10
-    assert wire.commander.mode_limiter.refused == 3
-    assert wire.commander.hand_back.state == HandBackIdle()
+    assert wire.dispatcher.mode_limiter.refused == 3
+    assert wire.dispatcher.hand_back.state == HandBackIdle()
     # At t = 10.0 the request of t = 0 has left the window.
     wire.execute([SetMissionCurrent(2), AUTO], now_s=10.0)
     assert wire.in_flight()[-1] == ("COMMAND_LONG", DO_SET_MISSION_CURRENT, 2.0)
@@ -360,9 +364,9 @@ def test_roll_and_reposition_reach_the_vehicle_in_its_frames() -> None:
 
 
 def test_roll_time_boot_ms_wraps_at_32_bits() -> None:
-    commander = Commander(ORIGIN)
+    dispatcher = RequestDispatcher(ORIGIN)
     # 2**32 ms + 5 ms of vehicle time (a vehicle up for 49.7 days).
-    (send,) = commander.execute([RollCommand(0.0)], VEHICLE, (2**32 + 5) / 1000.0, 0.0)
+    (send,) = dispatcher.execute([RollCommand(0.0)], VEHICLE, (2**32 + 5) / 1000.0, 0.0)
     assert isinstance(send, Send)
     assert send.msg.time_boot_ms == 5
 

@@ -242,7 +242,7 @@ async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto(
     at the item, and stay there once the service has gone (its GCS failsafe would put a
     vehicle left in GUIDED into RTL after 5 s)."""
     f = Flight()
-    while not f.service.commander.took_vehicle:
+    while not f.service.dispatcher.took_vehicle:
         assert f.autopilot.time_s < 60.0, "the service never took the vehicle"
         f.step()
     st = f.service.vehicle_view.state
