@@ -656,3 +656,43 @@ def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
     close = _flown_to(eng, 9.0, near * first[0], near * first[1])
     again = eng._shortcut_or(close, MISSION[0], np.zeros(3))
     assert again is None or not np.allclose(again, first)
+
+
+def _pole_engine(x_m: float, y_m: float, **config: Any) -> AvoidanceEngine:
+    """Waypoint mode heading east at the origin, a plan straight to the waypoint 600 m east,
+    memory holding one pole (8 points 1 m round body (x_m, y_m): x east, y south)."""
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", **config))
+    a = np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)
+    pts = np.column_stack([x_m + np.cos(a), y_m + np.sin(a)])
+    pole = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * 0.25, 0.0, 0.0)
+    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (pole,), 1)
+    eng._obstacles = eng.memory.obstacles
+    eng._path_ned = np.array([[0.0, 0.0, -40.0], [0.0, 600.0, -40.0]])
+    eng.target_index = 0  # on_frame sets it from the mission's current item
+    return eng
+
+
+def test_the_reposition_target_keeps_the_extra_margin_where_a_point_can() -> None:
+    # A pole 120 m ahead whose nearest point is 9.5 m left of the plan: outside its keep-out
+    # (8 m + 2 sigma = 9 m), inside it grown by the 3 m extra. Stations lie every 10 m from
+    # 45 m: the last clear with the extra is 105 m out (past it the line comes within
+    # 12 m of a point), while the keep-out alone lets the plan be followed to 195 m, with
+    # half a metre to spare (hand check). Left, because for a point dead ahead AUTO's turn
+    # model starts with a sliver of a right turn (the bearing is 1e-15 rad, not 0).
+    t = tel(0.0, 0.0, "GUIDED")
+    eng = _pole_engine(120.0, -10.5)
+    assert eng.config.reposition_extra_margin_m == 3.0
+    target = eng._reposition_target(t)
+    assert target is not None
+    assert target[:2] == pytest.approx((0.0, 105.0), abs=1e-6)
+    assert _margin_m(eng, target[:2], t) >= 3.0
+    plain_eng = _pole_engine(120.0, -10.5, reposition_extra_margin_m=0.0)
+    plain = plain_eng._reposition_target(t)
+    assert plain is not None and plain[:2] == pytest.approx((0.0, 195.0), abs=1e-6)
+    assert 0.0 <= _margin_m(plain_eng, plain[:2], t) < 3.0
+    # The same pole 40 m ahead: no station is clear with the extra, so the keep-out alone
+    # chooses (the farthest station), rather than nothing.
+    near = _pole_engine(40.0, -10.5)._reposition_target(t)
+    assert near is not None and near[:2] == pytest.approx((0.0, 195.0), abs=1e-6)
