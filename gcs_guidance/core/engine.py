@@ -115,13 +115,6 @@ class EngineConfig:
     # line checked clear was not what the vehicle flew, and in the eval 11 waypoint-mode
     # runs passed closer than 5 m to an obstacle (none with the point moved out).
     reposition_aim_m: float = 200.0
-    # ... and the farthest clear point of the plan is chosen with every keep-out radius
-    # grown by this much (m), or by nothing where no point is clear so. ArduPlane's and the
-    # stub's guided flight to a point strays some metres from the straight line checked (the
-    # point is re-sent as the vehicle moves), and with no growth 16 of 165 waypoint-mode
-    # eval runs passed within 7 m of an obstacle, 2 within 5 m (docs/evaluation.md,
-    # "Session 14").
-    reposition_extra_margin_m: float = 3.0
     # Roll mode: steer for the farthest point along the plan, at least this far away and at
     # most ``reposition_max_m``, that a turn then a straight line from here reaches clear of
     # every keep-out radius, as waypoint mode's DO_REPOSITION does (0: follow the plan's own
@@ -244,10 +237,8 @@ class EngineConfig:
             raise InvalidInputError("EngineConfig: far block frames >= 1, far block m > 0")
         if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
             raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
-        if not self.reposition_extra_margin_m >= 0.0 or not self.far_keepout_range_m > 0.0:
-            raise InvalidInputError(
-                "EngineConfig: reposition extra margin >= 0, far keep-out range > 0"
-            )
+        if not self.far_keepout_range_m > 0.0:
+            raise InvalidInputError("EngineConfig: far keep-out range > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -935,33 +926,28 @@ class AvoidanceEngine:
         model_m = turn_radius_m(max(tel.airspeed_mps, 5.0), cfg.auto_bank_rad)
         return max(cfg.auto_turn_slack, self.turns.ratio) * model_m
 
-    def _flights_clear(
-        self, tel: Telemetry, targets_ne: FloatArray, extra_margin_m: float = 0.0
-    ) -> NDArray[np.bool_]:
+    def _flights_clear(self, tel: Telemetry, targets_ne: FloatArray) -> NDArray[np.bool_]:
         """For each target (K, 2) NED north/east: whether the autopilot's own way to it from
         the current pose, a turn then the straight line, passes no obstacle point closer than
-        its keep-out radius plus ``extra_margin_m`` (exact geometry, as the leg test: a
-        coarse far cell, judged by its covered fraction, may be free with an obstacle in
-        it, and ArduPlane flies straight at the target whatever the cells say)."""
+        its keep-out radius (exact geometry, as the leg test: a coarse far cell, judged by
+        its covered fraction, may be free with an obstacle in it, and ArduPlane flies
+        straight at the target whatever the cells say)."""
         targets = np.atleast_2d(targets_ne)
         ok = np.ones(targets.shape[0], dtype=bool)
         if not self._obstacles:
             return ok
         goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
         # The points and their radii once for every target, not once per target.
-        inflated = self.planner.inflated_points(self._obstacles, extra_margin_m)
+        inflated = self.planner.inflated_points(self._obstacles)
         for k, goal in enumerate(np.atleast_2d(goals)):
             path = self._auto_path_xy(tel, goal)
             ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
         return ok
 
-    def _farthest_clear_point(
-        self, tel: Telemetry, min_m: float, extra_margin_m: float = 0.0
-    ) -> FloatArray | None:
+    def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
         """The farthest point along the smoothed plan (every 10 m and at its corners, up to
         ``reposition_max_m`` along it, at least ``min_m`` from the vehicle) whose turn then
-        line from here is clear (``_flights_clear``) with ``extra_margin_m``, or else with
-        none: NED (north, east, down), or None."""
+        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -978,9 +964,7 @@ class AvoidanceEngine:
         far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
         cands, k = cands[far], k[far]
         if cands.shape[0]:
-            ok = np.flatnonzero(self._flights_clear(tel, cands, extra_margin_m))
-            if ok.size == 0 and extra_margin_m > 0.0:
-                ok = np.flatnonzero(self._flights_clear(tel, cands))
+            ok = np.flatnonzero(self._flights_clear(tel, cands))
             if ok.size:
                 best = int(ok.max())  # the farthest along the plan
                 return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
@@ -1086,14 +1070,12 @@ class AvoidanceEngine:
         """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies
         straight at it from wherever it is, not along our plan, so the target is the farthest
         clear point along the plan (``_farthest_clear_point``, at least ``reposition_min_m``
-        away, with ``reposition_extra_margin_m``), or the shortcut past the plan where that
-        is much shorter (``_shortcut_or``); else the plan's first corner, which the plan's
-        own first segment reaches clear."""
+        away), or the shortcut past the plan where that is much shorter (``_shortcut_or``);
+        else the plan's first corner, which the plan's own first segment reaches clear."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
-        cfg = self.config
-        point = self._farthest_clear_point(tel, cfg.reposition_min_m, cfg.reposition_extra_margin_m)
+        point = self._farthest_clear_point(tel, self.config.reposition_min_m)
         wp = self.target()
         if wp is not None:
             point = self._shortcut_or(tel, wp, point)

@@ -60,7 +60,6 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
         "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
         "reposition_aim_m": (float, 0.0, 10000.0, True),
-        "reposition_extra_margin_m": (float, 0.0, 1000.0, True),
         "escape_bearings": (int, 0, 720, True),
         "escape_reach_m": (float, 0.0, 10000.0, False),
         "escape_margin_cap_m": (float, 0.0, 1000.0, True),

@@ -675,30 +675,6 @@ def _pole_engine(x_m: float, y_m: float, sigma_m: float = 0.5, **config: Any) ->
     return eng
 
 
-def test_the_reposition_target_keeps_the_extra_margin_where_a_point_can() -> None:
-    # A pole 120 m ahead whose nearest point is 9.5 m left of the plan: outside its keep-out
-    # (8 m + 2 sigma = 9 m), inside it grown by the 3 m extra. Stations lie every 10 m from
-    # 45 m: the last clear with the extra is 105 m out (past it the line comes within
-    # 12 m of a point), while the keep-out alone lets the plan be followed to 195 m, with
-    # half a metre to spare (hand check). Left, because for a point dead ahead AUTO's turn
-    # model starts with a sliver of a right turn (the bearing is 1e-15 rad, not 0).
-    t = tel(0.0, 0.0, "GUIDED")
-    eng = _pole_engine(120.0, -10.5)
-    assert eng.config.reposition_extra_margin_m == 3.0
-    target = eng._reposition_target(t)
-    assert target is not None
-    assert target[:2] == pytest.approx((0.0, 105.0), abs=1e-6)
-    assert _margin_m(eng, target[:2], t) >= 3.0
-    plain_eng = _pole_engine(120.0, -10.5, reposition_extra_margin_m=0.0)
-    plain = plain_eng._reposition_target(t)
-    assert plain is not None and plain[:2] == pytest.approx((0.0, 195.0), abs=1e-6)
-    assert 0.0 <= _margin_m(plain_eng, plain[:2], t) < 3.0
-    # The same pole 40 m ahead: no station is clear with the extra, so the keep-out alone
-    # chooses (the farthest station), rather than nothing.
-    near = _pole_engine(40.0, -10.5)._reposition_target(t)
-    assert near is not None and near[:2] == pytest.approx((0.0, 195.0), abs=1e-6)
-
-
 def test_a_far_point_blocks_within_the_safety_margin_only() -> None:
     # Waypoint mode. A pole whose nearest point is 12 m left of the line, sigma 4 m: its
     # keep-out is 8 m + 2 sigma = 16 m. 180 m out (beyond far_keepout_range_m, 150 m) only
