@@ -152,14 +152,6 @@ class EngineConfig:
     # than before): left off until that is understood (docs/evaluation.md, session 12).
     far_block_m: float = 200.0
     far_block_frames: int = 1
-    # Waypoint mode: an obstacle point farther than this (m) blocks the leg only within the
-    # planner's safety margin of AUTO's way, without the k-sigma term (inf: with it). Out
-    # there sigma is 4-5 m, and a point whose estimate strayed 15 m toward the line from an
-    # obstacle 30 m beside it grazed the grown keep-out for one frame and started a GUIDED
-    # episode of 1-3 s (dogleg-s4, dogleg-s11). A point on the line still blocks at any
-    # range, so a wall ahead is met in time; nearer, the whole keep-out counts (roll mode's
-    # block horizon is this range already). Handing back keeps the whole keep-out.
-    far_keepout_range_m: float = 150.0
     # No collision-free path at the full margin: the paper's least-risk heading (the start
     # cell farthest from any obstacle point), flown ``escape_reach_m`` out. With
     # ``escape_bearings`` > 0 (an experiment, off by default), instead the escape target: a
@@ -237,8 +229,6 @@ class EngineConfig:
             raise InvalidInputError("EngineConfig: far block frames >= 1, far block m > 0")
         if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
             raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
-        if not self.far_keepout_range_m > 0.0:
-            raise InvalidInputError("EngineConfig: far keep-out range > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -748,20 +738,14 @@ class AvoidanceEngine:
 
     def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> tuple[int, float]:
         """Obstacle points too near AUTO's way to the goal (inside the block horizon): how
-        many, and the range (m) of the nearest of them from the MAV (inf: none). In waypoint
-        mode a point beyond ``far_keepout_range_m`` keeps out by the safety margin alone."""
-        cfg = self.config
+        many, and the range (m) of the nearest of them from the MAV (inf: none)."""
         if not self._obstacles:
             return 0, math.inf
-        reach = cfg.horizons()[0]
+        reach = self.config.horizons()[0]
         pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
             pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
-        p, rho = self.planner.inflated_points(self._obstacles)
-        if cfg.command == "waypoint" and math.isfinite(cfg.far_keepout_range_m) and p.shape[0]:
-            far = np.hypot(p[:, 0], p[:, 1]) > cfg.far_keepout_range_m
-            rho = np.where(far, np.minimum(rho, cfg.planner.safety_margin_m), rho)
-        p, near = self._near_path(pts, 0.0, (p, rho))
+        p, near = self._near_path(pts, 0.0)
         count = int(np.count_nonzero(near))
         if count == 0:
             return 0, math.inf

@@ -68,7 +68,6 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "no_path_margin_m": (float, 0.0, 1000.0, True),
         "far_block_m": (float, 0.0, math.inf, False),
         "far_block_frames": (int, 1, 10000, True),
-        "far_keepout_range_m": (float, 0.0, math.inf, False),
         "shortcut_gain": (float, 0.0, 1.0, True),
         "shortcut_extra_margin_m": (float, 0.0, 1000.0, True),
     },

@@ -656,38 +656,3 @@ def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
     close = _flown_to(eng, 9.0, near * first[0], near * first[1])
     again = eng._shortcut_or(close, MISSION[0], np.zeros(3))
     assert again is None or not np.allclose(again, first)
-
-
-def _pole_engine(x_m: float, y_m: float, sigma_m: float = 0.5, **config: Any) -> AvoidanceEngine:
-    """Waypoint mode heading east at the origin, a plan straight to the waypoint 600 m east,
-    memory holding one pole (8 points 1 m round body (x_m, y_m): x east, y south; position
-    standard deviation ``sigma_m``)."""
-    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
-
-    eng = AvoidanceEngine(MISSION, EngineConfig(**{"command": "waypoint", **config}))
-    a = np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)
-    pts = np.column_stack([x_m + np.cos(a), y_m + np.sin(a)])
-    pole = TrackedObstacle(0, pts, pts.mean(axis=0), np.eye(2) * sigma_m**2, 0.0, 0.0)
-    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (pole,), 1)
-    eng._obstacles = eng.memory.obstacles
-    eng._path_ned = np.array([[0.0, 0.0, -40.0], [0.0, 600.0, -40.0]])
-    eng.target_index = 0  # on_frame sets it from the mission's current item
-    return eng
-
-
-def test_a_far_point_blocks_within_the_safety_margin_only() -> None:
-    # Waypoint mode. A pole whose nearest point is 12 m left of the line, sigma 4 m: its
-    # keep-out is 8 m + 2 sigma = 16 m. 180 m out (beyond far_keepout_range_m, 150 m) only
-    # the 8 m margin counts and the leg is clear; 100 m out, or with the range set to inf,
-    # the whole keep-out counts and it is blocked. A point on the line blocks at 180 m.
-    goal = np.array([600.0, 0.0])
-    t = tel(0.0, 0.0, "AUTO")
-    assert _pole_engine(180.0, -13.0, 4.0)._points_near_auto_path(t, goal)[0] == 0
-    n, nearest_m = _pole_engine(100.0, -13.0, 4.0)._points_near_auto_path(t, goal)
-    assert n > 0 and nearest_m == pytest.approx(math.hypot(100.0, 12.0), abs=1.5)
-    inf = _pole_engine(180.0, -13.0, 4.0, far_keepout_range_m=math.inf)
-    assert inf._points_near_auto_path(t, goal)[0] > 0
-    assert _pole_engine(180.0, 0.0, 4.0)._points_near_auto_path(t, goal)[0] > 0
-    # Roll mode keeps the whole keep-out (its own block horizon is that range).
-    roll = _pole_engine(140.0, -13.0, 4.0, command="roll", far_keepout_range_m=100.0)
-    assert roll._points_near_auto_path(t, goal)[0] > 0
