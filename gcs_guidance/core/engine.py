@@ -389,8 +389,10 @@ class AvoidanceEngine:
         self._crab_rad = 0.0
         # Frames in a row the leg has been blocked by far points only (``far_block_m``).
         self._far_block_frames = 0
-        # The shortcut point in force (NED north, east, down), see ``_shortcut``.
+        # The shortcut point in force (NED north, east, down), see ``_shortcut``, and the
+        # points tried, fixed by the config and the map (planning frame (K, 2)).
         self._shortcut_ne: FloatArray | None = None
+        self._shortcut_cands = self._shortcut_candidates()
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -966,14 +968,16 @@ class AvoidanceEngine:
         return np.column_stack([(r * np.cos(b)).ravel(), (r * np.sin(b)).ravel()])
 
     def _first_clear_shortcut(
-        self, tel: Telemetry, goal_xy: FloatArray, cands: FloatArray
+        self,
+        tel: Telemetry,
+        goal_xy: FloatArray,
+        cands: FloatArray,
+        inflated: tuple[FloatArray, FloatArray],
     ) -> int | None:
         """The first of ``cands`` (planning frame (K, 2), in the order to try them) that a
-        turn then a line reach clear and whose line on to the goal is clear, with every
-        keep-out radius grown by ``shortcut_extra_margin_m``; None: none of them."""
-        inflated = self.planner.inflated_points(
-            self._obstacles, self.config.shortcut_extra_margin_m
-        )
+        turn then a line reach clear and whose line on to the goal is clear, against the
+        points and keep-out radii ``inflated`` (grown by ``shortcut_extra_margin_m``); None:
+        none of them."""
         p, rho = inflated
         rho_sq = (rho * rho)[None, :]
         # The line on to the waypoint, as far as the map reaches: beyond it nothing is known.
@@ -1006,6 +1010,7 @@ class AvoidanceEngine:
             return None
         pos = np.array(tel.pos_ned[:2])
         goal = ned_to_unrolled_xy(np.array(wp.pos_ned[:2]) - pos, tel.yaw_rad)
+        inflated = self.planner.inflated_points(self._obstacles, cfg.shortcut_extra_margin_m)
         held = self._shortcut_ne
         if held is not None:
             c = ned_to_unrolled_xy(held[:2] - pos, tel.yaw_rad)
@@ -1016,16 +1021,16 @@ class AvoidanceEngine:
                 r >= min(cfg.shortcut_ranges_m)
                 and r < self._reach_limit_m(None)
                 and cost <= keep
-                and self._first_clear_shortcut(tel, goal, c[None, :]) is not None
+                and self._first_clear_shortcut(tel, goal, c[None, :], inflated) is not None
             ):
                 return held, cost
-        cands = self._shortcut_candidates()
+        cands = self._shortcut_cands
         cost = np.hypot(cands[:, 0], cands[:, 1]) + np.hypot(*(goal - cands).T)
         # Cheapest first, and only those short enough to be flown: where the plan is near the
         # best way (most frames) nothing is left to check.
         order = np.argsort(cost, kind="stable")
         order = order[cost[order] <= max_cost_m]
-        k = self._first_clear_shortcut(tel, goal, cands[order]) if order.size else None
+        k = self._first_clear_shortcut(tel, goal, cands[order], inflated) if order.size else None
         if k is None:
             return None
         best = int(order[k])
