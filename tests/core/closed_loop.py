@@ -85,6 +85,13 @@ def _digest(*arrays: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def _digest_rounded(*arrays: np.ndarray) -> str:
+    """``_digest`` of the arrays rounded to float32. Detections and memory come from sums and
+    means that numpy vectorises by the CPU's SIMD width (X86_V3 here, X86_V4 elsewhere), so
+    their last bits differ between machines; the plans built on them do not."""
+    return _digest(*(np.asarray(a, dtype=np.float64).astype(np.float32) for a in arrays))
+
+
 def _fan() -> np.ndarray:
     b = np.linspace(-math.pi, math.pi, 24, endpoint=False)
     r = np.tile([45.0, 150.0, 310.0], 8)
@@ -121,7 +128,7 @@ def compute(frames: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
             pose = Pose2D(float(tel[1]), float(tel[2]), float(tel[6]), float(tel[0]))
             dets = detect_obstacles(depth, config=cfg.perception)
             rows["detections"].append(
-                _digest(
+                _digest_rounded(
                     np.array([len(dets)]),
                     *(
                         np.concatenate(
@@ -141,7 +148,7 @@ def compute(frames: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
             memory = update_memory(memory, pose, dets, cfg.memory, fov)
             obs = memory.obstacles
             rows["memory"].append(
-                _digest(
+                _digest_rounded(
                     np.array([memory.next_id, len(obs)]),
                     *(
                         np.concatenate(
