@@ -23,7 +23,7 @@ from gcs_guidance.errors import ConfigError
 from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.fleet import FleetService, bridged
 from gcs_guidance.shell.lockstep import LockstepBarrier, SimError
-from gcs_guidance.shell.service import GuidanceService, Track
+from gcs_guidance.shell.service import GuidanceService
 from gcs_guidance.shell.sim import (
     RUN_OUT_S,
     SimOptions,
@@ -37,6 +37,7 @@ from gcs_guidance.shell.sim import (
     free_udp_port,
     summary_line,
 )
+from gcs_guidance.shell.stats import Track
 from sitl import SitlConfig, SitlEndpoint
 from sitl.core.setup import DEFAULT_VEHICLE_SPACING_M, load_setup, spread_direction_ne
 from virtual_obstacles.scenario import Scenario, load_scenario

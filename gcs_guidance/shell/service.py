@@ -1,18 +1,19 @@
-"""The guidance service: a MAVLink ground station that flies the avoidance engine.
+"""The guidance service: the asyncio adapter that runs one vehicle's ``GuidanceSession``.
 
-Wiring (all I/O here; the decisions are in ``core.engine``, ``protocol`` and
-``shell.session``):
+The decisions are the session's (``shell.guidance_session``, sans I/O); this module does
+the I/O around it:
 
-    link bytes -> MavCodec -> VehicleView / LinkHealth / MissionDownloader / PendingCommands
-    GLOBAL_POSITION_INT (vehicle time) -> virtual camera at the camera rate -> engine.on_frame
-                                       -> engine.on_telemetry (roll commands, >= 10 Hz)
-    engine requests -> session.RequestDispatcher (mode-request limit, hand-back) -> actions
-                    -> PendingCommands (ACKed ones) / link
+    link bytes -> parsers (one per tcpin peer) -> tlog -> session.receive(msg, now)
+    session outputs -> the vehicle link (and --gcs-out), the bus listeners, the status file
+    FrameDue -> the virtual camera renders -> session.plan (timed: engine_ms)
+             -> session.frame_done -> outputs
+    timers -> session.poll(now) at the session's next deadline, not on a fixed tick
 
 Guidance intervals follow vehicle time (``time_boot_ms``), so an accelerated SITL is flown
 correctly; link health, command retries and every other timer read the service's ``Clock``
 (``shell.clock``): the system clock in ``run``, a virtual clock that the SITL steps in the
-lockstep ``sim``.
+lockstep ``sim``. ``time.perf_counter`` is read only to measure (engine_ms, frame_ms,
+latency_ms), never to decide.
 """
 
 from __future__ import annotations
@@ -22,51 +23,32 @@ import json
 import logging
 import math
 import time
-from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, overload
+from typing import Any
 
-import numpy as np
-
-from gcs_guidance.core.engine import (
-    AvoidanceEngine,
-    EngineConfig,
-    FrameResult,
-    Request,
-    RollCommand,
-    Telemetry,
-    Transition,
-    Waypoint,
-)
+from gcs_guidance.core.engine import AvoidanceEngine, EngineConfig, FrameResult, Telemetry
 from gcs_guidance.core.tracking import FieldOfView
-from gcs_guidance.errors import ConfigError, InvalidInputError
+from gcs_guidance.errors import ConfigError
 from gcs_guidance.protocol import commands as cmds
 from gcs_guidance.protocol.codec import CodecStats, MavCodec, mavlink
-from gcs_guidance.protocol.limits import HoldOff, ModeRequestLimiter, accept_mission
-from gcs_guidance.protocol.link_health import LinkHealth, LinkState
-from gcs_guidance.protocol.mission import MissionDownloader
-from gcs_guidance.protocol.oa_db import OaDbItem, OaDbPublisher, obstacle_distance
-from gcs_guidance.protocol.streams import (
-    StreamEvent,
-    StreamGranted,
-    StreamNotGranted,
-    StreamRateNegotiator,
-    StreamStep,
-    fit_rates_to_link,
-    message_name,
-)
-from gcs_guidance.protocol.vehicle import (
-    ModeChanged,
-    SampleDropped,
-    StatusTextReceived,
-    VehicleFound,
-    VehicleRebooted,
-    VehicleView,
-)
+from gcs_guidance.protocol.limits import ModeRequestLimiter
+from gcs_guidance.protocol.link_health import LinkHealth
+from gcs_guidance.protocol.vehicle import VehicleView
 from gcs_guidance.shell.bus import BusListener
 from gcs_guidance.shell.clock import Clock, SystemClock
+from gcs_guidance.shell.guidance_session import (
+    BusEvent,
+    BusPublish,
+    FrameDue,
+    GuidanceSession,
+    RollIssued,
+    SessionConfig,
+    StatusChanged,
+    ToOperator,
+    ToVehicle,
+)
 from gcs_guidance.shell.links import (
     Link,
     LinkEvent,
@@ -77,33 +59,15 @@ from gcs_guidance.shell.links import (
 )
 from gcs_guidance.shell.parsers import PeerParsers
 from gcs_guidance.shell.ports import LivePage
-from gcs_guidance.shell.session import (
-    Action,
-    CancelRepositions,
-    ControlRejected,
-    HandBackIdle,
-    RequestDispatcher,
-    Send,
-    Submit,
-    back_in_auto,
-    injection_obstacle_id,
-    is_item_result,
-    mission_waypoints,
-    parse_control,
-    parse_topic_injection,
-    payload_digest,
-    takeoff_seqs,
-    telemetry_from_state,
-)
+from gcs_guidance.shell.session import RequestDispatcher
 from gcs_guidance.shell.signing import SigningOptions
+from gcs_guidance.shell.stats import ServiceStats
 from gcs_guidance.shell.tlog import TlogWriter, tlog_path
 from mavcommon.connection import LinkKind
 from mavsign import ACCEPT_UNSIGNED_IDS, Rejection, SigningKeyError, SigningSession
 from virtual_obstacles.camera import VirtualCamera
-from virtual_obstacles.errors import InjectionError
-from virtual_obstacles.injection import apply_injection
+from virtual_obstacles.geodesy import Origin
 from virtual_obstacles.scenario import Scenario
-from virtual_obstacles.solids import Box, obstacle_to_fields
 from virtual_obstacles.world import World
 
 log = logging.getLogger("gcs_guidance.service")
@@ -140,144 +104,26 @@ class ServiceConfig:
     #: (``gcs_guidance.protocol.streams.fit_rates_to_link``). None: no limit assumed.
     link_bandwidth_Bps: float | None = None
 
-
-class Samples(Sequence[float]):
-    """The latest ``capacity`` values of a timing series (a ring of float64, 8 bytes a
-    value): a service that runs for days keeps a bounded window, not every value it ever
-    measured. ``total`` counts every value appended."""
-
-    def __init__(self, capacity: int = 1 << 17) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        self._buf = np.empty(capacity, dtype=np.float64)
-        self.total = 0
-
-    def append(self, value: float) -> None:
-        self._buf[self.total % self._buf.size] = value
-        self.total += 1
-
-    def __len__(self) -> int:
-        return min(self.total, self._buf.size)
-
-    def values(self) -> np.ndarray:
-        """The values held, oldest first (a copy)."""
-        n, cap = len(self), self._buf.size
-        if self.total <= cap:
-            return self._buf[:n].copy()
-        start = self.total % cap
-        return np.concatenate([self._buf[start:], self._buf[:start]])
-
-    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
-        return self.values() if dtype is None else self.values().astype(dtype)
-
-    @overload
-    def __getitem__(self, index: int) -> float: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[float]: ...
-    def __getitem__(self, index: int | slice) -> float | list[float]:
-        if isinstance(index, slice):
-            return [float(v) for v in self.values()[index]]
-        n = len(self)
-        if not -n <= index < n:
-            raise IndexError("Samples index out of range")
-        first = self.total - n  # the oldest value held
-        return float(self._buf[(first + index % n) % self._buf.size])
-
-    def __iter__(self) -> Iterator[float]:
-        return iter(self.values().tolist())
-
-
-Row = tuple[float, float, float, float]
-
-
-class Track(Sequence[Row]):
-    """The flown track, ``(t_s, north_m, east_m, down_m)`` rows (float64, 32 bytes a row),
-    sampled every ``period_s`` of vehicle time. Bounded by decimation: once ``capacity``
-    rows are held, every other row is dropped and the period doubles, so the whole flight
-    stays in the track, at 10 Hz for the first 3.6 hours (the default capacity), 5 Hz up to
-    7.3 h, and so on, in at most 4 MiB."""
-
-    def __init__(self, period_s: float = 0.1, capacity: int = 1 << 17) -> None:
-        if capacity < 2:
-            raise ValueError(f"capacity must be >= 2, got {capacity}")
-        self.period_s = period_s
-        self._rows = np.empty((capacity, 4), dtype=np.float64)
-        self._n = 0
-        self._last_s = -math.inf
-
-    def offer(self, t_s: float, pos_ned: tuple[float, float, float]) -> bool:
-        """Record the position at ``t_s`` when a period has passed since the last row (or
-        time went back: a reboot); True when recorded."""
-        if t_s - self._last_s < self.period_s and t_s >= self._last_s:
-            return False
-        if self._n == self._rows.shape[0]:
-            # Keep the first row and every other one after it: whole-flight coverage.
-            kept = self._rows[: self._n : 2]
-            self._n = kept.shape[0]
-            self._rows[: self._n] = kept.copy()
-            self.period_s *= 2.0
-        self._rows[self._n] = (t_s, *pos_ned)
-        self._n += 1
-        self._last_s = t_s
-        return True
-
-    def __len__(self) -> int:
-        return self._n
-
-    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
-        rows = self._rows[: self._n].copy()
-        return rows if dtype is None else rows.astype(dtype)
-
-    @overload
-    def __getitem__(self, index: int) -> Row: ...
-    @overload
-    def __getitem__(self, index: slice) -> list[Row]: ...
-    def __getitem__(self, index: int | slice) -> Row | list[Row]:
-        if isinstance(index, slice):
-            return [self._row(i) for i in range(self._n)[index]]
-        if not -self._n <= index < self._n:
-            raise IndexError("Track index out of range")
-        return self._row(index % self._n)
-
-    def _row(self, i: int) -> Row:
-        t, n, e, d = self._rows[i].tolist()
-        return (t, n, e, d)
-
-    def __iter__(self) -> Iterator[Row]:
-        yield from ((t, n, e, d) for t, n, e, d in self._rows[: self._n].tolist())
-
-
-#: Events kept in each of the service's histories (transitions, modes, link): the latest
-#: ones, so a vehicle that flips modes for days cannot grow them without bound.
-MAX_HISTORY = 10_000
-
-
-def _history() -> deque[Any]:
-    return deque(maxlen=MAX_HISTORY)
-
-
-@dataclass
-class ServiceStats:
-    """What the service measured and decided, bounded for a service that runs for days:
-    the timing series keep their latest values (``Samples``), the track decimates
-    (``Track``), the event histories keep their latest ``MAX_HISTORY``."""
-
-    frames: int = 0
-    engine_ms: Samples = field(default_factory=Samples)  # perception to decision
-    frame_ms: Samples = field(default_factory=Samples)  # a camera frame: render + engine
-    latency_ms: Samples = field(default_factory=Samples)
-    roll_commands: int = 0
-    commands_refused: int = 0
-    #: Telemetry rates the vehicle granted, by message name (Hz).
-    stream_rates_hz: dict[str, float] = field(default_factory=dict)
-    transitions: deque[Transition] = field(default_factory=_history)
-    mode_changes: deque[tuple[float, str]] = field(default_factory=_history)
-    link_events: deque[tuple[float, str]] = field(default_factory=_history)
-    trajectory: Track = field(default_factory=Track)
+    def session_config(self, *, signed: bool = False) -> SessionConfig:
+        """What the sans-I/O session takes of this configuration; ``signed``: the link signs."""
+        cam = self.scenario.camera
+        return SessionConfig(
+            engine=self.engine,
+            target_system=self.target_system,
+            sysid=self.sysid,
+            compid=self.compid,
+            link_timeout_s=self.link_timeout_s,
+            roll_rate_hz=self.roll_rate_hz,
+            frame_period_s=1.0 / cam.rate_hz,
+            link_bandwidth_Bps=self.link_bandwidth_Bps,
+            signed=signed or self.signing is not None,
+        )
 
 
 class GuidanceService:
-    """One vehicle's guidance; ``await service.run(stop)`` until ``stop`` is set."""
+    """One vehicle's guidance; ``await service.run(stop)`` until ``stop`` is set. The
+    decisions are ``self.session``'s; its parts (``engine``, ``vehicle_view``, ``stats``,
+    ``world`` ...) are reachable here too."""
 
     def __init__(
         self,
@@ -288,15 +134,12 @@ class GuidanceService:
         self.config = config
         self.clock: Clock = clock if clock is not None else SystemClock()
         scen = config.scenario
-        self.origin = scen.origin
-        self.world: World = scen.world
         cam_cfg = scen.camera
         if config.camera_seed is not None:
             cam_cfg = replace(cam_cfg, seed=config.camera_seed)
         self.camera = VirtualCamera(cam_cfg)
-        self.frame_period_s = 1.0 / cam_cfg.rate_hz
         fov = FieldOfView(cam_cfg.fov_rad[0] / 2, cam_cfg.max_range_m)
-        self.engine = AvoidanceEngine((), config.engine, fov)
+        self.session = GuidanceSession(config.session_config(), scen.origin, scen.world, fov)
         # Packs everything sent, and parses what a datagram or single-stream link receives.
         self.codec = MavCodec(config.sysid, config.compid)
         self.signing = signing_session(config.signing)
@@ -305,15 +148,6 @@ class GuidanceService:
         self.parsers = PeerParsers(
             self.codec, lambda: MavCodec(config.sysid, config.compid), signing=self.signing
         )
-        self.vehicle_view = VehicleView(target_system=config.target_system)
-        self.health = LinkHealth(timeout_s=config.link_timeout_s)
-        self.commands = cmds.PendingCommands(src_system=config.sysid, src_component=config.compid)
-        self.mission_dl: MissionDownloader | None = None
-        # Telemetry rates: one negotiation per vehicle boot (SCHED_LOOP_RATE may change
-        # across a reboot, and ArduPilot forgets requested rates).
-        self.streams: StreamRateNegotiator | None = None
-        self.mission_ready = False
-        self.stats = ServiceStats()
         self.on_frame = on_frame
         self.tlog: TlogWriter | None = None
         self.tlog_file: Path | None = None
@@ -321,29 +155,6 @@ class GuidanceService:
         self._gcs_link: Link | None = None
         self._gcs_codec: MavCodec | None = None
         self._gcs_heard = False
-        self._next_frame_s = -math.inf
-        self._next_roll_s = -math.inf
-        self._last_hb_vehicle_s = -math.inf
-        self.bad_telemetry = 0
-        self._vehicle_heartbeats = 0  # from the tracked vehicle, since the start
-        self._signed_link = False  # a fleet's shared codec signs (``attach``)
-        # The exit hand-back's vehicle while it runs, and the heartbeat count when its last
-        # command was settled (``_note_exit_answer``).
-        self._exit_target: tuple[int, int] | None = None
-        self._exit_settled_at: int | None = None
-        # What the engine's requests become on the wire, within a few mode requests per
-        # 10 s whatever the vehicle sends, and the hand-back to AUTO (``shell.session``).
-        self.dispatcher = RequestDispatcher(self.origin)
-        # One round of stream and mission re-requests per 10 s after reboots
-        # (``protocol.limits``; service clock).
-        self.rerequest = HoldOff(10.0)
-        # Set when shutdown begins: from then on only the hand-back commands the vehicle.
-        self._stopping = False
-        # The virtual obstacles on the ground station's map (ADSB_VEHICLE "OA_DB").
-        self.oa_db = OaDbPublisher()
-        self._oa_db_items: tuple[World, dict[str, OaDbItem]] | None = None
-        self._next_obstacle_distance_s = -math.inf
-        self._mission_retry_s = math.inf
         self._rx_wall_s = 0.0
         # The timer loop (``_timer_loop``): when its status file is next due, when it last
         # ran and when it next wakes (service clock), and the event that wakes it early.
@@ -355,15 +166,63 @@ class GuidanceService:
         self._data_seen: asyncio.Event | None = None
         # The bus port (``shell/bus.py``): adapters such as the MQTT bridge add themselves.
         self.listeners: list[BusListener] = []
-        self._last_plan_key: tuple[object, ...] | None = None
-        self.last_frame: FrameResult | None = None
         # Called after each camera frame (the live page draws the polar map from it).
         self.frame_listeners: list[Callable[[FrameResult], None]] = []
         # The live page's port (``shell/ports.py``): a ``gcs_guidance.shell.web.WebServer``
         # that the composer attached, started and stopped in ``_serve``; None: no page.
         self.web: LivePage | None = None
 
-    # -- the bus (MQTT or anything else) -----------------------------------------------------
+    # -- the session's parts, as the service's ------------------------------------------------
+    @property
+    def engine(self) -> AvoidanceEngine:
+        """The avoidance engine (``core.engine.AvoidanceEngine``)."""
+        return self.session.engine
+
+    @property
+    def stats(self) -> ServiceStats:
+        return self.session.stats
+
+    @property
+    def world(self) -> World:
+        """The virtual obstacles as the service has them now (injections change them)."""
+        return self.session.world
+
+    @world.setter
+    def world(self, world: World) -> None:
+        self.session.world = world
+
+    @property
+    def origin(self) -> Origin:
+        return self.session.origin
+
+    @property
+    def vehicle_view(self) -> VehicleView:
+        return self.session.vehicle_view
+
+    @property
+    def health(self) -> LinkHealth:
+        return self.session.health
+
+    @property
+    def commands(self) -> cmds.PendingCommands:
+        return self.session.commands
+
+    @property
+    def dispatcher(self) -> RequestDispatcher:
+        return self.session.dispatcher
+
+    @property
+    def mission_ready(self) -> bool:
+        return self.session.mission_ready
+
+    @property
+    def last_frame(self) -> FrameResult | None:
+        return self.session.last_frame
+
+    @property
+    def bad_telemetry(self) -> int:
+        return self.session.bad_telemetry
+
     @property
     def target_system(self) -> int | None:
         """The configured vehicle system id, None: the first vehicle heard."""
@@ -372,13 +231,31 @@ class GuidanceService:
     @property
     def mode_limiter(self) -> ModeRequestLimiter:
         """The limit on mode requests (``dispatcher.mode_limiter``)."""
-        return self.dispatcher.mode_limiter
+        return self.session.dispatcher.mode_limiter
 
     @property
     def vehicle_sysid(self) -> int | None:
         """The system id of the tracked vehicle, None before its first heartbeat."""
-        return self.vehicle_view.sysid
+        return self.session.vehicle_view.sysid
 
+    def telemetry(self) -> Telemetry | None:
+        """The engine's view of the vehicle now (``GuidanceSession.telemetry``)."""
+        return self.session.telemetry()
+
+    @property
+    def link(self) -> Link | None:
+        """The open MAVLink transport (None before ``run`` opens it and after it closes)."""
+        return self._link
+
+    @property
+    def link_ok(self) -> bool:
+        return self.session.link_ok
+
+    @property
+    def avoidance_state(self) -> str:
+        return self.session.avoidance_state
+
+    # -- the bus (MQTT or anything else) -----------------------------------------------------
     def _emit(self, kind: str, payload: dict[str, Any]) -> None:
         """Tell every listener; a failing listener never disturbs guidance."""
         for listener in list(self.listeners):
@@ -387,116 +264,63 @@ class GuidanceService:
             except Exception:
                 log.exception("listener failed on %s", kind)
 
-    def _event(self, event_type: str, **fields: Any) -> None:
-        st = self.vehicle_view.state
-        t = st.time_boot_s if st is not None else None
-        self._emit(
-            "events", {"type": event_type, "time_boot_s": t, "wall_s": self.clock.wall(), **fields}
-        )
-
     def obstacles_snapshot(self) -> list[dict[str, Any]]:
-        return [obstacle_to_fields(o) for o in self.world.obstacles]
+        return self.session.obstacles_snapshot()
 
     def bus_event(self, event_type: str, **fields: Any) -> None:
         """Publish an event on the bus (for adapters, e.g. a refused command)."""
-        self._event(event_type, **fields)
+        self.session.bus_event(event_type, **fields)
+        self._carry_out()
 
     def apply_injection_payload(self, payload: bytes | str, op_hint: str | None = None) -> bool:
-        """Apply an injection message (JSON); the result is published as an event. A bad
-        message changes nothing. ``op_hint`` is the operation the topic implies: a message
-        without ``op`` takes it, and one with another op is rejected, except that ``move``
-        is accepted where ``add`` is expected (the add topic adds or moves). Both events
-        carry ``digest`` (``payload_digest(payload)``) so a sender can match its answer."""
-        obstacle_id: str | None = None
-        digest = payload_digest(payload)
+        """Apply an injection message (``GuidanceSession.inject``); answered on the bus."""
         try:
-            injection = parse_topic_injection(payload, op_hint)
-            obstacle_id = injection_obstacle_id(injection)
-            tel = self.telemetry()
-            pos = tel.pos_ned if tel is not None else None
-            new = apply_injection(self.world.obstacles, injection, pos)
-        except InjectionError as err:
-            log.warning("injection rejected (%s): %s", err.obstacle_id, err.reason)
-            self._event("injection_rejected", id=err.obstacle_id, reason=err.reason, digest=digest)
-            return False
-        except Exception as err:  # a message must never take the service down
-            log.exception("injection failed")
-            self._event(
-                "injection_rejected", id=obstacle_id, reason=f"internal error: {err}", digest=digest
-            )
-            return False
-        self.world = World(new)
-        log.info("injection applied: %s %s", injection.op, obstacle_id or "")
-        self._event(
-            "injection_applied", op=injection.op, id=obstacle_id, obstacles=len(new), digest=digest
-        )
-        self._emit("obstacles", {"obstacles": self.obstacles_snapshot()})
-        return True
+            return self.session.inject(payload, op_hint)
+        finally:
+            self._carry_out()
 
     def apply_control_payload(self, payload: bytes | str) -> bool:
-        """Apply a control message ``{"avoidance": "on" | "off"}``; answered with a
-        ``control_applied`` or ``control_rejected`` event (with the reason)."""
-        request = parse_control(payload)
-        if isinstance(request, ControlRejected):
-            return self._reject_control(request.reason)
-        self.set_avoidance(request.avoidance_enabled)
-        self._event("control_applied", avoidance=request.avoidance)
-        return True
-
-    def _reject_control(self, reason: str) -> bool:
-        log.warning("control message rejected: %s", reason)
-        self._event("control_rejected", reason=reason)
-        return False
+        """Apply a control message ``{"avoidance": "on" | "off"}`` (``GuidanceSession.control``)."""
+        try:
+            return self.session.control(payload)
+        finally:
+            self._carry_out()
 
     def set_avoidance(self, enabled: bool) -> None:
-        cfg = self.engine.config
-        if cfg.avoidance_enabled != enabled:
-            self.engine.config = replace(cfg, avoidance_enabled=enabled)
-            self._event("avoidance", enabled=enabled)
+        self.session.set_avoidance(enabled)
+        self._carry_out()
 
     def state_snapshot(self) -> dict[str, Any]:
         """The vehicle as the service sees it (degrees at this edge)."""
-        st = self.vehicle_view.state
-        tel = self.telemetry()
-        out: dict[str, Any] = {
-            "wall_s": self.clock.wall(),
-            "avoidance": self.avoidance_state,
-            "link": self.health.state.value,
-            "mode": st.mode_name if st is not None else None,
-            "armed": st.armed if st is not None else None,
-            "mission_seq": st.mission_seq if st is not None else None,
-        }
-        if tel is not None and st is not None:
-            out.update(
-                {
-                    "time_boot_s": tel.time_s,
-                    "pos_ned_m": [round(v, 2) for v in tel.pos_ned],
-                    "lat_deg": st.lat_deg,
-                    "lon_deg": st.lon_deg,
-                    "alt_amsl_m": st.alt_amsl_m,
-                    "roll_deg": round(math.degrees(tel.roll_rad), 2),
-                    "pitch_deg": round(math.degrees(tel.pitch_rad), 2),
-                    "yaw_deg": round(math.degrees(tel.yaw_rad), 2),
-                    "airspeed_mps": round(tel.airspeed_mps, 2),
-                }
-            )
-        return out
+        return self.session.state_snapshot(self.clock.wall())
 
-    # -- status ------------------------------------------------------------------------------
-    @property
-    def link(self) -> Link | None:
-        """The open MAVLink transport (None before ``run`` opens it and after it closes)."""
-        return self._link
+    # -- carrying out what the session decided ------------------------------------------------
+    def _carry_out(self) -> None:
+        """Carry out the session's outputs, in order."""
+        for out in self.session.take_outputs():
+            if isinstance(out, ToVehicle):
+                self._send(out.msg)
+            elif isinstance(out, ToOperator):
+                self._send_operator(out.msg)
+            elif isinstance(out, BusEvent):
+                self._emit(
+                    "events",
+                    {
+                        "type": out.type,
+                        "time_boot_s": out.time_boot_s,
+                        "wall_s": self.clock.wall(),
+                        **out.fields,
+                    },
+                )
+            elif isinstance(out, BusPublish):
+                self._emit(out.kind, out.payload)
+            elif isinstance(out, StatusChanged):
+                self._write_status()
+            elif isinstance(out, RollIssued):
+                self.stats.latency_ms.append((time.perf_counter() - self._rx_wall_s) * 1e3)
+            elif isinstance(out, FrameDue):
+                self._frame(out.tel)
 
-    @property
-    def link_ok(self) -> bool:
-        return self.health.state is LinkState.OK
-
-    @property
-    def avoidance_state(self) -> str:
-        return "link_lost" if self.health.state is LinkState.LINK_LOST else self.engine.state
-
-    # -- sending -----------------------------------------------------------------------------
     def _tlog_us(self) -> int:
         """Timestamp of a tlog record (us) on the service's clock (simulated in lockstep)."""
         return int(self.clock.wall() * 1e6)
@@ -520,91 +344,43 @@ class GuidanceService:
         console and modules (adsb, proximity), and draws OBSTACLE_DISTANCE around the
         position of the system that sent it."""
         self._send(msg)
-        sysid = self.vehicle_view.sysid
+        sysid = self.vehicle_sysid
         if self._gcs_link is None or sysid is None:
             return
         if self._gcs_codec is None or self._gcs_codec.src_system != sysid:
             self._gcs_codec = MavCodec(sysid, self.GCS_OUT_COMPID)
         self._gcs_link.send(self._gcs_codec.encode(msg))
 
-    def _submit(self, msg: Any, tag: str, supersede: bool = False) -> None:
-        step = self.commands.submit(msg, self.clock.now(), tag=tag, supersede=supersede)
-        self._handle_command_step(step)
-
-    def _handle_command_step(self, step: cmds.CommandStep) -> None:
-        for m in step.send:
-            self._send(m)
-        for ev in step.events:
-            if isinstance(ev, cmds.CommandResult):
-                if ev.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                    # A refused rate is part of the negotiation, which logs its outcome.
-                    log.debug("%s", ev.describe())
-                    if self.streams is not None:
-                        self._handle_stream_step(
-                            self.streams.on_command_result(ev, self.clock.now())
-                        )
-                    continue
-                if ev.accepted:
-                    log.debug("%s", ev.describe())
-                else:
-                    self.stats.commands_refused += 1
-                    log.warning("command %s", ev.describe())
-                if is_item_result(ev):
-                    self._apply(
-                        self.dispatcher.hand_back.on_item_result(
-                            ev, self._target(), self.link_ok, self._vehicle_mode()
-                        )
-                    )
-        if step.events:
-            self._note_exit_answer()
-
-    def _handle_stream_step(self, step: StreamStep) -> None:
-        for m in step.send:
-            self._send(m)
-        for m in step.submit:
-            self._submit(m, "stream rate")
-        for ev in step.events:
-            self._log_stream_event(ev)
-
-    def _log_stream_event(self, ev: StreamEvent) -> None:
-        if isinstance(ev, StreamGranted):
-            log.info("telemetry: %s", ev.describe())
-            self.stats.stream_rates_hz[ev.name] = ev.rate_hz
-        elif isinstance(ev, StreamNotGranted):
-            log.warning("telemetry: %s", ev.describe())
-        else:
-            log.info("telemetry: %s", ev.describe())
-
-    def _target(self) -> tuple[int, int] | None:
-        """The tracked vehicle's (system, component), None before its first heartbeat."""
-        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
-        return None if ts is None or tc is None else (ts, tc)
-
-    def _apply(self, actions: list[Action]) -> None:
-        """Carry out the session's actions, in order."""
-        for action in actions:
-            if isinstance(action, Submit):
-                self._submit(action.msg, action.tag, supersede=action.supersede)
-            elif isinstance(action, Send):
-                self._send(action.msg)
-            elif isinstance(action, CancelRepositions):
-                self._stop_repositioning(*action.target)
-
-    def _stop_repositioning(self, ts: int, tc: int) -> None:
-        """Handing back: no DO_REPOSITION retry may follow the AUTO request. ArduPlane
-        switches to GUIDED on a DO_REPOSITION in AUTO, so a retry whose first ACK was lost
-        on the radio would take the vehicle back from its mission."""
-        step = self.commands.cancel(mavlink.MAV_CMD_DO_REPOSITION, ts, tc, self.clock.now())
-        for ev in step.events:
-            if isinstance(ev, cmds.CommandResult):
-                log.debug("handing back: %s", ev.describe())
-
-    def _execute(self, requests: tuple[Request, ...] | list[Request], tel: Telemetry) -> None:
-        target = self._target()
-        if target is None or not self.link_ok or self._stopping:
-            return  # nothing is commanded while the link is down, nor once shutdown began
-        self._apply(self.dispatcher.execute(requests, target, tel.time_s, self.clock.now()))
-        self.stats.roll_commands += sum(isinstance(c, RollCommand) for c in requests)
+    def _frame(self, tel: Telemetry) -> None:
+        """A camera frame: render what the camera sees, plan, carry out, tell listeners."""
+        t0 = time.perf_counter()
+        depth = self.camera.render(
+            self.world,
+            tel.pos_ned,
+            tel.roll_rad,
+            tel.pitch_rad,
+            tel.yaw_rad,
+            tel.airspeed_mps,
+            tel.time_s,
+        )
+        t_engine = time.perf_counter()
+        result = self.session.plan(tel, depth)
+        engine_ms = (time.perf_counter() - t_engine) * 1e3  # perception through smoothing
+        try:
+            self.session.frame_done(
+                result, tel, engine_ms, self.clock.now(), publish_plan=bool(self.listeners)
+            )
+        finally:
+            self._carry_out()
+        self.stats.engine_ms.append(engine_ms)
+        self.stats.frame_ms.append((time.perf_counter() - t0) * 1e3)
+        for frame_listener in list(self.frame_listeners):
+            try:
+                frame_listener(result)
+            except Exception:
+                log.exception("frame listener failed")
+        if self.on_frame is not None:
+            self.on_frame(result)
 
     # -- receiving ---------------------------------------------------------------------------
     def _on_gcs_data(self, data: bytes, peer: Any) -> None:
@@ -658,279 +434,14 @@ class GuidanceService:
             self._data_seen.set()
 
     def _on_message(self, msg: Any) -> None:
+        """One message: logged, handed to the session, its outputs carried out (also those
+        before a defect in the session, which then propagates)."""
         if self.tlog is not None:
             self.tlog.write(bytes(msg.get_msgbuf()), self._tlog_us())
-        now = self.clock.now()
-        for ev in self.vehicle_view.on_message(msg, now):
-            if isinstance(ev, VehicleFound):
-                log.info("vehicle found: sysid %d compid %d", ev.sysid, ev.compid)
-                self._on_vehicle_found()
-            elif isinstance(ev, ModeChanged):
-                t = self.vehicle_view.state.time_boot_s if self.vehicle_view.state else 0.0
-                self.stats.mode_changes.append((float(t or 0.0), ev.new_mode))
-                log.info("vehicle mode %s -> %s", ev.old_mode, ev.new_mode)
-                self._event("mode", old=ev.old_mode, new=ev.new_mode)
-            elif isinstance(ev, StatusTextReceived):
-                log.info("vehicle says: %s", ev.status.text)
-            elif isinstance(ev, VehicleRebooted):
-                self._on_reboot(ev)
-            elif isinstance(ev, SampleDropped):
-                self._on_dropped(ev)
-        if self.vehicle_view.is_vehicle_heartbeat(msg):
-            self._vehicle_heartbeats += 1
-            for change in self.health.on_heartbeat(now):
-                self._on_link_change(change)
-        self._handle_command_step(self.commands.on_message(msg, now))
-        if self.streams is not None and msg.get_type() == "PARAM_VALUE":
-            self._handle_stream_step(self.streams.on_message(msg, now))
-        if self.mission_dl is not None and not self.mission_dl.done:
-            for m in self.mission_dl.on_message(msg, now):
-                self._send(m)
-            self._check_mission()
-        if msg.get_type() == "GLOBAL_POSITION_INT" and self.vehicle_view.found:
-            self._on_position()
-
-    def _on_reboot(self, ev: VehicleRebooted) -> None:
-        """Vehicle time went back: restart every vehicle-time timer, the streams (ArduPilot
-        forgets requested rates) and the mission."""
-        log.warning(
-            "vehicle rebooted (time %.1f s -> %.1f s): re-requesting streams and mission",
-            ev.old_time_boot_s,
-            ev.new_time_boot_s,
-        )
-        self._next_frame_s = self._next_roll_s = -math.inf
-        self._last_hb_vehicle_s = -math.inf
-        self.engine.reset_timers()
-        self._event(
-            "vehicle_rebooted",
-            old_time_boot_s=ev.old_time_boot_s,
-            new_time_boot_s=ev.new_time_boot_s,
-        )
-        if self.rerequest.request(self.clock.now()):
-            self._on_vehicle_found()
-        else:
-            log.warning("another reboot within 10 s: streams and mission re-requested later")
-
-    def _on_dropped(self, ev: SampleDropped) -> None:
-        """An implausible sample was dropped by the vehicle view: log the 1st, 10th, 100th, then
-        every 1000th (a hostile vehicle must not flood the log either)."""
-        n = ev.count
-        if n in (1, 10, 100) or n % 1000 == 0:
-            log.warning(
-                "dropping implausible telemetry (%d so far): %s (%s)", n, ev.message, ev.reason
-            )
-
-    def _on_vehicle_found(self) -> None:
-        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
-        assert ts is not None and tc is not None
-        bw = self.config.link_bandwidth_Bps
-        if bw is None:
-            self.streams = StreamRateNegotiator(ts, tc)
-        else:
-            wanted = fit_rates_to_link(
-                cmds.DEFAULT_TELEMETRY_RATES_HZ,
-                bw,
-                signed=self.signing is not None or self._signed_link,
-            )
-            log.info(
-                "telemetry fitted to a %.0f B/s link: %s",
-                bw,
-                ", ".join(f"{message_name(k)} {v:g} Hz" for k, v in wanted.items()),
-            )
-            self.streams = StreamRateNegotiator(ts, tc, wanted_hz=wanted)
-        self._handle_stream_step(self.streams.start(self.clock.now()))
-        self._start_mission_download()
-
-    def _start_mission_download(self) -> None:
-        ts, tc = self.vehicle_view.sysid, self.vehicle_view.compid
-        assert ts is not None and tc is not None
-        self.mission_dl = MissionDownloader(ts, tc)
-        for m in self.mission_dl.start(self.clock.now()):
-            self._send(m)
-
-    def _check_mission(self) -> None:
-        dl = self.mission_dl
-        if dl is None or not dl.done:
-            return
-        if not dl.succeeded:
-            log.warning("mission download failed: %s; retrying in 2 s", dl.error)
-            self._mission_retry_s = self.clock.now() + 2.0
-            return
-        home_alt_m = dl.home.alt_m if dl.home is not None else self.origin.alt_m
-        wps = mission_waypoints(dl.items, self.origin, home_alt_m)
-        if not accept_mission(len(wps), len(self.engine.mission), self.engine.state):
-            log.warning(
-                "vehicle sent a mission without waypoints while %s: keeping the %d known"
-                " waypoints; downloading again in 10 s",
-                self.engine.state,
-                len(self.engine.mission),
-            )
-            self._mission_retry_s = self.clock.now() + 10.0
-            return
-        self.engine.set_mission(wps, items=len(dl.items), hold_seqs=takeoff_seqs(dl.items))
-        self.mission_ready = True
-        log.info("mission downloaded: %d waypoints", len(wps))
-
-    def _on_link_change(self, change: Any) -> None:
-        t = self.vehicle_view.state.time_boot_s if self.vehicle_view.state else 0.0
-        self.stats.link_events.append((float(t or 0.0), change.new.value))
-        self._event(
-            "link_lost" if change.new is LinkState.LINK_LOST else "link",
-            state=change.new.value,
-            reason=change.reason,
-        )
-        self._write_status()
-        if change.new is LinkState.LINK_LOST:
-            log.warning("link lost: %s; commanding stopped", change.reason)
-            self._handle_command_step(self.commands.cancel_all(self.clock.now()))
-            # The operator must learn that nobody commands the vehicle now, and --gcs-out
-            # does not depend on the vehicle link. On the vehicle link it costs one packet
-            # and may get through: a loss may be one-way, and ArduPilot forwards it to its
-            # other links.
-            self._send_operator(cmds.statustext(LINK_LOST_TEXT, mavlink.MAV_SEVERITY_WARNING))
-        elif change.new is LinkState.OK:
-            log.info("link ok: %s", change.reason)
-
-    def telemetry(self) -> Telemetry | None:
-        """The engine's view of the vehicle now (``session.telemetry_from_state``); None
-        until position and attitude have arrived, or for a non-finite sample (counted)."""
         try:
-            return telemetry_from_state(self.vehicle_view.state, self.origin)
-        except InvalidInputError as err:
-            # A NaN or inf from the vehicle: this sample is dropped, guidance goes on.
-            self.bad_telemetry += 1
-            if self.bad_telemetry in (1, 10, 100) or self.bad_telemetry % 1000 == 0:
-                log.warning("dropping telemetry sample (%d so far): %s", self.bad_telemetry, err)
-            return None
-
-    def _on_position(self) -> None:
-        tel = self.telemetry()
-        if tel is None:
-            return
-        # A heartbeat every second of *vehicle* time too: against an accelerated SITL the
-        # wall-clock heartbeat alone would look like a silent GCS and trip its failsafe.
-        if tel.time_s - self._last_hb_vehicle_s >= 1.0 or tel.time_s < self._last_hb_vehicle_s:
-            self._last_hb_vehicle_s = tel.time_s
-            self._send(cmds.gcs_heartbeat())
-        self.stats.trajectory.offer(tel.time_s, tel.pos_ned)
-        if not self.mission_ready or not self.link_ok or self._stopping:
-            return
-        # The roll command goes out first, on the current plan: it is what the autopilot
-        # waits for, while a new frame (up to a few ms) only refines the plan.
-        if tel.time_s >= self._next_roll_s:
-            roll = self.engine.on_telemetry(tel)
-            if roll is not None:
-                self._next_roll_s = tel.time_s + 1.0 / self.config.roll_rate_hz
-                self._execute([roll], tel)
-                self.stats.latency_ms.append((time.perf_counter() - self._rx_wall_s) * 1e3)
-        if tel.time_s >= self._next_frame_s:
-            self._next_frame_s = max(self._next_frame_s + self.frame_period_s, tel.time_s)
-            self._frame(tel, time.perf_counter())
-
-    def _frame(self, tel: Telemetry, t0: float) -> None:
-        depth = self.camera.render(
-            self.world,
-            tel.pos_ned,
-            tel.roll_rad,
-            tel.pitch_rad,
-            tel.yaw_rad,
-            tel.airspeed_mps,
-            tel.time_s,
-        )
-        t_engine = time.perf_counter()
-        result = self.engine.on_frame(tel, depth)
-        engine_ms = (time.perf_counter() - t_engine) * 1e3  # perception through smoothing
-        for ev in result.events:
-            self.stats.transitions.append(ev)
-            log.info("avoidance %s -> %s at t=%.1f s: %s", ev.old, ev.new, ev.time_s, ev.reason)
-            self._event("avoidance_state", old=ev.old, new=ev.new, reason=ev.reason)
-            self._announce(ev)
-        self.last_frame = result
-        self._publish_plan(result, engine_ms)
-        self._execute(result.requests, tel)
-        self._publish_oa_db()
-        self._publish_obstacle_distance(tel)
-        self.stats.frames += 1
-        self.stats.engine_ms.append(engine_ms)
-        self.stats.frame_ms.append((time.perf_counter() - t0) * 1e3)
-        for frame_listener in list(self.frame_listeners):
-            try:
-                frame_listener(result)
-            except Exception:
-                log.exception("frame listener failed")
-        if self.on_frame is not None:
-            self.on_frame(result)
-
-    def _announce(self, ev: Transition) -> None:
-        """STATUSTEXT for the operator's own ground station when the service takes or hands
-        back control, or stops commanding (ArduPilot forwards it to its other links)."""
-        text = transition_text(ev, self.engine.target(), self.engine.handback_seq, self._mode())
-        if text is not None and self.link_ok and not self._stopping:
-            mav = mavlink
-            severity = mav.MAV_SEVERITY_WARNING if ev.new == "avoiding" else mav.MAV_SEVERITY_NOTICE
-            self._send_operator(cmds.statustext(text, severity))
-
-    def _publish_oa_db(self) -> None:
-        """The virtual obstacles as ArduPilot's object database items (``protocol.oa_db``):
-        each as its bounding circle at its top, re-sent on change and every few seconds."""
-        if not self.link_ok:
-            return
-        if self._oa_db_items is None or self._oa_db_items[0] is not self.world:
-            items = {}
-            for ob in self.world.obstacles:
-                radius = 0.5 * math.hypot(*ob.size_m) if isinstance(ob, Box) else ob.radius_m
-                lat, lon, alt = self.origin.ned_to_geodetic(*ob.center_ne, -ob.height_m)
-                items[ob.id] = OaDbItem(lat, lon, alt, radius)
-            self._oa_db_items = (self.world, items)
-        for msg in self.oa_db.update(self._oa_db_items[1], self.clock.now()):
-            self._send_operator(msg)
-
-    #: OBSTACLE_DISTANCE period (s of vehicle time): 2 Hz of 158 bytes suits a radio link.
-    OBSTACLE_DISTANCE_PERIOD_S = 0.5
-
-    def _publish_obstacle_distance(self, tel: Telemetry) -> None:
-        """The tracked obstacles (what the polar map is built from) around the vehicle, the
-        nearest per 5 degrees, as OBSTACLE_DISTANCE."""
-        if not self.link_ok or tel.time_s < self._next_obstacle_distance_s:
-            return
-        self._next_obstacle_distance_s = tel.time_s + self.OBSTACLE_DISTANCE_PERIOD_S
-        obs = self.engine.memory.obstacles
-        pts = np.concatenate([ob.points_xy for ob in obs]) if obs else np.zeros((0, 2))
-        radius_m = self.engine.geometry.radius_m
-        self._send_operator(obstacle_distance(pts, int(tel.time_s * 1e6), max_distance_m=radius_m))
-
-    def _mode(self) -> str:
-        return self._vehicle_mode() or "?"
-
-    def _vehicle_mode(self) -> str | None:
-        """The vehicle's mode as last heard (None before any heartbeat)."""
-        st = self.vehicle_view.state
-        return st.mode_name if st is not None else None
-
-    def _publish_plan(self, result: FrameResult, engine_ms: float) -> None:
-        if not self.listeners or result.plan is None:
-            return
-        path = result.path_ned
-        # "Changed" at decimetre resolution, so a replan that moves nothing is not sent. The
-        # first point is the vehicle itself, which moves every frame: it is left out.
-        key = (result.plan.status, *np.round(path[1:, :2], 1).ravel().tolist())
-        if key == self._last_plan_key:
-            return
-        self._last_plan_key = key
-        geo = [self.origin.ned_to_geodetic(*p) for p in path]
-        self._emit(
-            "plan",
-            {
-                "time_boot_s": result.pose.time_s,
-                "status": result.plan.status,
-                "path_ned_m": [[round(v, 2) for v in p] for p in path.tolist()],
-                "path_geo": [[round(la, 7), round(lo, 7), round(al, 2)] for la, lo, al in geo],
-                "occupied_cells": result.plan.occupied_count,
-                "obstacles_tracked": result.obstacles,
-                "engine_ms": round(engine_ms, 3),
-                "avoidance": self.engine.state,
-            },
-        )
+            self.session.receive(msg, self.clock.now())
+        finally:
+            self._carry_out()
 
     # -- timers ------------------------------------------------------------------------------
     async def _heartbeat_loop(self) -> None:
@@ -958,25 +469,13 @@ class GuidanceService:
 
     def next_deadline_s(self) -> float:
         """When the timer pass (``_poll_once``) next has work, on the service's clock: the
-        earliest of the status file, the link timeout, command retries, the stream and
-        mission-download timeouts, the mission retry and a deferred re-request; inf when
-        only a message can bring work."""
-        due = [self._mission_retry_s, self.rerequest.due_s]
+        session's next deadline (``GuidanceSession.next_deadline_s``), the status file and
+        the signing tick; inf when only a message can bring work."""
+        due = [self.session.next_deadline_s()]
         if self.config.status_file is not None:
             due.append(self._next_status_s)
         if self.signing is not None:
             due.append(self._timer_pass_s + self.SIGNING_TICK_S)
-        mission_dl = (
-            self.mission_dl if self.mission_dl is not None and not self.mission_dl.done else None
-        )
-        for deadline in (
-            self.health.next_deadline_s,
-            self.commands.next_deadline_s,
-            self.streams.next_deadline_s if self.streams is not None else None,
-            mission_dl.next_deadline_s if mission_dl is not None else None,
-        ):
-            if deadline is not None:
-                due.append(deadline)
         return min(due)
 
     async def _timer_loop(self) -> None:
@@ -1022,20 +521,10 @@ class GuidanceService:
             self._write_status()
         if self.signing is not None:
             self.signing.tick(time.time())
-        for change in self.health.poll(now):
-            self._on_link_change(change)
-        self._handle_command_step(self.commands.poll(now))
-        if self.streams is not None:
-            self._handle_stream_step(self.streams.poll(now))
-        if self.mission_dl is not None and not self.mission_dl.done:
-            for m in self.mission_dl.poll(now):
-                self._send(m)
-            self._check_mission()
-        if now >= self._mission_retry_s and self.vehicle_view.found:
-            self._mission_retry_s = math.inf
-            self._start_mission_download()
-        if self.rerequest.poll(now) and self.vehicle_view.found:
-            self._on_vehicle_found()  # the re-request a reboot storm deferred
+        try:
+            self.session.poll(now)
+        finally:
+            self._carry_out()
         return next_status
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -1063,12 +552,12 @@ class GuidanceService:
         ``signed``: the codec signs (telemetry rates are fitted with the signature's bytes)."""
         self.codec = codec
         self._link = link
-        self._signed_link = signed
+        self.session.signed = signed or self.signing is not None
 
     def detach(self) -> None:
         """Stop commanding and sending for good (the fleet, when this vehicle's guidance
         failed: its packets may still arrive, and must not start anything)."""
-        self._stopping = True
+        self.session.stop()
         self._link = None
 
     async def run_on(self, link: Link, stop: asyncio.Event) -> None:
@@ -1105,7 +594,7 @@ class GuidanceService:
         finally:
             # The engine is no longer fed: it would otherwise take the vehicle back
             # (GUIDED) right after the hand-back's AUTO.
-            self._stopping = True
+            self.session.stop()
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
@@ -1124,74 +613,30 @@ class GuidanceService:
             self.signing.close()
             log_signing_counts(self.signing)
 
-    def _note_exit_answer(self) -> None:
-        """During the exit hand-back: once its last command is settled (answered, refused,
-        timed out or not sent, and nothing else asks for a mode or an item), remember how
-        many vehicle heartbeats had arrived by then."""
-        target = self._exit_target
-        if target is None or self._exit_settled_at is not None:
-            return
-        if isinstance(self.dispatcher.hand_back.state, HandBackIdle) and not any(
-            self.commands.is_pending(command, *target)
-            for command in (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_DO_SET_MODE)
-        ):
-            self._exit_settled_at = self._vehicle_heartbeats
-
     async def _hand_back_on_exit(self) -> None:
-        """If we took the vehicle, give it back to AUTO at the right item (best effort)."""
-        if not self.dispatcher.took_vehicle or self.engine.state == "monitor" or not self.link_ok:
-            return
-        target = self._target()
-        if target is None:
-            return
-        wp = self.engine.target()
-        seq = (
-            wp.seq
-            if wp is not None
-            else (self.engine.mission[-1].seq if self.engine.mission else 1)
-        )
-        log.info("shutting down: handing the vehicle back to AUTO at item %d", seq)
-        self._send_operator(cmds.statustext(f"stopping -> AUTO at item {seq}"))
-        # Same order as in flight: the current item first, AUTO once it is acknowledged.
-        self._apply(self.dispatcher.hand_back_on_exit(target, seq))
-        # Room for both commands' full retry budgets (the item, then AUTO) and a heartbeat.
-        c = self.commands
-        deadline = self.clock.now() + 2 * c.timeout_s * (c.retries + 1) + 2.0
-        next_hb = self.clock.now() + 1.0
-        # Woken by what the vehicle sends (its HEARTBEAT in AUTO, an ACK) or by the next
-        # command retry or heartbeat, not on a fixed tick.
-        seen = self._data_seen = asyncio.Event()
-        # The vehicle's heartbeats count only from when the hand-back's last command is
-        # settled (``_note_exit_answer``, where its ACK is handled): one sent before may show
-        # AUTO while a GUIDED request is still on its way (the vehicle would then switch to
-        # GUIDED after the service has gone).
-        self._exit_target, self._exit_settled_at = target, None
-        self._note_exit_answer()
+        """If we took the vehicle, give it back to AUTO at the right item (best effort):
+        ``GuidanceSession.begin_exit``, then its steps at each of its deadlines or when the
+        vehicle sends something (its HEARTBEAT in AUTO, an ACK), not on a fixed tick."""
+        session = self.session
         try:
-            while self.clock.now() < deadline:
-                self._handle_command_step(self.commands.poll(self.clock.now()))
-                settled_at = self._exit_settled_at
-                st = self.vehicle_view.state
-                if (
-                    settled_at is not None
-                    and self._vehicle_heartbeats > settled_at
-                    and st is not None
-                    and back_in_auto(st.mode_name, st.mission_seq, seq)
-                ):
-                    log.info("vehicle back in AUTO at item %d", seq)
+            session.begin_exit(self.clock.now())
+        finally:
+            self._carry_out()
+        if not session.exit_pending:
+            return
+        seen = self._data_seen = asyncio.Event()
+        try:
+            while True:
+                try:
+                    session.poll_exit(self.clock.now())
+                finally:
+                    self._carry_out()
+                if not session.exit_pending:
                     break
-                if self.clock.now() >= next_hb:  # the heartbeat task has stopped: keep the
-                    next_hb += 1.0  # GCS visible while the vehicle is still in GUIDED
-                    self._send(cmds.gcs_heartbeat())
                 seen.clear()
-                retry_s = self.commands.next_deadline_s
-                due_s = min(deadline, next_hb, math.inf if retry_s is None else retry_s)
-                await self._sleep_or_wake(seen, due_s)
-            else:
-                log.warning("vehicle not confirmed in AUTO at item %d before exiting", seq)
+                await self._sleep_or_wake(seen, session.exit_deadline_s())
         finally:
             self._data_seen = None
-            self._exit_target = None
 
 
 def signing_session(options: SigningOptions | None) -> SigningSession | None:
@@ -1240,30 +685,6 @@ def log_signing_counts(signing: SigningSession) -> None:
         )
 
 
-#: The operator's line (after ``gcs-guidance: ``) when the vehicle's heartbeat stops.
-LINK_LOST_TEXT = "link lost: not commanding"
-
-
-def transition_text(
-    ev: Transition, target: Waypoint | None, handback_seq: int | None, mode: str
-) -> str | None:
-    """The operator's one line (after ``gcs-guidance: ``) for an avoidance transition, e.g.
-    ``avoiding: item 4 blocked -> GUIDED``; None for transitions the vehicle does not feel."""
-    item = f"item {target.seq}" if target is not None else "the leg"
-    if ev.new == "avoiding":
-        again = " again" if ev.old == "rejoining" else ""
-        return f"avoiding: {item} blocked{again} -> GUIDED"
-    if ev.new == "rejoining":
-        at = f" at item {handback_seq}" if handback_seq is not None else ""
-        return f"handing back -> AUTO{at}"
-    if ev.new == "monitor" and mode != "AUTO":
-        # The pilot or a failsafe chose a mode, while avoiding or while rejoining.
-        return f"{mode} active: not commanding"
-    if ev.new == "monitor":
-        return "AUTO confirmed: monitoring"
-    return None
-
-
 def gcs_out_connection(text: str) -> str:
     """The connection string of ``--gcs-out``: as MAVProxy's ``--out``, ``udp:HOST:PORT``
     sends to HOST:PORT (``udpout:``); ``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:`` and serial
@@ -1274,16 +695,3 @@ def gcs_out_connection(text: str) -> str:
     if s.lower().startswith("udp:"):
         s = "udpout:" + s[4:]
     return parse_connection_spec(s).canonical
-
-
-def summarize_ms(values: Sequence[float]) -> dict[str, float]:
-    """``count`` (every value measured), ``median`` and ``p99`` (of those held: a
-    ``Samples`` keeps the latest ``2**17``, about 3.6 h of frames at 10 Hz)."""
-    if not values:
-        return {"count": 0, "median": math.nan, "p99": math.nan}
-    arr = np.asarray(values, dtype=np.float64)
-    return {
-        "count": int(getattr(values, "total", arr.size)),
-        "median": round(float(np.median(arr)), 3),
-        "p99": round(float(np.percentile(arr, 99)), 3),
-    }

@@ -35,8 +35,9 @@ from gcs_guidance.shell.clock import VirtualClock
 from gcs_guidance.shell.lockstep import LockstepBarrier
 from gcs_guidance.shell.lockstep import SimError as SimError  # re-exported: run_sim raises it
 from gcs_guidance.shell.mqtt import MqttSettings, run_with_bridge
-from gcs_guidance.shell.service import GuidanceService, ServiceConfig, Track, summarize_ms
+from gcs_guidance.shell.service import GuidanceService, ServiceConfig
 from gcs_guidance.shell.signing import SigningOptions
+from gcs_guidance.shell.stats import Track, summarize_ms
 from sitl.shell.endpoint import SitlConfig, SitlEndpoint
 from virtual_obstacles.scenario import Scenario, load_scenario
 

@@ -4,14 +4,14 @@ import ast
 from pathlib import Path
 
 import gcs_guidance.core
+import gcs_guidance.shell
 
 FORBIDDEN = {"time", "asyncio", "socket", "datetime", "threading", "select", "selectors"}
 
 
-def test_core_imports_no_clock_and_no_io() -> None:
-    root = Path(gcs_guidance.core.__file__).parent
+def _forbidden_imports(paths: list[Path]) -> list[str]:
     found = []
-    for path in sorted(root.glob("*.py")):
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             names = []
             if isinstance(node, ast.Import):
@@ -19,7 +19,20 @@ def test_core_imports_no_clock_and_no_io() -> None:
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             found += [f"{path.name}: {n}" for n in names if n.split(".")[0] in FORBIDDEN]
-    assert found == []
+    return found
+
+
+def test_core_imports_no_clock_and_no_io() -> None:
+    root = Path(gcs_guidance.core.__file__).parent
+    assert _forbidden_imports(sorted(root.glob("*.py"))) == []
+
+
+def test_the_guidance_session_imports_no_clock_and_no_io() -> None:
+    """The sans-I/O session (issue 11) and what it is built of, in the shell's folder: the
+    time comes in as ``now_s``, and what it sends goes out through its outbox."""
+    root = Path(gcs_guidance.shell.__file__).parent
+    paths = [root / f"{name}.py" for name in ("guidance_session", "session", "stats")]
+    assert _forbidden_imports(paths) == []
 
 
 def _modules_after_import(code: str) -> list[str]:

@@ -127,7 +127,7 @@ async def test_a_vehicle_whose_guidance_fails_is_detached_and_not_adopted_again(
                 await asyncio.sleep(0.01)
             failed = fleet.vehicles[7]
             plane.mav.heartbeat_send(1, 3, 0, 10, 4)
-            while fleet.vehicles[7]._vehicle_heartbeats < 2:
+            while fleet.vehicles[7].session.vehicle_heartbeats < 2:
                 assert time.monotonic() < deadline, "the second heartbeat never arrived"
                 await asyncio.sleep(0.01)
             # Still the same (detached) service: its packets reach it, nothing is started.

@@ -1,105 +1,140 @@
-"""The whole service flown against the SITL's protocol object, bytes passed by hand.
+"""The sans-I/O guidance session flown against the SITL's protocol object, bytes passed by
+hand.
 
-No sockets, no event loop and no clock but a ``VirtualClock`` the test moves: each 20 ms
+No sockets, no event loop and no clock: the time is the vehicle's, passed in. Each 20 ms
 physics step of the ``Autopilot``, the SITL's ``VehicleProtocol`` packs what is due, the
-service parses those bytes and answers, and its answers reach the vehicle one step later
-(the uplink delay). The service's timers run the way its asyncio adapter runs them: a
-timer pass at each of the service's deadlines (``next_deadline_s``) and a GCS heartbeat
-every second.
+session's codec parses those bytes, the session answers (``take_outputs``), and its
+answers reach the vehicle one step later (the uplink delay). Its timers run the way its
+asyncio adapter (``GuidanceService``) runs them: ``poll`` at each of the session's
+deadlines (``next_deadline_s``), a GCS heartbeat every second, and, shutting down,
+``poll_exit`` until the exit hand-back is over.
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import math
 from typing import Any
 
 import pytest
 
+from gcs_guidance.core.tracking import FieldOfView
 from gcs_guidance.protocol import commands as cmds
-from gcs_guidance.protocol.codec import mavlink
-from gcs_guidance.shell.clock import VirtualClock
-from gcs_guidance.shell.service import GuidanceService, ServiceConfig
+from gcs_guidance.protocol.codec import MavCodec, mavlink
+from gcs_guidance.shell.guidance_session import (
+    BusEvent,
+    FrameDue,
+    GuidanceSession,
+    ToOperator,
+    ToVehicle,
+)
+from gcs_guidance.shell.service import ServiceConfig
 from mavcommon.modes import ARDUPLANE_MODE_NUMBERS
 from sitl.core.autopilot import Autopilot, Mode
 from sitl.core.setup import load_setup
 from sitl.protocol.codec import LinkCodec
 from sitl.protocol.telemetry import heartbeat
 from sitl.protocol.vehicle import VehicleProtocol
+from virtual_obstacles.camera import VirtualCamera
 from virtual_obstacles.scenario import load_scenario
 
 SCENARIO = "single-on-path"  # one tower of radius 15 m at north 300 m, on the 600 m leg
 PHYSICS_DT_S = 0.02
-HEARTBEAT_PERIOD_S = 1.0  # GuidanceService._heartbeat_loop's period
+HEARTBEAT_PERIOD_S = 1.0  # as GuidanceService._heartbeat_loop
 ACCEPTANCE_RADIUS_M = 30.0
 
 
-class _Wire:
-    """Stands in for the service's link: what it sends waits for the next physics step."""
-
-    def __init__(self) -> None:
-        self.pending: list[bytes] = []
-
-    def send(self, data: bytes) -> None:
-        self.pending.append(data)
-
-
 class Flight:
+    """The session and the vehicle, a physics step at a time; what the session sends
+    reaches the vehicle one step later."""
+
     def __init__(self) -> None:
-        self.clock = VirtualClock(start_s=0.0)
-        self.service = GuidanceService(
-            ServiceConfig(connect="udpin:127.0.0.1:14550", scenario=load_scenario(SCENARIO)),
-            clock=self.clock,
+        scenario = load_scenario(SCENARIO)
+        config = ServiceConfig(connect="udpin:127.0.0.1:14550", scenario=scenario)
+        cam = scenario.camera
+        self.session = GuidanceSession(
+            config.session_config(),
+            scenario.origin,
+            scenario.world,
+            FieldOfView(cam.fov_rad[0] / 2, cam.max_range_m),
         )
-        self.wire = _Wire()
-        self.service._link = self.wire  # type: ignore[assignment]
+        self.camera = VirtualCamera(cam)
+        # The ground station's end of the wire: packs what the session sends, parses what
+        # the vehicle sends (``GuidanceService`` holds the same codec).
+        self.codec = MavCodec(config.sysid, config.compid)
+        self.pending: list[bytes] = []  # sent by the session, for the next physics step
+        self.events: list[BusEvent] = []
         self.autopilot = Autopilot(load_setup(SCENARIO), dt_s=PHYSICS_DT_S)
         self.vehicle = VehicleProtocol(self.autopilot)
         self.vehicle_codec = LinkCodec(1, 1)
         self.vehicle.add_link(0, 0.0)
         self.next_heartbeat_s = 0.0
-        self.next_status_s = 0.0
         self.service_running = True  # False once the service has exited: it sends nothing
         # Every message each way, in order: ("up" | "down", vehicle time s, message).
         self.log: list[tuple[str, float, Any]] = []
         self.min_clearance_m = math.inf
         self.reached = False
 
+    def _carry_out(self) -> None:
+        """What the asyncio adapter does with the session's outputs (no socket here)."""
+        now = self.autopilot.time_s
+        for out in self.session.take_outputs():
+            if isinstance(out, ToVehicle | ToOperator):
+                self.pending.append(self.codec.encode(out.msg))
+            elif isinstance(out, BusEvent):
+                self.events.append(out)
+            elif isinstance(out, FrameDue):
+                tel = out.tel
+                depth = self.camera.render(
+                    self.session.world,
+                    tel.pos_ned,
+                    tel.roll_rad,
+                    tel.pitch_rad,
+                    tel.yaw_rad,
+                    tel.airspeed_mps,
+                    tel.time_s,
+                )
+                self.session.frame_done(self.session.plan(tel, depth), tel, 0.0, now)
+                self._carry_out()
+
     def _to_service(self, out: list[tuple[int | None, Any]]) -> None:
-        svc = self.service
         if not self.service_running:
             return  # the service has exited: nobody reads the vehicle's packets
         for _link, msg in out:
-            for parsed in svc.codec.feed(self.vehicle_codec.pack(msg)):
+            for parsed in self.codec.feed(self.vehicle_codec.pack(msg)):
                 self.log.append(("down", self.autopilot.time_s, parsed))
-                svc._on_message(parsed)  # not _on_data: its catch-all would hide a crash
+                self.session.receive(parsed, self.autopilot.time_s)  # a defect raises here
+                self._carry_out()
 
     def _to_vehicle(self) -> None:
-        data, self.wire.pending = b"".join(self.wire.pending), []
+        data, self.pending = b"".join(self.pending), []
         now = self.autopilot.time_s
         for msg in self.vehicle_codec.parse(data):
             self.log.append(("up", now, msg))
             self._to_service(self.vehicle.handle(0, msg, now))
 
     def step(self) -> None:
-        self._to_vehicle()  # what the service sent during the last step
+        self._to_vehicle()  # what the session sent during the last step
         self.autopilot.step()
         now = self.autopilot.time_s
-        self.clock.advance_to(now)
         self._to_service(self.vehicle.poll(now))
-        if self.service._data_seen is not None:
-            self.service._data_seen.set()  # as ``take_messages`` does: wakes the exit hand-back
+        session = self.session
         if not self.service_running:
-            self.wire.pending.clear()
-        elif now >= self.next_heartbeat_s - 1e-9:
-            self.next_heartbeat_s += HEARTBEAT_PERIOD_S
-            self.service._send(cmds.gcs_heartbeat())
-        if self.service_running and now >= self.service.next_deadline_s():
-            self.next_status_s = self.service._poll_once(self.next_status_s)
-        world = self.service.world
+            self.pending.clear()
+        elif session.exit_pending:
+            # Each step is at or after any of its deadlines and after any new message:
+            # as the adapter, which wakes on both.
+            session.poll_exit(now)
+            self._carry_out()
+        elif not session.stopping:
+            if now >= self.next_heartbeat_s - 1e-9:  # the adapter's wall-clock heartbeat
+                self.next_heartbeat_s += HEARTBEAT_PERIOD_S
+                self.pending.append(self.codec.encode(cmds.gcs_heartbeat()))
+            if now >= session.next_deadline_s():
+                session.poll(now)
+                self._carry_out()
         self.min_clearance_m = min(
-            self.min_clearance_m, world.distance_m(self.autopilot.model.pos_ned)
+            self.min_clearance_m, session.world.distance_m(self.autopilot.model.pos_ned)
         )
 
     def fly_to_goal(self, limit_s: float) -> bool:
@@ -132,7 +167,7 @@ def test_the_mission_arrives_in_the_scenarios_frame(flight: Flight) -> None:
     """The SITL sends its waypoints above home; the service's engine has them in NED from
     the scenario origin (home is the origin here: the same numbers)."""
     expected = load_setup(SCENARIO).waypoints_ned
-    got = [wp.pos_ned for wp in flight.service.engine.mission]
+    got = [wp.pos_ned for wp in flight.session.engine.mission]
     assert len(got) == len(expected)
     for (n, e, d), (xn, xe, xd) in zip(got, expected, strict=True):
         # MISSION_ITEM_INT carries lat/lon in 1e-7 degrees (about 1 cm) and alt in float32.
@@ -144,9 +179,9 @@ def test_it_avoids_the_tower_and_reaches_the_goal(flight: Flight) -> None:
     assert flight.autopilot.collisions == []
     # The tower is 15 m in radius; the engine keeps a margin around it.
     assert flight.min_clearance_m > 5.0
-    new_states = [t.new for t in flight.service.stats.transitions]
+    new_states = [t.new for t in flight.session.stats.transitions]
     assert "avoiding" in new_states and "rejoining" in new_states
-    modes = [m for _, m in flight.service.stats.mode_changes]
+    modes = [m for _, m in flight.session.stats.mode_changes]
     assert "GUIDED" in modes and modes[-1] == "AUTO"
 
 
@@ -191,12 +226,12 @@ def test_a_pilots_mode_while_rejoining_is_reported_as_such() -> None:
     """FBWA selected once the vehicle is back in AUTO but before the service has confirmed
     it: the service lets go and says so, and does not report "AUTO confirmed"."""
     f = Flight()
-    while not (f.service.engine.state == "rejoining" and f.autopilot.mode is Mode.AUTO):
+    while not (f.session.engine.state == "rejoining" and f.autopilot.mode is Mode.AUTO):
         assert f.autopilot.time_s < 120.0, "the service never handed back"
         f.step()
     assert f.autopilot.set_mode(Mode.FBWA, "pilot's mode switch")
-    f = f  # mypy: drop the narrowing of f.service.engine.state (mypy#17537)
-    while f.service.engine.state != "monitor":
+    f = f  # mypy: drop the narrowing of f.session.engine.state (mypy#17537)
+    while f.session.engine.state != "monitor":
         assert f.autopilot.time_s < 130.0, "the service never let go"
         f.step()
     f.step()  # what the service sent reaches the vehicle one step later
@@ -208,7 +243,7 @@ def test_a_pilots_mode_while_rejoining_is_reported_as_such() -> None:
 
 def _item_request_pending(f: Flight) -> bool:
     """The service's next bytes to the vehicle hold a DO_SET_MISSION_CURRENT."""
-    data = b"".join(f.wire.pending)
+    data = b"".join(f.pending)
     return any(
         _kind(m) == ("COMMAND_LONG", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT)
         for m in LinkCodec(1, 1).parse(data)
@@ -233,7 +268,7 @@ def test_a_pilots_mode_before_the_items_ack_gets_no_auto() -> None:
     assert f.autopilot.mode is Mode.FBWA
 
 
-async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto(
+def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     """SIGTERM just after the service asked for GUIDED, before the vehicle's heartbeat says
@@ -242,24 +277,21 @@ async def test_shutdown_with_a_guided_request_on_its_way_still_ends_in_auto(
     at the item, and stay there once the service has gone (its GCS failsafe would put a
     vehicle left in GUIDED into RTL after 5 s)."""
     f = Flight()
-    while not f.service.dispatcher.took_vehicle:
+    while not f.session.dispatcher.took_vehicle:
         assert f.autopilot.time_s < 60.0, "the service never took the vehicle"
         f.step()
-    st = f.service.vehicle_view.state
+    st = f.session.vehicle_view.state
     assert st is not None and st.mode_name == "AUTO"  # the GUIDED request is still on the wire
-    f.service._stopping = True
-    target = f.service.engine.target()
+    target = f.session.engine.target()
     assert target is not None
     caplog.set_level(logging.INFO, logger="gcs_guidance.service")
-    hand_back = asyncio.ensure_future(f.service._hand_back_on_exit())
-    while True:
-        for _ in range(5):
-            await asyncio.sleep(0)  # the hand-back (first: before GUIDED reaches the vehicle)
-        if hand_back.done():
-            break
+    f.session.stop()
+    f.session.begin_exit(f.autopilot.time_s)  # before GUIDED reaches the vehicle
+    f._carry_out()
+    assert f.session.exit_pending
+    while f.session.exit_pending:
         assert f.autopilot.time_s < 80.0, "the hand-back never ended"
         f.step()
-    hand_back.result()
     # Confirmed by the vehicle, not given up at the deadline.
     assert f"vehicle back in AUTO at item {target.seq}" in caplog.text
     f.service_running = False

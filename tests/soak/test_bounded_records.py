@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from gcs_guidance.shell.service import MAX_HISTORY, Samples, ServiceStats, Track, summarize_ms
+from gcs_guidance.shell.stats import MAX_HISTORY, Samples, ServiceStats, Track, summarize_ms
 
 
 def test_samples_keep_the_latest_values_in_order() -> None:
