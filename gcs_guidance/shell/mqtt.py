@@ -365,6 +365,12 @@ class MqttBridge:
             await self._serve(client, stop)
         except BaseException as exc:
             self.connected = False
+            # Dropped, not disconnected: a clean DISCONNECT discards the last will, and the
+            # retained status would read "online" while no session serves it, for good if
+            # the service stops before the next one (seen under load: a publish timed out
+            # and two vehicles stayed "online" after their service had exited). Dropped, the
+            # broker publishes the will, "offline", until the next session says "online".
+            _close_socket(client)
             with contextlib.suppress(Exception):
                 await client.__aexit__(type(exc), exc, exc.__traceback__)
             raise

@@ -165,6 +165,41 @@ async def test_a_publisher_that_stops_is_detected_and_restarted(
         await rec.wait_for(lambda: not bridge.abandoned, 10.0, "the stuck task to end")
 
 
+@dataclass
+class FailingSnapshotService(BusService):
+    """A session breaks right after it said ``online``: the obstacle snapshot raises."""
+
+    def obstacles_snapshot(self) -> list[dict[str, Any]]:
+        raise RuntimeError("snapshot failed")
+
+
+async def test_a_session_that_breaks_reads_offline_until_the_next_one(broker: Broker) -> None:
+    """A broken session is dropped, not disconnected: the broker then publishes the last will,
+    so the retained status reads ``offline`` while the bridge waits to reconnect, and stays
+    so if the service stops meanwhile. (A clean DISCONNECT discards the will: under load, a
+    publish that timed out left two vehicles' status ``online`` after their service exited.)"""
+    settings = MqttSettings.from_url(broker.url(), env={})
+    # A long backoff: the service stops while the bridge waits, before any reconnection.
+    settings = MqttSettings(**{**settings.__dict__, "reconnect_min_s": 60.0})
+    bridge = MqttBridge(settings, FailingSnapshotService())
+    stop = asyncio.Event()
+    async with Recorder(broker) as rec:
+        task = asyncio.create_task(bridge.run(stop))
+        try:
+            await rec.wait_for(
+                lambda: [m.text for m in rec.on("status")] == ["online", "offline"],
+                30.0,
+                "online, then the will's offline",
+            )
+            assert bridge.connects == 1 and not bridge.connected
+        finally:
+            stop.set()
+            await asyncio.wait_for(task, 20.0)
+    async with Recorder(broker, PREFIX + "status") as late:  # a subscriber that comes later
+        await late.wait_for(lambda: late.on("status"), 10.0, "the retained status")
+        assert [(m.text, m.retain) for m in late.on("status")] == [("offline", True)]
+
+
 async def test_retained_obstacles_republished_at_a_bounded_rate(broker: Broker) -> None:
     """Issue 13: after a 2,500-obstacle set every change republished the whole list. Now a
     burst of changes costs one publication per interval, and the newest list wins."""
