@@ -206,6 +206,27 @@ class EngineConfig:
     shortcut_step_rad: float = math.radians(5.0)
     shortcut_extra_margin_m: float = 8.0
     shortcut_gain: float = 0.15
+    # An experiment, off by default (``seen_plan_cost`` 0): the planner pays this on top of
+    # an edge's cost for entering a cell the camera has never looked at whose centre lies
+    # ``seen_skip_m`` to ``seen_plan_m`` from the MAV, so it prefers ways the camera has
+    # covered. Every frame marks, in a world (NED) grid of ``seen_cell_m`` cells, 6 km
+    # square about the first frame's position, the ground inside the camera's view wedge
+    # out to ``seen_range_m``, at least ``seen_edge_m`` inside the wedge's edges. In a
+    # 5-8 m/s crosswind the MAV crabs 31-32 deg and its track lies just outside the
+    # +-30 deg view: crosswind-s37 (waypoint) and -s38 (roll) flew into obstacles memory
+    # held 0-2 far points of, planned as free. With 0.3 in waypoint mode only
+    # (``seen_plan_roll`` 0) the eval's waypoint runs had 0 collisions in 330 against 1,
+    # and 4 passes under 5 m against 7, but one more run over one GUIDED episode per group
+    # (docs/evaluation.md, session 15). Judging a way clear only over looked-at ground,
+    # strictly, was tried too and collided more on seeds 0-19: in the crab, the side the
+    # MAV must turn toward is the side the camera never sees.
+    seen_plan_cost: float = 0.0
+    seen_plan_m: float = 120.0
+    seen_range_m: float = 150.0
+    seen_edge_m: float = 6.0
+    seen_skip_m: float = 25.0
+    seen_cell_m: float = 4.0
+    seen_plan_roll: bool = True  # False: the price in waypoint mode only
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -393,6 +414,10 @@ class AvoidanceEngine:
         # points tried, fixed by the config and the map (planning frame (K, 2)).
         self._shortcut_ne: FloatArray | None = None
         self._shortcut_cands = self._shortcut_candidates()
+        # Where the camera has looked (``EngineConfig.seen_plan_cost``): a world grid,
+        # centred on the first frame's position, allocated then.
+        self._seen: NDArray[np.bool_] | None = None
+        self._seen_origin = np.zeros(2)
 
     # -- helpers -----------------------------------------------------------------------------
     def set_mission(
@@ -481,6 +506,8 @@ class AvoidanceEngine:
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
         self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
+        if cfg.seen_plan_cost > 0.0:
+            self._mark_seen(body)
         # Everything below plans in the planning frame: ``ptel`` is the telemetry with that
         # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
         frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad
@@ -543,11 +570,17 @@ class AvoidanceEngine:
         goal_xy = ned_to_unrolled_xy(
             np.array(wp.pos_ned[:2]) - np.array(tel.pos_ned[:2]), frame_rad
         )
-        plan = self.planner.plan(self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel))
+        cell_cost = self._unseen_cell_cost(ptel)
+        plan = self.planner.plan(
+            self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel), cell_cost=cell_cost
+        )
         narrowed = False
         if plan.status == "no_path" and self._narrow is not None:
             narrow = self._narrow.plan(
-                self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel)
+                self._obstacles,
+                goal_xy,
+                turn_radius_m=self._turn_radius_m(tel),
+                cell_cost=cell_cost,
             )
             if narrow.status == "ok":
                 plan, narrowed = narrow, True
@@ -1054,6 +1087,65 @@ class AvoidanceEngine:
         found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
         self._shortcut_ne = None if found is None else found[0]
         return point if found is None else found[0]
+
+    # -- where the camera has looked (``EngineConfig.seen_plan_cost``) ------------------------
+    def _mark_seen(self, body: Pose2D) -> None:
+        """Mark the grid cells inside this frame's view wedge (``seen_edge_m`` in from its
+        edges, out to ``seen_range_m``)."""
+        cfg = self.config
+        if self.fov is None:
+            return
+        cell = cfg.seen_cell_m
+        pos = np.array([body.north_m, body.east_m])
+        if self._seen is None:
+            n = math.ceil(6000.0 / cell)
+            self._seen = np.zeros((n, n), dtype=bool)
+            self._seen_origin = pos - 0.5 * n * cell
+        grid = self._seen
+        rng = min(cfg.seen_range_m, self.fov.max_range_m)
+        half = self.fov.half_azimuth_rad
+        lo = np.floor((pos - rng - self._seen_origin) / cell).astype(int)
+        hi = np.ceil((pos + rng - self._seen_origin) / cell).astype(int)
+        lo = np.clip(lo, 0, grid.shape[0] - 1)
+        hi = np.clip(hi, 0, grid.shape[0] - 1)
+        if np.any(hi <= lo):
+            return
+        i = np.arange(lo[0], hi[0] + 1)
+        j = np.arange(lo[1], hi[1] + 1)
+        cn = self._seen_origin[0] + (i + 0.5) * cell - pos[0]
+        ce = self._seen_origin[1] + (j + 0.5) * cell - pos[1]
+        dn, de = np.meshgrid(cn, ce, indexing="ij")
+        c, s_ = math.cos(body.yaw_rad), math.sin(body.yaw_rad)
+        x = c * dn + s_ * de  # along the nose
+        y = -s_ * dn + c * de  # to the right
+        inside = (
+            (x > 0.0)
+            & (dn * dn + de * de <= rng * rng)
+            & (x * math.sin(half) - np.abs(y) * math.cos(half) >= cfg.seen_edge_m)
+        )
+        grid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= inside
+
+    def _unseen_cell_cost(self, tel: Telemetry) -> FloatArray | None:
+        """The planner's price per cell for ground never looked at (``seen_plan_cost``), or
+        None: off. ``tel``: the planning frame's telemetry."""
+        cfg = self.config
+        grid = self._seen
+        if cfg.seen_plan_cost <= 0.0 or grid is None or self.fov is None:
+            return None
+        if cfg.command == "roll" and not cfg.seen_plan_roll:
+            return None
+        c = self.geometry.centres_xy
+        r = np.hypot(c[:, 0], c[:, 1])
+        near = (r >= cfg.seen_skip_m) & (r <= cfg.seen_plan_m)
+        ne = unrolled_xy_to_ned(c[near], tel.yaw_rad) + np.array(tel.pos_ned[:2])
+        idx = np.floor((ne - self._seen_origin) / cfg.seen_cell_m).astype(int)
+        n = grid.shape[0]
+        inside = np.all((idx >= 0) & (idx < n), axis=1)
+        seen = np.zeros(idx.shape[0], dtype=bool)
+        seen[inside] = grid[idx[inside, 0], idx[inside, 1]]
+        cost = np.zeros(c.shape[0])
+        cost[np.flatnonzero(near)[~seen]] = cfg.seen_plan_cost
+        return cost
 
     def _reposition_target(self, tel: Telemetry) -> FloatArray | None:
         """Waypoint mode: the point to send with DO_REPOSITION. ArduPlane turns and flies

@@ -303,6 +303,7 @@ class Planner:
         goal_xy: ArrayLike,
         turn_radius_m: float | None = None,
         mark: Callable[[str], None] | None = None,
+        cell_cost: FloatArray | None = None,
     ) -> PlanResult:
         """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres).
 
@@ -324,7 +325,7 @@ class Planner:
             keepout = self.turn_keepout(turn_radius_m, goal)
         if mark is not None:
             mark("occupancy")
-        return self.plan_on(occupied, goal, obstacles, keepout, mark)
+        return self.plan_on(occupied, goal, obstacles, keepout, mark, cell_cost)
 
     def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
         """Cells inside either turn circle (see ``plan``); a circle holding the goal is left
@@ -353,9 +354,11 @@ class Planner:
         obstacles: Sequence[Footprint] = (),
         keepout: BoolArray | None = None,
         mark: Callable[[str], None] | None = None,
+        cell_cost: FloatArray | None = None,
     ) -> PlanResult:
         """Plan on a given occupancy (N,) bool array; see ``plan``. ``keepout``: more cells
-        the path may not enter, reported as free. ``mark``: see ``plan``."""
+        the path may not enter, reported as free. ``mark``: see ``plan``. ``cell_cost``
+        (N,): a price for entering each cell, on top of its risk (None: none)."""
         g, cfg = self.geometry, self.config
         obstacle_occupied = occupied
         if keepout is not None:
@@ -397,6 +400,9 @@ class Planner:
         n_edges = g.n_edges
         blocked = (flags[:n_edges] & 1) > 0
         w_cell = risk[g.edge_v] + self._w_edge_len
+        if cell_cost is not None:
+            # An experiment (``EngineConfig.seen_plan_cost``): a price for entering a cell.
+            w_cell = w_cell + cell_cost[g.edge_v]
         if soft is not None:
             crosses_soft = (flags[:n_edges] & 2) > 0
             w_cell = w_cell + cfg.coarse_occupied_cost * crosses_soft
@@ -404,6 +410,8 @@ class Planner:
         sc = g.start_cells
         start_blocked = (flags[n_edges:] & 1) > 0
         w_start = np.where(start_blocked, np.inf, risk[sc] + self._w_start_len)
+        if cell_cost is not None:
+            w_start = w_start + cell_cost[sc]
         to_goal = np.hypot(g.centres_xy[:, 0] - goal[0], g.centres_xy[:, 1] - goal[1])
         w_goal = np.full(n, np.inf)
         goal_cell = int(g.locate(goal)) if goal_in_map else -1

@@ -70,6 +70,13 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "far_block_frames": (int, 1, 10000, True),
         "shortcut_gain": (float, 0.0, 1.0, True),
         "shortcut_extra_margin_m": (float, 0.0, 1000.0, True),
+        "seen_plan_cost": (float, 0.0, 1e6, True),
+        "seen_plan_m": (float, 0.0, 10000.0, True),
+        "seen_range_m": (float, 0.0, 10000.0, False),
+        "seen_edge_m": (float, 0.0, 1000.0, True),
+        "seen_skip_m": (float, 0.0, 10000.0, True),
+        "seen_cell_m": (float, 0.5, 100.0, True),
+        "seen_plan_roll": (int, 0, 1, True),
     },
 }
 # key -> the words it may be.

@@ -19,6 +19,7 @@ from gcs_guidance.core.engine import (
     Telemetry,
     Waypoint,
 )
+from gcs_guidance.core.tracking import FieldOfView
 from gcs_guidance.core.uncertainty import sigma_max_m
 from gcs_guidance.errors import InvalidInputError
 
@@ -656,3 +657,41 @@ def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
     close = _flown_to(eng, 9.0, near * first[0], near * first[1])
     again = eng._shortcut_or(close, MISSION[0], np.zeros(3))
     assert again is None or not np.allclose(again, first)
+
+
+def test_ground_the_camera_has_not_looked_at_is_priced_only_where_asked() -> None:
+    """``seen_plan_cost``: after one frame heading east with a +-30 deg view, a cell 60 m
+    ahead is looked at (no price), one 60 m off to the side is not (priced), and nothing
+    nearer than ``seen_skip_m`` or farther than ``seen_plan_m`` is priced. Off by default."""
+    fov = FieldOfView(math.radians(30.0), 400.0)
+    assert (
+        AvoidanceEngine(MISSION, EngineConfig(), fov)._unseen_cell_cost(tel(0, 0, "AUTO")) is None
+    )
+    cfg = EngineConfig(seen_plan_cost=0.3, command="waypoint")
+    eng = AvoidanceEngine(MISSION, cfg, fov)
+    here = tel(0.0, 0.0, "AUTO")
+    eng.on_frame(here, clear_view())
+    cost = eng._unseen_cell_cost(here)
+    assert cost is not None
+    c = eng.geometry.centres_xy  # x along the yaw (east), y to its right (south)
+    r, b = np.hypot(c[:, 0], c[:, 1]), np.arctan2(c[:, 1], c[:, 0])
+
+    def cell(range_m: float, bearing_deg: float) -> int:
+        return int(np.argmin(np.hypot(r - range_m, np.degrees(b) - bearing_deg)))
+
+    assert cost[cell(60.0, 0.0)] == 0.0  # ahead, in view
+    assert cost[cell(60.0, 90.0)] == pytest.approx(0.3)  # abeam: never in view
+    assert cost[cell(60.0, -150.0)] == pytest.approx(0.3)  # behind
+    assert np.all(cost[r < cfg.seen_skip_m] == 0.0)
+    assert np.all(cost[r > cfg.seen_plan_m] == 0.0)
+    # Turned 90 deg right (now heading south) at the same place: what was abeam is ahead.
+    south = Telemetry(0.1, (0.0, 0.0, -40.0), 0.0, 0.0, math.pi, math.pi, 13.0, "AUTO", 1)
+    eng.on_frame(south, DepthMap(np.full((20, 20), np.inf), 17.3, 0.0, 0.0, math.pi, 13.0))
+    cost = eng._unseen_cell_cost(here)
+    assert cost is not None
+    assert cost[cell(60.0, 90.0)] == 0.0
+    assert cost[cell(60.0, 0.0)] == 0.0  # still looked at from the first frame
+    # Roll mode with the price for waypoint mode only: none.
+    roll = AvoidanceEngine(MISSION, EngineConfig(seen_plan_cost=0.3, seen_plan_roll=False), fov)
+    roll.on_frame(here, clear_view())
+    assert roll._unseen_cell_cost(here) is None
