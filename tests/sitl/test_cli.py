@@ -80,6 +80,7 @@ def test_mavproxy_accepts_it_as_a_vehicle(tmp_path: Path) -> None:
     port = free_tcp_port()
     proc = sitl_process("--scenario", "flight-test", "--master", f"tcpin:127.0.0.1:{port}")
     mavproxy = None
+    reader: threading.Thread | None = None
     try:
         time.sleep(1.0)  # let the SITL listen
         mavproxy = subprocess.Popen(
@@ -104,7 +105,8 @@ def test_mavproxy_accepts_it_as_a_vehicle(tmp_path: Path) -> None:
             for line in stdout:
                 lines.put(line)
 
-        threading.Thread(target=read, daemon=True).start()
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
         seen: list[str] = []
         want = ("Detected vehicle 1:1", "Mode AUTO", "DO_SET_MODE: ACCEPTED")
         deadline = time.monotonic() + 40.0
@@ -123,7 +125,13 @@ def test_mavproxy_accepts_it_as_a_vehicle(tmp_path: Path) -> None:
     finally:
         if mavproxy is not None:
             mavproxy.kill()
-            mavproxy.communicate()
+            # The reader owns the pipe: it ends at EOF once MAVProxy is gone; closing the
+            # pipe under it (communicate()) raised "I/O operation on closed file" in it.
+            if reader is not None:
+                reader.join(timeout=30.0)
+            else:
+                mavproxy.communicate()
+            mavproxy.wait()
         proc.send_signal(signal.SIGINT)
         try:
             proc.communicate(timeout=10)
