@@ -9,9 +9,11 @@ from gcs_guidance.shell.web import WebSettings
 from tests.web.helpers import serving
 from tests.web.page import WAIT_MS, click_map, until
 
+VIEWPORT = {"width": 1300, "height": 820}
+
 
 async def _open(browser: Any, url: str) -> Any:
-    page = await browser.new_page(viewport={"width": 1300, "height": 820})
+    page = await browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(WAIT_MS)
     await page.goto(url)
     await until(page, "window.gcs.data.hello && window.gcs.data.geometry && window.gcs.frames > 0")
@@ -92,3 +94,39 @@ async def test_a_read_only_page_says_why_and_sends_nothing(browser: Any, artifac
         await page.screenshot(path=str(artifacts / "read-only.png"))
         assert service.engine.config.avoidance_enabled is True
         assert server.page_messages_refused == 0  # the page never even tried
+
+
+async def _press_across_a_rebuild(page: Any, obstacle_id: str) -> None:
+    """Press on ``obstacle_id``'s shape, make the page rebuild every shape (a window resized
+    changes the map's scale), then release where the press was."""
+    shape = f"document.querySelector('#obstacles [data-id=\"{obstacle_id}\"]')"
+    spot = await page.evaluate(
+        f"(() => {{ const o = window.gcs.data.obstacles.find(o => o.id === '{obstacle_id}');"
+        f" {shape}.dataset.pressed = 'yes';"
+        " return window.gcs.toClient(o.center_ne[0], o.center_ne[1]); })()"
+    )
+    size = page.viewport_size
+    await page.mouse.move(spot["x"], spot["y"])
+    await page.mouse.down()
+    step = -60 if size["width"] == VIEWPORT["width"] else 60  # smaller, then back
+    await page.set_viewport_size({k: v + step for k, v in size.items()})
+    await until(page, f"{shape} && !{shape}.dataset.pressed")
+    await page.mouse.up()
+
+
+async def test_a_click_survives_the_shapes_being_rebuilt_under_it(browser: Any) -> None:
+    # A DOM click is never fired when the element pressed is replaced before the release,
+    # and the page rebuilds its shapes whenever the scale changes: the lost click of a busy
+    # machine, made to happen every time.
+    async with serving(WebSettings(host="127.0.0.1", port=0)) as (server, service):
+        page = await _open(browser, server.url)
+        await page.check("input[name=tool][value=cylinder]")
+        await _press_across_a_rebuild(page, "T")
+        await until(page, "window.gcs.data.obstacles.some(o => o.id === 'W1')")
+        assert service.world.get("W1") is not None
+        # The remove tool takes the obstacle pressed, though its shape is a new one by the
+        # time of the release.
+        await page.check("input[name=tool][value=remove]")
+        await _press_across_a_rebuild(page, "W1")
+        await until(page, "!window.gcs.data.obstacles.some(o => o.id === 'W1')")
+        assert service.world.get("W1") is None and service.world.get("T") is not None

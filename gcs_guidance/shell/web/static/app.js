@@ -115,6 +115,7 @@
 
   // ---- local map (x = east, y = -north, metres) -----------------------------------------
   const map = $("map");
+  const CLICK_SLOP_PX = 6; // a press that moves further than this is a drag, not a click
   function mapScale() {
     // metres per screen pixel of the current viewBox
     const box = map.getBoundingClientRect();
@@ -161,8 +162,8 @@
     return 10 * p;
   }
 
-  // Shapes are rebuilt only when what they show changes: a shape replaced between a
-  // click's mousedown and mouseup (state arrives at 10 Hz) would lose the click.
+  // Shapes are rebuilt only when what they show changes (state arrives at 10 Hz): no work
+  // wasted, and the shape under the pointer stays the one the operator pressed.
   let obstaclesKey = "";
   function drawObstacles(k) {
     const key = JSON.stringify([data.obstacles, data.selected, k.toFixed(4)]);
@@ -179,12 +180,6 @@
       }
       shape.setAttribute("class", "obstacle" + (data.selected === o.id ? " selected" : ""));
       shape.dataset.id = o.id;
-      shape.addEventListener("click", (ev) => {
-        // Adding over an obstacle adds (the map handles it); move and remove pick this one.
-        if (tool() !== "move" && tool() !== "remove") return;
-        ev.stopPropagation();
-        obstacleClicked(o);
-      });
       const label = el("text", {
         x: o.center_ne[1], y: -o.center_ne[0] - Math.max(obstacleRadius(o), 4) - 8 * k,
         "font-size": 11 * k, class: "obstacle-label", id: "label-" + o.id,
@@ -448,8 +443,29 @@
     if (t === "move") { data.selected = data.selected === o.id ? null : o.id; dirty = true;
       hint(data.selected ? `click where ${o.id} goes` : ""); return; }
   }
-  map.addEventListener("click", (ev) => {
+  // A map click is a press and a release of the primary button, close together, both read on
+  // the map itself rather than as a DOM "click": Chromium fires no click when the element
+  // pressed (a grid line, an obstacle) is replaced before the release, and the page rebuilds
+  // them whenever the view's scale changes, so on a busy machine a click could be lost.
+  let press = null;
+  map.addEventListener("pointerdown", (ev) => {
+    press = null;
+    if (!ev.isPrimary || ev.button !== 0) return;
+    const shape = ev.target.closest ? ev.target.closest(".obstacle") : null;
+    press = { pointer: ev.pointerId, x: ev.clientX, y: ev.clientY, obstacle: shape ? shape.dataset.id : null };
+  });
+  map.addEventListener("pointercancel", () => { press = null; });
+  map.addEventListener("pointerup", (ev) => {
+    const p = press;
+    press = null;
+    if (!p || ev.pointerId !== p.pointer || Math.hypot(ev.clientX - p.x, ev.clientY - p.y) > CLICK_SLOP_PX) return;
+    mapClicked(ev, p.obstacle);
+  });
+  function mapClicked(ev, obstacleId) {
     const t = tool();
+    // Adding over an obstacle adds; move and remove pick the obstacle pressed.
+    const picked = data.obstacles.find((o) => o.id === obstacleId);
+    if (picked && (t === "move" || t === "remove")) { obstacleClicked(picked); return; }
     if (t === "view" || !controlsAllowed()) return;
     const [n, e] = toWorld(ev);
     if (t === "box" || t === "cylinder") {
@@ -463,7 +479,7 @@
       }
       data.selected = null;
     }
-  });
+  }
   map.addEventListener("mousemove", (ev) => {
     const g = $("ghost");
     g.replaceChildren();
