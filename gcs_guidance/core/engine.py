@@ -952,16 +952,19 @@ class AvoidanceEngine:
         its covered fraction, may be free with an obstacle in it, and ArduPlane flies
         straight at the target whatever the cells say)."""
         targets = np.atleast_2d(targets_ne)
-        ok = np.ones(targets.shape[0], dtype=bool)
         if not self._obstacles:
-            return ok
+            return np.ones(targets.shape[0], dtype=bool)
         goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
         # The points and their radii once for every target, not once per target.
         inflated = self.planner.inflated_points(self._obstacles)
-        for k, goal in enumerate(np.atleast_2d(goals)):
-            path = self._auto_path_xy(tel, goal)
-            ok[k] = path is not None and self._points_near_path(path, 0.0, inflated) == 0
-        return ok
+        return np.array([self._flight_clear(tel, goal, inflated) for goal in goals], dtype=bool)
+
+    def _flight_clear(
+        self, tel: Telemetry, goal_xy: FloatArray, inflated: tuple[FloatArray, FloatArray]
+    ) -> bool:
+        """One target of ``_flights_clear``, planning frame, against ``inflated``."""
+        path = self._auto_path_xy(tel, goal_xy)
+        return path is not None and self._points_near_path(path, 0.0, inflated) == 0
 
     def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
         """The farthest point along the smoothed plan (every 10 m and at its corners, up to
@@ -982,12 +985,25 @@ class AvoidanceEngine:
         cands = path[k, :2] + frac[:, None] * seg[k]
         far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
         cands, k = cands[far], k[far]
-        if cands.shape[0]:
-            ok = np.flatnonzero(self._flights_clear(tel, cands))
-            if ok.size:
-                best = int(ok.max())  # the farthest along the plan
-                return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
-        return None
+        if cands.shape[0] == 0:
+            return None
+        if not self._obstacles:
+            best = cands.shape[0] - 1
+        else:
+            # From the farthest along the plan back, stopping at the first clear: the nearer
+            # ones need no test (most frames, one of the first few is clear).
+            goals = ned_to_unrolled_xy(cands - pos, tel.yaw_rad)
+            inflated = self.planner.inflated_points(self._obstacles)
+            clear = (
+                j
+                for j in range(cands.shape[0] - 1, -1, -1)
+                if self._flight_clear(tel, goals[j], inflated)
+            )
+            found = next(clear, None)
+            if found is None:
+                return None
+            best = found
+        return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
 
     def _shortcut_candidates(self) -> FloatArray:
         """The shortcut points (``EngineConfig.shortcut_ranges_m``) inside the map, planning
@@ -1250,20 +1266,32 @@ class AvoidanceEngine:
 
 def _segment_sq_distances(a: FloatArray, d: FloatArray, p: FloatArray) -> FloatArray:
     """Squared distances (S, M) from each segment ``a + t d``, t in [0, 1] ((S, 2) each), to
-    each point ``p`` (M, 2)."""
-    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    t = np.clip(
-        (
-            (p[None, :, 0] - a[:, None, 0]) * d[:, None, 0]
-            + (p[None, :, 1] - a[:, None, 1]) * d[:, None, 1]
-        )
-        / dd[:, None],
-        0.0,
-        1.0,
-    )
-    gx = a[:, None, 0] + t * d[:, None, 0] - p[None, :, 0]
-    gy = a[:, None, 1] + t * d[:, None, 1] - p[None, :, 1]
-    return np.asarray(gx * gx + gy * gy, dtype=np.float64)
+    each point ``p`` (M, 2).
+
+    The way checks call this about ten times a frame on a few hundred points: two (S, M)
+    buffers worked in place, on contiguous columns, rather than a dozen temporaries. The
+    arithmetic is the plain formula's, operation for operation (tests compare bit for bit)."""
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)[:, None]
+    ax, ay = a[:, 0:1].copy(), a[:, 1:2].copy()
+    dx, dy = d[:, 0:1].copy(), d[:, 1:2].copy()
+    px, py = p[:, 0].copy(), p[:, 1].copy()
+    t = np.subtract(px[None, :], ax)
+    t *= dx
+    g = np.subtract(py[None, :], ay)
+    g *= dy
+    t += g
+    t /= dd
+    np.clip(t, 0.0, 1.0, out=t)
+    np.multiply(t, dx, out=g)  # gx = a_x + t d_x - p_x
+    g += ax
+    g -= px
+    t *= dy  # gy = a_y + t d_y - p_y
+    t += ay
+    t -= py
+    g *= g
+    t *= t
+    g += t
+    return g
 
 
 def _length_m(path_ne: FloatArray) -> float:
