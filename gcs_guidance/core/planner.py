@@ -226,6 +226,9 @@ class Planner:
     def __init__(self, geometry: MapGeometry, config: PlannerConfig | None = None) -> None:
         self.geometry = geometry
         self.config = config or PlannerConfig()
+        self._inflated_memo: dict[
+            float, tuple[Sequence[Footprint], tuple[FloatArray, FloatArray]]
+        ] = {}
         g = geometry
         n = g.n_cells
         self.start_node, self.goal_node = n, n + 1
@@ -272,12 +275,23 @@ class Planner:
         margin (+ ``extra_margin_m``) + k-sigma of its obstacle's ellipse."""
         if not obstacles:
             return np.zeros((0, 2)), np.zeros(0)
+        # The engine asks for the same obstacles' points about five times a frame (the plan,
+        # then each way check): the last answer per margin is kept, for the same tuple only
+        # (immutable, and held here so its identity cannot be reused), read-only.
+        memo = self._inflated_memo.get(extra_margin_m)
+        if memo is not None and memo[0] is obstacles:
+            return memo[1]
         grown = self.config.safety_margin_m + extra_margin_m
         k = self.config.k_sigma
         rho = [grown + k * sigma_max_m(ob.cov_xy) for ob in obstacles]
         sizes = [ob.points_xy.shape[0] for ob in obstacles]
         points = np.concatenate([ob.points_xy for ob in obstacles])
-        return points, np.repeat(np.array(rho), sizes)
+        radii = np.repeat(np.array(rho), sizes)
+        if isinstance(obstacles, tuple):
+            points.flags.writeable = False
+            radii.flags.writeable = False
+            self._inflated_memo[extra_margin_m] = (obstacles, (points, radii))
+        return points, radii
 
     def occupancy(self, obstacles: Sequence[Footprint], extra_margin_m: float = 0.0) -> BoolArray:
         """Cells overlapped by an obstacle's points grown by margin (+ ``extra_margin_m``)
