@@ -124,6 +124,16 @@ def _frozen(a: FloatArray) -> FloatArray:
     return a
 
 
+def _moved(
+    ob: TrackedObstacle, points_xy: FloatArray, centroid_xy: FloatArray, cov_xy: FloatArray
+) -> TrackedObstacle:
+    """``ob`` expressed in another frame: the constructor, not ``dataclasses.replace``, whose
+    field-by-field copy cost more than the small products (every obstacle, every frame)."""
+    return TrackedObstacle(
+        ob.id, points_xy, centroid_xy, cov_xy, ob.first_seen_s, ob.last_seen_s, ob.hits, ob.misses
+    )
+
+
 def propagate(memory: ObstacleMemory, pose: Pose2D, config: MemoryConfig) -> ObstacleMemory:
     """Eq. (5): express every remembered obstacle in the body frame of ``pose``."""
     if memory.pose is None:
@@ -152,17 +162,7 @@ def propagate(memory: ObstacleMemory, pose: Pose2D, config: MemoryConfig) -> Obs
     covs = rot @ np.stack([ob.cov_xy for ob in obs]) @ rot.T + grow
     covs.flags.writeable = False
     moved = tuple(
-        TrackedObstacle(
-            ob.id,
-            pts,
-            c,
-            cov,
-            ob.first_seen_s,
-            ob.last_seen_s,
-            ob.hits,
-            ob.misses,
-        )
-        for ob, pts, c, cov in zip(obs, parts, centroids, covs, strict=True)
+        _moved(ob, pts, c, cov) for ob, pts, c, cov in zip(obs, parts, centroids, covs, strict=True)
     )
     return ObstacleMemory(pose, moved, memory.next_id)
 
@@ -174,12 +174,13 @@ def rotated(obstacles: Sequence[TrackedObstacle], angle_rad: float) -> tuple[Tra
     if not obstacles or angle_rad == 0.0:
         return tuple(obstacles)
     rot = _rot2(angle_rad)
+    rot_t = rot.T
     return tuple(
-        replace(
+        _moved(
             ob,
-            points_xy=_frozen(ob.points_xy @ rot.T),
-            centroid_xy=_frozen(rot @ ob.centroid_xy),
-            cov_xy=_frozen(rot @ ob.cov_xy @ rot.T),
+            _frozen(ob.points_xy @ rot_t),
+            _frozen(rot @ ob.centroid_xy),
+            _frozen(rot @ ob.cov_xy @ rot_t),
         )
         for ob in obstacles
     )
