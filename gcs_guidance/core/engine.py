@@ -206,27 +206,30 @@ class EngineConfig:
     shortcut_step_rad: float = math.radians(5.0)
     shortcut_extra_margin_m: float = 8.0
     shortcut_gain: float = 0.15
-    # An experiment, off by default (``seen_plan_cost`` 0): the planner pays this on top of
-    # an edge's cost for entering a cell the camera has never looked at whose centre lies
-    # ``seen_skip_m`` to ``seen_plan_m`` from the MAV, so it prefers ways the camera has
-    # covered. Every frame marks, in a world (NED) grid of ``seen_cell_m`` cells, 6 km
-    # square about the first frame's position, the ground inside the camera's view wedge
-    # out to ``seen_range_m``, at least ``seen_edge_m`` inside the wedge's edges. In a
-    # 5-8 m/s crosswind the MAV crabs 31-32 deg and its track lies just outside the
-    # +-30 deg view: crosswind-s37 (waypoint) and -s38 (roll) flew into obstacles memory
-    # held 0-2 far points of, planned as free. With 0.3 in waypoint mode only
-    # (``seen_plan_roll`` 0) the eval's waypoint runs had 0 collisions in 330 against 1,
-    # and 4 passes under 5 m against 7, but one more run over one GUIDED episode per group
-    # (docs/evaluation.md, session 15). Judging a way clear only over looked-at ground,
-    # strictly, was tried too and collided more on seeds 0-19: in the crab, the side the
-    # MAV must turn toward is the side the camera never sees.
-    seen_plan_cost: float = 0.0
+    # Waypoint mode's price for ground the camera has never looked at: the planner pays
+    # ``seen_plan_cost`` on top of an edge's cost for entering a cell never looked at whose
+    # centre lies ``seen_skip_m`` to ``seen_plan_m`` from the MAV, so it prefers ways the
+    # camera has covered (0: off). Every frame marks, in a world (NED) grid of
+    # ``seen_cell_m`` cells, 6 km square about the first frame's position, the ground inside
+    # the camera's view wedge out to ``seen_range_m``, at least ``seen_edge_m`` inside the
+    # wedge's edges. In a 5-8 m/s crosswind the MAV crabs 31-32 deg and its track lies just
+    # outside the +-30 deg view: crosswind-s37 (waypoint) and -s38 (roll) flew into
+    # obstacles memory held 0-2 far points of, planned as free. At 0.3 the eval's 495
+    # waypoint runs of seeds 0-59 had 1 collision against 4 and 5 passes under 5 m against
+    # 11; on seeds 40-59, which it was never tried on before it was switched on, 1 and 1
+    # against 3 and 4 (docs/evaluation.md, sessions 15 and 16). Roll mode keeps it off
+    # (``seen_plan_roll``): on the crosswind family of seeds 20-39 it collided as often and
+    # passed closer more often, and roll mode over every family has not been flown with it.
+    # Judging a way clear only over looked-at ground, strictly, was tried too and collided
+    # more on seeds 0-19: in the crab, the side the MAV must turn toward is the side the
+    # camera never sees.
+    seen_plan_cost: float = 0.3
     seen_plan_m: float = 120.0
     seen_range_m: float = 150.0
     seen_edge_m: float = 6.0
     seen_skip_m: float = 25.0
     seen_cell_m: float = 4.0
-    seen_plan_roll: bool = True  # False: the price in waypoint mode only
+    seen_plan_roll: bool = False  # True: the price in roll mode too
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -506,7 +509,7 @@ class AvoidanceEngine:
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
         self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
-        if cfg.seen_plan_cost > 0.0:
+        if self._prices_unseen():
             self._mark_seen(body)
         # Everything below plans in the planning frame: ``ptel`` is the telemetry with that
         # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
@@ -1141,14 +1144,18 @@ class AvoidanceEngine:
         )
         grid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= inside
 
+    def _prices_unseen(self) -> bool:
+        """Whether the planner prices ground never looked at (``seen_plan_cost`` > 0, in
+        waypoint mode, or roll mode with ``seen_plan_roll``): the grid is kept only then."""
+        cfg = self.config
+        return cfg.seen_plan_cost > 0.0 and (cfg.command != "roll" or cfg.seen_plan_roll)
+
     def _unseen_cell_cost(self, tel: Telemetry) -> FloatArray | None:
         """The planner's price per cell for ground never looked at (``seen_plan_cost``), or
         None: off. ``tel``: the planning frame's telemetry."""
         cfg = self.config
         grid = self._seen
-        if cfg.seen_plan_cost <= 0.0 or grid is None or self.fov is None:
-            return None
-        if cfg.command == "roll" and not cfg.seen_plan_roll:
+        if not self._prices_unseen() or grid is None or self.fov is None:
             return None
         c = self.geometry.centres_xy
         r = np.hypot(c[:, 0], c[:, 1])

@@ -415,7 +415,7 @@ class Planner:
         blocked = (flags[:n_edges] & 1) > 0
         w_cell = risk[g.edge_v] + self._w_edge_len
         if cell_cost is not None:
-            # An experiment (``EngineConfig.seen_plan_cost``): a price for entering a cell.
+            # ``EngineConfig.seen_plan_cost``: a price for entering a cell never looked at.
             w_cell = w_cell + cell_cost[g.edge_v]
         if soft is not None:
             crosses_soft = (flags[:n_edges] & 2) > 0

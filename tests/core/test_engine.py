@@ -662,12 +662,14 @@ def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
 def test_ground_the_camera_has_not_looked_at_is_priced_only_where_asked() -> None:
     """``seen_plan_cost``: after one frame heading east with a +-30 deg view, a cell 60 m
     ahead is looked at (no price), one 60 m off to the side is not (priced), and nothing
-    nearer than ``seen_skip_m`` or farther than ``seen_plan_m`` is priced. Off by default."""
+    nearer than ``seen_skip_m`` or farther than ``seen_plan_m`` is priced. By default in
+    waypoint mode only."""
     fov = FieldOfView(math.radians(30.0), 400.0)
     assert (
         AvoidanceEngine(MISSION, EngineConfig(), fov)._unseen_cell_cost(tel(0, 0, "AUTO")) is None
     )
-    cfg = EngineConfig(seen_plan_cost=0.3, command="waypoint")
+    cfg = EngineConfig(command="waypoint")
+    assert cfg.seen_plan_cost == 0.3
     eng = AvoidanceEngine(MISSION, cfg, fov)
     here = tel(0.0, 0.0, "AUTO")
     eng.on_frame(here, clear_view())
@@ -691,7 +693,15 @@ def test_ground_the_camera_has_not_looked_at_is_priced_only_where_asked() -> Non
     assert cost is not None
     assert cost[cell(60.0, 90.0)] == 0.0
     assert cost[cell(60.0, 0.0)] == 0.0  # still looked at from the first frame
-    # Roll mode with the price for waypoint mode only: none.
-    roll = AvoidanceEngine(MISSION, EngineConfig(seen_plan_cost=0.3, seen_plan_roll=False), fov)
+    # Roll mode, by default: no price, and no grid kept.
+    roll = AvoidanceEngine(MISSION, EngineConfig(), fov)
     roll.on_frame(here, clear_view())
-    assert roll._unseen_cell_cost(here) is None
+    assert roll._unseen_cell_cost(here) is None and roll._seen is None
+    # Roll mode when asked (``seen_plan_roll``), and waypoint mode at a price of 0: as asked.
+    asked = AvoidanceEngine(MISSION, EngineConfig(seen_plan_roll=True), fov)
+    asked.on_frame(here, clear_view())
+    priced = asked._unseen_cell_cost(here)
+    assert priced is not None and priced[cell(60.0, 90.0)] == pytest.approx(0.3)
+    free = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", seen_plan_cost=0.0), fov)
+    free.on_frame(here, clear_view())
+    assert free._unseen_cell_cost(here) is None and free._seen is None
