@@ -991,22 +991,16 @@ class AvoidanceEngine:
         cands, k = cands[far], k[far]
         if cands.shape[0] == 0:
             return None
-        if not self._obstacles:
-            best = cands.shape[0] - 1
-        else:
+        best = cands.shape[0] - 1  # with no obstacles, every way is clear
+        if self._obstacles:
             # From the farthest along the plan back, stopping at the first clear: the nearer
             # ones need no test (most frames, one of the first few is clear).
             goals = ned_to_unrolled_xy(cands - pos, tel.yaw_rad)
             inflated = self.planner.inflated_points(self._obstacles)
-            clear = (
-                j
-                for j in range(cands.shape[0] - 1, -1, -1)
-                if self._flight_clear(tel, goals[j], inflated)
-            )
-            found = next(clear, None)
-            if found is None:
+            while best >= 0 and not self._flight_clear(tel, goals[best], inflated):
+                best -= 1
+            if best < 0:
                 return None
-            best = found
         return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
 
     def _shortcut_candidates(self) -> FloatArray:
