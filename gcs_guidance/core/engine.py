@@ -161,6 +161,19 @@ class EngineConfig:
     # than before): left off until that is understood (docs/evaluation.md, session 12).
     far_block_m: float = 200.0
     far_block_frames: int = 1
+    # Confirmation: a remembered obstacle counts (for planning, the leg test, shortcuts and
+    # rejoining) once it has been detected in ``confirm_hits`` frames, or at once when a
+    # point of it lies within ``confirm_near_m`` of the MAV. The camera's bearing noise has
+    # tails: a pixel of a row that sees nothing draws its shift at the 300 m maximum range
+    # (sigma 2.4 deg), and a 3.7-sigma draw, about one a second over 400 pixels at 10 Hz,
+    # re-casts it onto an obstacle three pixels away. The detection, one point at the
+    # obstacle's range and the pixel's own bearing, starts an obstacle of its own that no
+    # later frame sees again, and that the miss rule (within half the camera's range only)
+    # never drops. One such point 183 m out, 30 m off the true box (dogleg-s6: 33 m off
+    # the mission line), blocked the leg and started a GUIDED episode of 10 s.
+    # 1: off (every obstacle counts at once).
+    confirm_hits: int = 1
+    confirm_near_m: float = 60.0
     # No collision-free path at the full margin: the paper's least-risk heading (the start
     # cell farthest from any obstacle point), flown ``escape_reach_m`` out. With
     # ``escape_bearings`` > 0 (an experiment, off by default), instead the escape target: a
@@ -215,6 +228,14 @@ class EngineConfig:
     shortcut_step_rad: float = math.radians(5.0)
     shortcut_extra_margin_m: float = 8.0
     shortcut_gain: float = 0.15
+    # The waypoint itself is the target (before any shortcut point) when AUTO's own way to
+    # it from here (the turn, then the line: what the leg test and a hand-back judge) is
+    # clear at the planning margin, it lies inside the map, and that way is ``shortcut_gain``
+    # shorter than the plan's. Near the goal the plan can be far longer than the way that is
+    # there: a 50 m gap 100 m out lies inside one 45 deg cell, which is occupied, so the plan
+    # went round the field (forest-s21: 2.9 and 2.4 times the optimal length; 1.45 and 1.27
+    # with this), while the shortcut points, at 8 m more margin, missed the gap. False: off.
+    shortcut_goal: bool = True
     # Waypoint mode's price for ground the camera has never looked at: the planner pays
     # ``seen_plan_cost`` on top of an edge's cost for entering a cell never looked at whose
     # centre lies ``seen_skip_m`` to ``seen_plan_m`` from the MAV, so it prefers ways the
@@ -260,6 +281,8 @@ class EngineConfig:
             raise InvalidInputError("EngineConfig: acceptance radius > 0, clear frames >= 1")
         if self.far_block_frames < 1 or not self.far_block_m > 0.0:
             raise InvalidInputError("EngineConfig: far block frames >= 1, far block m > 0")
+        if self.confirm_hits < 1 or not self.confirm_near_m >= 0.0:
+            raise InvalidInputError("EngineConfig: confirm hits >= 1, confirm near m >= 0")
         if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
             raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
 
@@ -524,7 +547,7 @@ class AvoidanceEngine:
         # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
         frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad
         ptel = tel if frame_rad == tel.yaw_rad else replace(tel, yaw_rad=frame_rad)
-        self._obstacles = rotated(self.memory.obstacles, tel.yaw_rad - frame_rad)
+        self._obstacles = rotated(self._confirmed(self.memory.obstacles), tel.yaw_rad - frame_rad)
         self._crab_rad = float(wrap_angle_rad(frame_rad - tel.yaw_rad))
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
@@ -568,6 +591,22 @@ class AvoidanceEngine:
             leg.path_ned,
             leg.clear,
             len(self.memory.obstacles),
+        )
+
+    def _confirmed(self, obstacles: tuple[TrackedObstacle, ...]) -> tuple[TrackedObstacle, ...]:
+        """The obstacles that count (``confirm_hits``, ``confirm_near_m``), in their order."""
+        cfg = self.config
+        if cfg.confirm_hits <= 1:
+            return obstacles
+        near_sq = cfg.confirm_near_m**2
+        return tuple(
+            ob
+            for ob in obstacles
+            if ob.hits >= cfg.confirm_hits
+            or (
+                ob.points_xy.shape[0] > 0
+                and float(np.min(np.einsum("ij,ij->i", ob.points_xy, ob.points_xy))) <= near_sq
+            )
         )
 
     def _plan_leg(
@@ -1097,17 +1136,26 @@ class AvoidanceEngine:
     def _shortcut_or(
         self, tel: Telemetry, wp: Waypoint, point: FloatArray | None
     ) -> FloatArray | None:
-        """``point`` (the plan's farthest clear point), or the shortcut (``_shortcut``) when
-        the way through it is ``shortcut_gain`` shorter than the plan's way to ``wp`` (half
-        that to keep the one in force)."""
+        """``point`` (the plan's farthest clear point), or the waypoint itself
+        (``shortcut_goal``), or the shortcut (``_shortcut``), when the way through it is
+        ``shortcut_gain`` shorter than the plan's way to ``wp`` (half that to keep the
+        shortcut in force)."""
         gain = self.config.shortcut_gain
         path = self._path_ned
         if gain >= 1.0 or path.shape[0] < 2:
             self._shortcut_ne = None
             return point
-        plan_m = _length_m(path[:, :2]) + float(
-            np.hypot(*(np.array(wp.pos_ned[:2]) - path[-1, :2]))
-        )
+        goal_ne = np.array(wp.pos_ned[:2], dtype=np.float64)
+        plan_m = _length_m(path[:, :2]) + float(np.hypot(*(goal_ne - path[-1, :2])))
+        if self.config.shortcut_goal:
+            direct_m = float(np.hypot(*(goal_ne - np.array(tel.pos_ned[:2]))))
+            if (
+                direct_m < self._reach_limit_m(None)
+                and direct_m <= (1.0 - gain) * plan_m
+                and bool(self._flights_clear(tel, goal_ne)[0])
+            ):
+                self._shortcut_ne = None
+                return np.array([goal_ne[0], goal_ne[1], wp.pos_ned[2]])
         found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
         self._shortcut_ne = None if found is None else found[0]
         return point if found is None else found[0]

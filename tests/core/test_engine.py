@@ -659,6 +659,84 @@ def test_the_shortcut_in_force_is_kept_while_clear_then_replaced() -> None:
     assert again is None or not np.allclose(again, first)
 
 
+@pytest.mark.parametrize(
+    ("hits", "ahead_m", "takes_over"),
+    [(1, 180.0, False), (2, 180.0, True), (1, 50.0, True)],
+)
+def test_an_obstacle_counts_once_seen_in_two_frames_or_near(
+    hits: int, ahead_m: float, takes_over: bool
+) -> None:
+    # A pole of radius 3 m on the mission line, remembered from ``hits`` frames; the view
+    # now is clear (waypoint mode: the whole map is the block horizon). With
+    # ``confirm_hits`` 2 it blocks the leg once seen twice, or at once within
+    # ``confirm_near_m`` (60 m); with confirmation off it always does.
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    ang = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
+    centre = np.array([ahead_m, 0.0])
+    pts = centre + 3.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    pole = TrackedObstacle(0, pts, centre, np.eye(2) * 0.25, 0.0, 0.0, hits)
+    for cfg, expected in (
+        (EngineConfig(command="waypoint", confirm_hits=2), takes_over),
+        (EngineConfig(command="waypoint", confirm_hits=1), True),
+    ):
+        eng = AvoidanceEngine(MISSION, cfg)
+        eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (pole,), 1)
+        eng.on_frame(tel(0.0, 0.0, "AUTO"), clear_view())
+        assert (eng.state == "avoiding") is expected, (cfg.confirm_hits, hits, ahead_m)
+        assert len(eng.memory.obstacles) == 1  # remembered either way
+
+
+def test_confirmation_is_checked() -> None:
+    with pytest.raises(InvalidInputError):
+        EngineConfig(confirm_hits=0)
+    with pytest.raises(InvalidInputError):
+        EngineConfig(confirm_near_m=-1.0)
+
+
+def _pole_engine(north_m: float, **config: Any) -> tuple[AvoidanceEngine, Waypoint]:
+    """An engine heading east with a waypoint 200 m east (inside the map) and a pole of
+    radius 5 m 100 m east, ``north_m`` north of the line, in memory and in the planning
+    frame; a plan in force round a box far north (560 m long)."""
+    from gcs_guidance.core.tracking import ObstacleMemory, Pose2D, TrackedObstacle
+
+    wp = Waypoint(1, (0.0, 200.0, -40.0))
+    eng = AvoidanceEngine([wp], EngineConfig(command="waypoint", **config))
+    ang = np.linspace(0.0, 2.0 * math.pi, 36, endpoint=False)
+    centre = np.array([100.0, -north_m])  # body: x east, y south
+    pts = centre + 5.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    pole = TrackedObstacle(0, pts, centre, np.eye(2) * 0.25, 0.0, 0.0)
+    eng.memory = ObstacleMemory(Pose2D(0.0, 0.0, math.pi / 2, 0.0), (pole,), 1)
+    eng._obstacles = eng.memory.obstacles
+    eng._path_ned = np.array(
+        [[0.0, 0.0, -40.0], [0.0, 20.0, -40.0], [260.0, 100.0, -40.0], [0.0, 200.0, -40.0]]
+    )
+    return eng, wp
+
+
+def test_the_waypoint_itself_is_the_target_when_the_autopilots_way_to_it_is_clear() -> None:
+    # The plan in force is 20 + 272 + 272 = 564 m long, the waypoint 200 m dead ahead. With
+    # the pole 40 m off the line (35 m from its edge, keep-out 8 m + 2 sigma = 9 m) AUTO's
+    # own way, straight on, is clear: the waypoint is the target.
+    t = tel(0.0, 0.0, "GUIDED")
+    plan_point = np.array([100.0, 60.0, -40.0])
+    eng, wp = _pole_engine(40.0)
+    assert eng.config.shortcut_goal
+    assert np.allclose(eng._shortcut_or(t, wp, plan_point), [0.0, 200.0, -40.0])
+    # The pole 10 m off the line (5 m from its edge): the line is blocked, never the target.
+    near, wp = _pole_engine(10.0)
+    chosen = near._shortcut_or(t, wp, plan_point)
+    assert chosen is not None and not np.allclose(chosen[:2], [0.0, 200.0])
+    # A plan less than shortcut_gain longer than the straight way (225 m): the plan.
+    short, wp = _pole_engine(40.0)
+    short._path_ned = np.array([[0.0, 0.0, -40.0], [50.0, 100.0, -40.0], [0.0, 200.0, -40.0]])
+    assert np.allclose(short._shortcut_or(t, wp, plan_point), plan_point)
+    # Off: the plan's point or a shortcut point, not the waypoint.
+    off, wp = _pole_engine(40.0, shortcut_goal=False)
+    chosen = off._shortcut_or(t, wp, plan_point)
+    assert chosen is not None and not np.allclose(chosen[:2], [0.0, 200.0])
+
+
 def test_ground_the_camera_has_not_looked_at_is_priced_only_where_asked() -> None:
     """``seen_plan_cost``: after one frame heading east with a +-30 deg view, a cell 60 m
     ahead is looked at (no price), one 60 m off to the side is not (priced), and nothing
