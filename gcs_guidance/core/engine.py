@@ -99,6 +99,12 @@ class EngineConfig:
     rejoin_bounce_bearing_rad: float = math.radians(30.0)
     bounce_exempt_m: float = 120.0
     bounce_hold_s: float = 60.0
+    # True: every hand-back needs the waypoint in view as the bounce rule does (within
+    # ``rejoin_bounce_bearing_rad`` of the nose, away from ``bounce_exempt_m``), not only
+    # after a bounce. A hand-back with the waypoint 49 deg off the nose judged a line the
+    # camera had never looked at; AUTO's turn onto it showed the wall beside the gap, and the
+    # leg blocked again 0.1 s later (wall-gap-s35: two episodes for one group).
+    rejoin_in_view: bool = False
     # Waypoint mode: a new DO_REPOSITION when the target moved this much, and a target
     # closer than ``reposition_min_m`` is replaced by the next one (ArduPlane loiters on
     # arrival, so the target must stay ahead of the vehicle).
@@ -848,8 +854,10 @@ class AvoidanceEngine:
             return False
         # The bounce rule wants the line in the camera's view: its bearing from the nose.
         if (
-            self._bounces
-            and tel.time_s - self._bounce_s <= cfg.bounce_hold_s
+            (
+                cfg.rejoin_in_view
+                or (self._bounces and tel.time_s - self._bounce_s <= cfg.bounce_hold_s)
+            )
             and math.hypot(goal_xy[0], goal_xy[1]) > cfg.bounce_exempt_m
             and abs(float(wrap_angle_rad(bearing + self._crab_rad))) > cfg.rejoin_bounce_bearing_rad
         ):

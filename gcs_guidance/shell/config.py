@@ -57,6 +57,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "rejoin_bounce_bearing_deg": (float, 0.0, 180.0, False),
         "bounce_exempt_m": (float, 0.0, math.inf, True),
         "bounce_hold_s": (float, 0.0, math.inf, True),
+        "rejoin_in_view": (int, 0, 1, True),
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
         "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
         "reposition_aim_m": (float, 0.0, 10000.0, True),

@@ -523,6 +523,21 @@ def test_after_a_bounce_the_rejoin_wants_the_waypoint_in_view_of_the_nose(
     assert eng._rejoin_clear(tel(1.0, 0.0, "GUIDED"), goal) is clear
 
 
+@pytest.mark.parametrize(("off_deg", "in_view"), [(45.0, False), (20.0, True)])
+def test_rejoin_in_view_wants_the_waypoint_in_view_without_a_bounce(
+    off_deg: float, in_view: bool
+) -> None:
+    # No bounce, nothing in memory; the waypoint 300 m out, ``off_deg`` right of the nose.
+    # The plain rule hands back up to 100 deg off; ``rejoin_in_view`` only within 30 deg.
+    goal = 300.0 * np.array([math.cos(math.radians(off_deg)), math.sin(math.radians(off_deg))])
+    here = tel(1.0, 0.0, "GUIDED")
+    assert AvoidanceEngine(MISSION, EngineConfig())._rejoin_clear(here, goal)
+    viewed = AvoidanceEngine(MISSION, EngineConfig(rejoin_in_view=True))
+    assert viewed._rejoin_clear(here, goal) is in_view
+    # Within bounce_exempt_m (120 m) of the waypoint it is not asked for.
+    assert viewed._rejoin_clear(here, goal * (100.0 / 300.0))
+
+
 def _gapped_wall_engine(gap_m: float, **config: Any) -> AvoidanceEngine:
     """Waypoint mode heading east at the origin, memory holding a wall 80 m ahead across the
     whole way (body y from -200 to 200 m, points 1 m apart) but for a gap ``gap_m`` wide
