@@ -176,8 +176,11 @@ class EngineConfig:
     # obstacle's range and the pixel's own bearing, starts an obstacle of its own that no
     # later frame sees again, and that the miss rule (within half the camera's range only)
     # never drops. One such point 183 m out, 30 m off the true box (dogleg-s6: 33 m off
-    # the mission line), blocked the leg and started a GUIDED episode of 10 s.
-    # 1: off (every obstacle counts at once).
+    # the mission line), blocked the leg and started a GUIDED episode of 10 s. Left off (1:
+    # every obstacle counts at once): at 2, over seeds 20-39, one GUIDED episode fewer but
+    # three more runs under 5 m in each mode: a thin pole far out is not detected every
+    # frame, its detections fell outside each other's gates, and it went unconfirmed until
+    # 60 m out (docs/evaluation.md, Session 18).
     confirm_hits: int = 1
     confirm_near_m: float = 60.0
     # No collision-free path at the full margin: the paper's least-risk heading (the start
