@@ -178,9 +178,10 @@ class EngineConfig:
     # never drops. One such point 183 m out, 30 m off the true box (dogleg-s6: 33 m off
     # the mission line), blocked the leg and started a GUIDED episode of 10 s. Left off (1:
     # every obstacle counts at once): at 2, over seeds 20-39, one GUIDED episode fewer but
-    # three more runs under 5 m in each mode: a thin pole far out is not detected every
-    # frame, its detections fell outside each other's gates, and it went unconfirmed until
-    # 60 m out (docs/evaluation.md, Session 18).
+    # three more runs under 5 m in each mode: memory re-creates an obstacle (a new id, one
+    # hit) when a cluster's detections split or merge, and for that frame the obstacle was
+    # out of the plan (poles-s35: 104 m out, then passed 0.3 m off; docs/evaluation.md,
+    # Session 18).
     confirm_hits: int = 1
     confirm_near_m: float = 60.0
     # No collision-free path at the full margin: the paper's least-risk heading (the start
