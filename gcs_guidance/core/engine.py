@@ -238,14 +238,18 @@ class EngineConfig:
     shortcut_step_rad: float = math.radians(5.0)
     shortcut_extra_margin_m: float = 8.0
     shortcut_gain: float = 0.15
-    # The waypoint itself is the target (before any shortcut point) when AUTO's own way to
-    # it from here (the turn, then the line: what the leg test and a hand-back judge) is
-    # clear at the planning margin, it lies inside the map, and that way is ``shortcut_gain``
-    # shorter than the plan's. Near the goal the plan can be far longer than the way that is
-    # there: a 50 m gap 100 m out lies inside one 45 deg cell, which is occupied, so the plan
-    # went round the field (forest-s21: 2.9 and 2.4 times the optimal length; 1.45 and 1.27
-    # with this), while the shortcut points, at 8 m more margin, missed the gap. False: off.
+    # The waypoint itself is the target (before any shortcut point) when it lies inside the
+    # map, AUTO's own way to it from here (the turn, then the line: what the leg test and a
+    # hand-back judge) is ``shortcut_gain`` shorter than the plan's, and that way is clear
+    # with the shortcut's extra margin, or, where the plan's way is ``shortcut_goal_ratio``
+    # times as long or more, at the planning margin. Near the goal the plan can be far longer
+    # than the way that is there: a 50 m gap 100 m out lies inside one 45 deg cell, which is
+    # occupied, so the plan went round the field (forest-s21: 2.9 and 2.4 times the optimal
+    # length; 1.45 and 1.27 with this), while the shortcut points, at 8 m more margin,
+    # missed the gap. At the planning margin for every saving, the straight way threaded
+    # clutter: dogleg-s15 and paper-like-s5 passed 4.2 and 4.0 m from boxes. False: off.
     shortcut_goal: bool = True
+    shortcut_goal_ratio: float = 1.5
     # Waypoint mode's price for ground the camera has never looked at: the planner pays
     # ``seen_plan_cost`` on top of an edge's cost for entering a cell never looked at whose
     # centre lies ``seen_skip_m`` to ``seen_plan_m`` from the MAV, so it prefers ways the
@@ -1159,18 +1163,28 @@ class AvoidanceEngine:
             return point
         goal_ne = np.array(wp.pos_ned[:2], dtype=np.float64)
         plan_m = _length_m(path[:, :2]) + float(np.hypot(*(goal_ne - path[-1, :2])))
-        if self.config.shortcut_goal:
-            direct_m = float(np.hypot(*(goal_ne - np.array(tel.pos_ned[:2]))))
-            if (
-                direct_m < self._reach_limit_m(None)
-                and direct_m <= (1.0 - gain) * plan_m
-                and bool(self._flights_clear(tel, goal_ne)[0])
-            ):
-                self._shortcut_ne = None
-                return np.array([goal_ne[0], goal_ne[1], wp.pos_ned[2]])
+        if self.config.shortcut_goal and self._goal_direct(tel, goal_ne, plan_m):
+            self._shortcut_ne = None
+            return np.array([goal_ne[0], goal_ne[1], wp.pos_ned[2]])
         found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
         self._shortcut_ne = None if found is None else found[0]
         return point if found is None else found[0]
+
+    def _goal_direct(self, tel: Telemetry, goal_ne: FloatArray, plan_m: float) -> bool:
+        """Whether the waypoint at ``goal_ne`` (NED north, east) is itself the target, the
+        plan's way to it being ``plan_m`` long (``EngineConfig.shortcut_goal``)."""
+        cfg = self.config
+        pos = np.array(tel.pos_ned[:2])
+        direct_m = float(np.hypot(*(goal_ne - pos)))
+        if direct_m >= self._reach_limit_m(None) or direct_m > (1.0 - cfg.shortcut_gain) * plan_m:
+            return False
+        goal_xy = ned_to_unrolled_xy(goal_ne - pos, tel.yaw_rad)
+        wide = self.planner.inflated_points(self._obstacles, cfg.shortcut_extra_margin_m)
+        if self._flight_clear(tel, goal_xy, wide):
+            return True
+        return cfg.shortcut_goal_ratio * direct_m <= plan_m and bool(
+            self._flights_clear(tel, goal_ne)[0]
+        )
 
     # -- where the camera has looked (``EngineConfig.seen_plan_cost``) ------------------------
     def _mark_seen(self, body: Pose2D) -> None:

@@ -74,6 +74,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "shortcut_gain": (float, 0.0, 1.0, True),
         "shortcut_extra_margin_m": (float, 0.0, 1000.0, True),
         "shortcut_goal": (int, 0, 1, True),
+        "shortcut_goal_ratio": (float, 1.0, math.inf, True),
         "seen_plan_cost": (float, 0.0, 1e6, True),
         "seen_plan_m": (float, 0.0, 10000.0, True),
         "seen_range_m": (float, 0.0, 10000.0, False),

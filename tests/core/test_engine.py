@@ -746,6 +746,16 @@ def test_the_waypoint_itself_is_the_target_when_the_autopilots_way_to_it_is_clea
     short, wp = _pole_engine(40.0)
     short._path_ned = np.array([[0.0, 0.0, -40.0], [50.0, 100.0, -40.0], [0.0, 200.0, -40.0]])
     assert np.allclose(short._shortcut_or(t, wp, plan_point), plan_point)
+    # The pole 20 m off the line (15 m from its edge): clear at the planning margin (9 m),
+    # not with the shortcut's 8 m more. The waypoint is the target while the plan's way is
+    # 1.5 times the straight way or more (564 m), not for a plan of 260 m.
+    tight, wp = _pole_engine(20.0)
+    assert tight.config.shortcut_goal_ratio == 1.5
+    assert np.allclose(tight._shortcut_or(t, wp, plan_point), [0.0, 200.0, -40.0])
+    tight._path_ned = np.array([[0.0, 0.0, -40.0], [82.5, 100.0, -40.0], [0.0, 200.0, -40.0]])
+    assert 255.0 < float(np.sum(np.hypot(*np.diff(tight._path_ned[:, :2], axis=0).T))) < 265.0
+    chosen = tight._shortcut_or(t, wp, plan_point)
+    assert chosen is not None and not np.allclose(chosen[:2], [0.0, 200.0])
     # Off: the plan's point or a shortcut point, not the waypoint.
     off, wp = _pole_engine(40.0, shortcut_goal=False)
     chosen = off._shortcut_or(t, wp, plan_point)
