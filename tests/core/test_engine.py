@@ -729,6 +729,12 @@ def _pole_engine(north_m: float, **config: Any) -> tuple[AvoidanceEngine, Waypoi
     return eng, wp
 
 
+def _target(eng: AvoidanceEngine, t: Telemetry, wp: Waypoint, plan_point: np.ndarray) -> np.ndarray:
+    chosen = eng._shortcut_or(t, wp, plan_point)
+    assert chosen is not None
+    return chosen
+
+
 def test_the_waypoint_itself_is_the_target_when_the_autopilots_way_to_it_is_clear() -> None:
     # The plan in force is 20 + 272 + 272 = 564 m long, the waypoint 200 m dead ahead. With
     # the pole 40 m off the line (35 m from its edge, keep-out 8 m + 2 sigma = 9 m) AUTO's
@@ -737,7 +743,7 @@ def test_the_waypoint_itself_is_the_target_when_the_autopilots_way_to_it_is_clea
     plan_point = np.array([100.0, 60.0, -40.0])
     eng, wp = _pole_engine(40.0)
     assert eng.config.shortcut_goal
-    assert np.allclose(eng._shortcut_or(t, wp, plan_point), [0.0, 200.0, -40.0])
+    assert np.allclose(_target(eng, t, wp, plan_point), [0.0, 200.0, -40.0])
     # The pole 10 m off the line (5 m from its edge): the line is blocked, never the target.
     near, wp = _pole_engine(10.0)
     chosen = near._shortcut_or(t, wp, plan_point)
@@ -745,13 +751,13 @@ def test_the_waypoint_itself_is_the_target_when_the_autopilots_way_to_it_is_clea
     # A plan less than shortcut_gain longer than the straight way (225 m): the plan.
     short, wp = _pole_engine(40.0)
     short._path_ned = np.array([[0.0, 0.0, -40.0], [50.0, 100.0, -40.0], [0.0, 200.0, -40.0]])
-    assert np.allclose(short._shortcut_or(t, wp, plan_point), plan_point)
+    assert np.allclose(_target(short, t, wp, plan_point), plan_point)
     # The pole 20 m off the line (15 m from its edge): clear at the planning margin (9 m),
     # not with the shortcut's 8 m more. The waypoint is the target while the plan's way is
     # 1.5 times the straight way or more (564 m), not for a plan of 260 m.
     tight, wp = _pole_engine(20.0)
     assert tight.config.shortcut_goal_ratio == 1.5
-    assert np.allclose(tight._shortcut_or(t, wp, plan_point), [0.0, 200.0, -40.0])
+    assert np.allclose(_target(tight, t, wp, plan_point), [0.0, 200.0, -40.0])
     tight._path_ned = np.array([[0.0, 0.0, -40.0], [82.5, 100.0, -40.0], [0.0, 200.0, -40.0]])
     assert 255.0 < float(np.sum(np.hypot(*np.diff(tight._path_ned[:, :2], axis=0).T))) < 265.0
     chosen = tight._shortcut_or(t, wp, plan_point)
