@@ -1182,8 +1182,8 @@ class AvoidanceEngine:
         wide = self.planner.inflated_points(self._obstacles, cfg.shortcut_extra_margin_m)
         if self._flight_clear(tel, goal_xy, wide):
             return True
-        return cfg.shortcut_goal_ratio * direct_m <= plan_m and bool(
-            self._flights_clear(tel, goal_ne)[0]
+        return cfg.shortcut_goal_ratio * direct_m <= plan_m and self._flight_clear(
+            tel, goal_xy, self.planner.inflated_points(self._obstacles)
         )
 
     # -- where the camera has looked (``EngineConfig.seen_plan_cost``) ------------------------
