@@ -40,11 +40,12 @@ from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned, w
 from gcs_guidance.core.guidance import (
     FollowerConfig,
     TurnEstimate,
+    auto_rejoin_path_wind_xy,
     auto_rejoin_path_xy,
     follow_line_roll,
     turn_radius_m,
 )
-from gcs_guidance.core.perception import PerceptionConfig, detect_obstacles
+from gcs_guidance.core.perception import EdgeExtension, PerceptionConfig, detect_obstacles
 from gcs_guidance.core.planner import Planner, PlannerConfig, PlanResult
 from gcs_guidance.core.polar_map import PolarGeometry, PolarMapConfig
 from gcs_guidance.core.tracking import (
@@ -131,6 +132,20 @@ class EngineConfig:
     # crosswind the camera, pointing along the nose, barely sees the track, and straight
     # runs across a forest at 7 m/s of wind drifted into trees beside it.
     roll_pursuit_max_crab_rad: float = math.radians(15.0)
+    # While the MAV crabs by at least ``crab_edge_min_rad``, an obstacle seen in the image's
+    # outermost column on the track's side is taken to go on ``crab_edge_extend_m`` past
+    # that edge (``perception.EdgeExtension``; 0: off), within ``crab_edge_range_m``. The
+    # crab puts the track on that edge of the view: an obstacle across it shows only a
+    # sliver, and the planner took the unseen rest for free.
+    crab_edge_min_rad: float = math.radians(12.0)
+    crab_edge_extend_m: float = 0.0
+    crab_edge_range_m: float = 150.0
+    # AUTO's way to a target (the turn, then the line) is predicted over the ground in the
+    # wind, a trochoid (``auto_rejoin_path_wind_xy``), once the wind estimated from the
+    # telemetry (ground velocity less air velocity, smoothed over ``wind_tau_s``) is at
+    # least ``wind_min_mps`` (inf: never; below it, still air, as before).
+    wind_min_mps: float = math.inf
+    wind_tau_s: float = 3.0
     # Plan commitment (``AvoidanceEngine._commit``): the path in force is kept while clear
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
@@ -167,6 +182,13 @@ class EngineConfig:
     # than before): left off until that is understood (docs/evaluation.md, session 12).
     far_block_m: float = 200.0
     far_block_frames: int = 1
+    # Waypoint mode, an experiment (inf: off, the default): an obstacle point farther than
+    # this (m) blocks the leg only within the planner's safety margin of AUTO's way, without
+    # the k-sigma term. Out there sigma is 5-12 m, and a new obstacle's first estimates,
+    # or one beside the line with its sigma grown, graze the line's keep-out for a frame or
+    # a second and start a GUIDED episode the mission did not need (dogleg-s4, -s11,
+    # goal-guard-s5, -s13, paper-like-s6). A point on the line still blocks at any range.
+    far_keepout_range_m: float = math.inf
     # Confirmation: a remembered obstacle counts (for planning, the leg test, shortcuts and
     # rejoining) once it has been detected in ``confirm_hits`` frames, or at once when a
     # point of it lies within ``confirm_near_m`` of the MAV. The camera's bearing noise has
@@ -274,6 +296,15 @@ class EngineConfig:
     seen_skip_m: float = 25.0
     seen_cell_m: float = 4.0
     seen_plan_roll: bool = False  # True: the price in roll mode too
+    # Where the grid is kept (the price above): while the MAV crabs by at least
+    # ``seen_way_crab_rad``, a way flown straight at a target (the DO_REPOSITION target, a
+    # shortcut point, the waypoint itself) must lie, ``seen_skip_m`` to ``seen_plan_m``
+    # along it, on ground the camera has looked at, as well as clear of memory. In a 30-37
+    # deg crab the track lies on or outside the edge of the 60 deg view: the plan paid for
+    # unseen cells and went round by seen ones, but the straight line to the farthest clear
+    # point along it cut across unseen ground, through a box memory held only a sliver of
+    # (crosswind-s16, 2.5 m). Where no such way is left, the plan's first corner is flown.
+    seen_way_crab_rad: float = math.radians(15.0)
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -315,6 +346,8 @@ class Telemetry:
     airspeed_mps: float
     mode: str
     mission_seq: int | None
+    # Speed over the ground (m/s), for the wind estimate; None: not known (no wind model).
+    groundspeed_mps: float | None = None
 
     def __post_init__(self) -> None:
         values = (
@@ -326,7 +359,9 @@ class Telemetry:
             self.course_rad,
             self.airspeed_mps,
         )
-        if not all(math.isfinite(v) for v in values):
+        if not all(math.isfinite(v) for v in values) or not (
+            self.groundspeed_mps is None or math.isfinite(self.groundspeed_mps)
+        ):
             raise InvalidInputError(f"telemetry holds a non-finite value: {self!r}")
 
 
@@ -457,6 +492,13 @@ class AvoidanceEngine:
         # that frame's heading less the nose's (rad).
         self._obstacles: tuple[TrackedObstacle, ...] = ()
         self._crab_rad = 0.0
+        # Ways flown straight must lie on seen ground this frame (``seen_way_crab_rad``).
+        self._blind = False
+        # The wind estimate (NED north, east m/s) and the time of its last sample; the wind
+        # in the planning frame when it counts (``EngineConfig.wind_min_mps``), else None.
+        self._wind_ne = np.zeros(2)
+        self._wind_s = -math.inf
+        self._wind_xy: FloatArray | None = None
         # Frames in a row the leg has been blocked by far points only (``far_block_m``).
         self._far_block_frames = 0
         # The shortcut point in force (NED north, east, down), see ``_shortcut``, and the
@@ -506,6 +548,7 @@ class AvoidanceEngine:
         self._last_reposition_s = -math.inf
         self._last_reposition = None
         self._escape_s = -math.inf
+        self._wind_s = -math.inf
 
     def _index_of_seq(self, seq: int | None) -> int | None:
         if seq is None:
@@ -553,7 +596,7 @@ class AvoidanceEngine:
         cfg = self.config
         body = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
-        detections = detect_obstacles(depth, config=cfg.perception)
+        detections = detect_obstacles(depth, config=cfg.perception, edge=self._edge(tel))
         self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
         if self._prices_unseen():
             self._mark_seen(body)
@@ -563,6 +606,11 @@ class AvoidanceEngine:
         ptel = tel if frame_rad == tel.yaw_rad else replace(tel, yaw_rad=frame_rad)
         self._obstacles = rotated(self._confirmed(self.memory.obstacles), tel.yaw_rad - frame_rad)
         self._crab_rad = float(wrap_angle_rad(frame_rad - tel.yaw_rad))
+        self._blind = (
+            self._seen is not None
+            and abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))) >= cfg.seen_way_crab_rad
+        )
+        self._wind_xy = self._update_wind(tel, frame_rad)
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
         requests: list[Request] = []
@@ -605,6 +653,39 @@ class AvoidanceEngine:
             leg.path_ned,
             leg.clear,
             len(self.memory.obstacles),
+        )
+
+    def _update_wind(self, tel: Telemetry, frame_rad: float) -> FloatArray | None:
+        """Fold this frame's wind sample into the estimate; the wind in the planning frame
+        where it counts (``EngineConfig.wind_min_mps``), else None."""
+        cfg = self.config
+        if tel.groundspeed_mps is None or not math.isfinite(cfg.wind_min_mps):
+            return None
+        sample = tel.groundspeed_mps * np.array(
+            [math.cos(tel.course_rad), math.sin(tel.course_rad)]
+        ) - tel.airspeed_mps * np.array([math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)])
+        dt = tel.time_s - self._wind_s
+        if not 0.0 <= dt < 10.0 * cfg.wind_tau_s:  # the first sample, a gap or a reboot
+            self._wind_ne = sample
+        else:
+            self._wind_ne = self._wind_ne + (1.0 - math.exp(-dt / cfg.wind_tau_s)) * (
+                sample - self._wind_ne
+            )
+        self._wind_s = tel.time_s
+        if math.hypot(*self._wind_ne) < cfg.wind_min_mps:
+            return None
+        return ned_to_unrolled_xy(self._wind_ne, frame_rad)
+
+    def _edge(self, tel: Telemetry) -> EdgeExtension | None:
+        """The image edge the track lies by in a crab (``crab_edge_min_rad``), if any."""
+        cfg = self.config
+        crab = float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))
+        if cfg.crab_edge_extend_m <= 0.0 or abs(crab) < cfg.crab_edge_min_rad:
+            return None
+        return EdgeExtension(
+            side=1 if crab > 0.0 else -1,
+            extend_m=cfg.crab_edge_extend_m,
+            max_range_m=cfg.crab_edge_range_m,
         )
 
     def _confirmed(self, obstacles: tuple[TrackedObstacle, ...]) -> tuple[TrackedObstacle, ...]:
@@ -798,7 +879,14 @@ class AvoidanceEngine:
         0.2 rad: within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m), cut at the map's
         edge (or ``reach_m`` from the MAV); None when the goal is inside a turn circle (AUTO
         would circle it)."""
-        path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
+        radius = self._turn_radius_m(tel)
+        if self._wind_xy is None:
+            path = auto_rejoin_path_xy(goal_xy, radius, step_rad=0.2)
+        else:
+            airspeed = max(tel.airspeed_mps, 5.0)
+            path = auto_rejoin_path_wind_xy(
+                goal_xy, radius, airspeed, -self._crab_rad, self._wind_xy, step_rad=0.2
+            )
         if path.shape[0] < 2:
             return None
         limit = self._reach_limit_m(reach_m)
@@ -840,14 +928,21 @@ class AvoidanceEngine:
 
     def _points_near_auto_path(self, tel: Telemetry, goal_xy: FloatArray) -> tuple[int, float]:
         """Obstacle points too near AUTO's way to the goal (inside the block horizon): how
-        many, and the range (m) of the nearest of them from the MAV (inf: none)."""
+        many, and the range (m) of the nearest of them from the MAV (inf: none). In waypoint
+        mode a point beyond ``far_keepout_range_m`` keeps out by the safety margin alone."""
+        cfg = self.config
         if not self._obstacles:
             return 0, math.inf
-        reach = self.config.horizons()[0]
+        reach = cfg.horizons()[0]
         pts = self._auto_path_xy(tel, goal_xy, reach)
         if pts is None:  # the straight line, as far as the map reaches
             pts = np.stack([np.zeros(2), self._clip_to_map(goal_xy, reach)])
-        p, near = self._near_path(pts, 0.0)
+        inflated = None
+        if cfg.command == "waypoint" and math.isfinite(cfg.far_keepout_range_m):
+            p, rho = self.planner.inflated_points(self._obstacles)
+            far = np.hypot(p[:, 0], p[:, 1]) > cfg.far_keepout_range_m
+            inflated = (p, np.where(far, np.minimum(rho, cfg.planner.safety_margin_m), rho))
+        p, near = self._near_path(pts, 0.0, inflated)
         count = int(np.count_nonzero(near))
         if count == 0:
             return 0, math.inf
@@ -1021,7 +1116,7 @@ class AvoidanceEngine:
         its covered fraction, may be free with an obstacle in it, and ArduPlane flies
         straight at the target whatever the cells say)."""
         targets = np.atleast_2d(targets_ne)
-        if not self._obstacles:
+        if not self._obstacles and not self._blind:
             return np.ones(targets.shape[0], dtype=bool)
         goals = ned_to_unrolled_xy(targets - np.array(tel.pos_ned[:2]), tel.yaw_rad)
         # The points and their radii once for every target, not once per target.
@@ -1029,16 +1124,28 @@ class AvoidanceEngine:
         return np.array([self._flight_clear(tel, goal, inflated) for goal in goals], dtype=bool)
 
     def _flight_clear(
-        self, tel: Telemetry, goal_xy: FloatArray, inflated: tuple[FloatArray, FloatArray]
+        self,
+        tel: Telemetry,
+        goal_xy: FloatArray,
+        inflated: tuple[FloatArray, FloatArray],
+        seen: bool = True,
     ) -> bool:
-        """One target of ``_flights_clear``, planning frame, against ``inflated``."""
+        """One target of ``_flights_clear``, planning frame, against ``inflated``; in a
+        blind crab, and with ``seen``, on looked-at ground too (``seen_way_crab_rad``)."""
         path = self._auto_path_xy(tel, goal_xy)
-        return path is not None and self._points_near_path(path, 0.0, inflated) == 0
+        return (
+            path is not None
+            and self._points_near_path(path, 0.0, inflated) == 0
+            and (not (seen and self._blind) or self._on_seen_ground(tel, path))
+        )
 
     def _farthest_clear_point(self, tel: Telemetry, min_m: float) -> FloatArray | None:
         """The farthest point along the smoothed plan (every 10 m and at its corners, up to
         ``reposition_max_m`` along it, at least ``min_m`` from the vehicle) whose turn then
-        line from here is clear (``_flights_clear``): NED (north, east, down), or None."""
+        line from here is clear (``_flights_clear``): NED (north, east, down), or None. In a
+        blind crab (``seen_way_crab_rad``) the farthest one on looked-at ground, else (none
+        is) the farthest clear one as in still air: flying at a corner of the plan that AUTO's
+        turn does not reach clear is worse than a line over unseen ground."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -1056,14 +1163,18 @@ class AvoidanceEngine:
         cands, k = cands[far], k[far]
         if cands.shape[0] == 0:
             return None
-        best = cands.shape[0] - 1  # with no obstacles, every way is clear
-        if self._obstacles:
+        best = cands.shape[0] - 1  # with no obstacles (and no blind crab), every way is clear
+        if self._obstacles or self._blind:
             # From the farthest along the plan back, stopping at the first clear: the nearer
             # ones need no test (most frames, one of the first few is clear).
             goals = ned_to_unrolled_xy(cands - pos, tel.yaw_rad)
             inflated = self.planner.inflated_points(self._obstacles)
             while best >= 0 and not self._flight_clear(tel, goals[best], inflated):
                 best -= 1
+            if best < 0 and self._blind:
+                best = cands.shape[0] - 1
+                while best >= 0 and not self._flight_clear(tel, goals[best], inflated, False):
+                    best -= 1
             if best < 0:
                 return None
         return np.array([cands[best, 0], cands[best, 1], path[k[best] + 1, 2]])
@@ -1101,7 +1212,11 @@ class AvoidanceEngine:
             on_clear = ~np.any(_segment_sq_distances(c, end - c, p) < rho_sq, axis=1)
             for k in chunk[out_clear & on_clear]:
                 path = self._auto_path_xy(tel, cands[k])
-                if path is not None and self._points_near_path(path, 0.0, inflated) == 0:
+                if (
+                    path is not None
+                    and self._points_near_path(path, 0.0, inflated) == 0
+                    and (not self._blind or self._on_seen_ground(tel, path))
+                ):
                     return int(k)
                 turns_left -= 1
                 if turns_left == 0:
@@ -1222,6 +1337,29 @@ class AvoidanceEngine:
             & (x * math.sin(half) - np.abs(y) * math.cos(half) >= cfg.seen_edge_m)
         )
         grid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= inside
+
+    def _on_seen_ground(self, tel: Telemetry, path_xy: FloatArray) -> bool:
+        """Whether the polyline ``path_xy`` (planning frame; ``tel`` its telemetry) lies on
+        looked-at ground from ``seen_skip_m`` to ``seen_plan_m`` along it, every
+        ``seen_cell_m`` (``seen_way_crab_rad``)."""
+        cfg = self.config
+        grid = self._seen
+        if grid is None:
+            return True
+        seg = np.diff(path_xy, axis=0)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        stations = np.arange(cfg.seen_skip_m, min(float(cum[-1]), cfg.seen_plan_m), cfg.seen_cell_m)
+        if stations.size == 0:
+            return True
+        k = np.minimum(np.searchsorted(cum, stations, side="right") - 1, seg.shape[0] - 1)
+        frac = (stations - cum[k]) / np.maximum(seg_len[k], 1e-9)
+        pts = path_xy[k] + frac[:, None] * seg[k]
+        ne = unrolled_xy_to_ned(pts, tel.yaw_rad) + np.array(tel.pos_ned[:2])
+        idx = np.floor((ne - self._seen_origin) / cfg.seen_cell_m).astype(int)
+        if np.any((idx < 0) | (idx >= grid.shape[0])):
+            return False
+        return bool(np.all(grid[idx[:, 0], idx[:, 1]]))
 
     def _prices_unseen(self) -> bool:
         """Whether the planner prices ground never looked at (``seen_plan_cost`` > 0, in

@@ -60,6 +60,11 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "rejoin_in_view": (int, 0, 1, True),
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
         "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
+        "crab_edge_min_deg": (float, 0.0, 180.0, True),
+        "crab_edge_extend_m": (float, 0.0, 1000.0, True),
+        "crab_edge_range_m": (float, 0.0, 10000.0, False),
+        "wind_min_mps": (float, 0.0, math.inf, True),
+        "wind_tau_s": (float, 0.0, 3600.0, False),
         "reposition_aim_m": (float, 0.0, 10000.0, True),
         "escape_bearings": (int, 0, 720, True),
         "escape_reach_m": (float, 0.0, 10000.0, False),
@@ -69,6 +74,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "no_path_margin_m": (float, 0.0, 1000.0, True),
         "far_block_m": (float, 0.0, math.inf, False),
         "far_block_frames": (int, 1, 10000, True),
+        "far_keepout_range_m": (float, 0.0, math.inf, False),
         "confirm_hits": (int, 1, 10000, True),
         "confirm_near_m": (float, 0.0, 10000.0, True),
         "shortcut_gain": (float, 0.0, 1.0, True),
@@ -82,6 +88,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "seen_skip_m": (float, 0.0, 10000.0, True),
         "seen_cell_m": (float, 0.5, 100.0, True),
         "seen_plan_roll": (int, 0, 1, True),
+        "seen_way_crab_deg": (float, 0.0, 180.0, True),
         "corridor_cost": (float, 0.0, 1e6, True),
         "corridor_m": (float, 0.0, 10000.0, False),
     },
@@ -160,6 +167,8 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             "rejoin_bounce_bearing_deg",
             "roll_pursuit_max_crab_deg",
             "escape_max_crab_deg",
+            "crab_edge_min_deg",
+            "seen_way_crab_deg",
         ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))

@@ -853,3 +853,56 @@ def test_cells_away_from_the_path_in_force_are_priced_while_avoiding() -> None:
     assert eng._corridor_cost(here, here.yaw_rad, MISSION[1]) is None
     eng.config = EngineConfig(corridor_cost=0.0)
     assert eng._corridor_cost(here, here.yaw_rad, wp) is None
+
+
+def test_the_wind_from_the_telemetry_bends_autos_predicted_turn() -> None:
+    """Flying east in 6.5 m/s of wind blowing south, at 13 m/s the MAV crabs 30 deg into it
+    (nose at 60 deg) and makes 11.26 m/s over the ground. The engine's wind estimate (ground
+    velocity less air velocity) is then (-6.5, 0) m/s NED, (0, 6.5) in the course frame (x
+    east, y south), and AUTO's predicted way to a target is the trochoid of
+    ``auto_rejoin_path_wind_xy``; in 1 m/s of wind, or without a ground speed, the arc."""
+    from gcs_guidance.core.guidance import auto_rejoin_path_wind_xy, auto_rejoin_path_xy
+
+    def flying(eng: AvoidanceEngine, wind_mps: float, ground: bool = True) -> Telemetry:
+        crab = math.asin(wind_mps / 13.0)
+        ground_mps = 13.0 * math.cos(crab)
+        t = tel(0.0, 0.0, "AUTO")
+        for k in range(30):
+            t = Telemetry(
+                0.1 * k,
+                (0.0, ground_mps * 0.1 * k, -40.0),
+                0.0,
+                0.0,
+                math.pi / 2 - crab,
+                math.pi / 2,
+                13.0,
+                "AUTO",
+                1,
+                groundspeed_mps=ground_mps if ground else None,
+            )
+            eng.on_frame(t, clear_view())
+        return t
+
+    windy = EngineConfig(wind_min_mps=2.0)
+    eng = AvoidanceEngine(MISSION, windy)
+    t = flying(eng, 6.5)
+    assert np.allclose(eng._wind_ne, [-6.5, 0.0], atol=1e-9)
+    assert eng._wind_xy is not None and np.allclose(eng._wind_xy, [0.0, 6.5], atol=1e-9)
+    assert eng._crab_rad == pytest.approx(math.radians(30.0))
+    goal = np.array([0.0, 200.0])  # 200 m south
+    ptel = Telemetry(t.time_s, t.pos_ned, 0.0, 0.0, math.pi / 2, math.pi / 2, 13.0, "AUTO", 1)
+    radius = eng._turn_radius_m(ptel)
+    expected = auto_rejoin_path_wind_xy(
+        goal, radius, 13.0, -math.radians(30.0), (0.0, 6.5), step_rad=0.2
+    )
+    path = eng._auto_path_xy(ptel, goal)
+    assert path is not None and np.allclose(path, expected)
+    still = auto_rejoin_path_xy(goal, radius, step_rad=0.2)
+    # The drift carries the end of the turn well south of the still-air arc's.
+    assert expected[-2, 1] > still[-2, 1] + 20.0
+    calm = AvoidanceEngine(MISSION, windy)
+    flying(calm, 1.0)
+    assert calm._wind_xy is None and np.allclose(calm._auto_path_xy(ptel, goal), still)
+    blind = AvoidanceEngine(MISSION, windy)
+    flying(blind, 6.5, ground=False)
+    assert blind._wind_xy is None
