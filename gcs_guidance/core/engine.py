@@ -40,12 +40,11 @@ from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned, w
 from gcs_guidance.core.guidance import (
     FollowerConfig,
     TurnEstimate,
-    auto_rejoin_path_wind_xy,
     auto_rejoin_path_xy,
     follow_line_roll,
     turn_radius_m,
 )
-from gcs_guidance.core.perception import EdgeExtension, PerceptionConfig, detect_obstacles
+from gcs_guidance.core.perception import PerceptionConfig, detect_obstacles
 from gcs_guidance.core.planner import Planner, PlannerConfig, PlanResult
 from gcs_guidance.core.polar_map import PolarGeometry, PolarMapConfig
 from gcs_guidance.core.tracking import (
@@ -132,20 +131,6 @@ class EngineConfig:
     # crosswind the camera, pointing along the nose, barely sees the track, and straight
     # runs across a forest at 7 m/s of wind drifted into trees beside it.
     roll_pursuit_max_crab_rad: float = math.radians(15.0)
-    # While the MAV crabs by at least ``crab_edge_min_rad``, an obstacle seen in the image's
-    # outermost column on the track's side is taken to go on ``crab_edge_extend_m`` past
-    # that edge (``perception.EdgeExtension``; 0: off), within ``crab_edge_range_m``. The
-    # crab puts the track on that edge of the view: an obstacle across it shows only a
-    # sliver, and the planner took the unseen rest for free.
-    crab_edge_min_rad: float = math.radians(12.0)
-    crab_edge_extend_m: float = 0.0
-    crab_edge_range_m: float = 150.0
-    # AUTO's way to a target (the turn, then the line) is predicted over the ground in the
-    # wind, a trochoid (``auto_rejoin_path_wind_xy``), once the wind estimated from the
-    # telemetry (ground velocity less air velocity, smoothed over ``wind_tau_s``) is at
-    # least ``wind_min_mps`` (inf: never; below it, still air, as before).
-    wind_min_mps: float = math.inf
-    wind_tau_s: float = 3.0
     # Plan commitment (``AvoidanceEngine._commit``): the path in force is kept while clear
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
@@ -346,8 +331,6 @@ class Telemetry:
     airspeed_mps: float
     mode: str
     mission_seq: int | None
-    # Speed over the ground (m/s), for the wind estimate; None: not known (no wind model).
-    groundspeed_mps: float | None = None
 
     def __post_init__(self) -> None:
         values = (
@@ -359,9 +342,7 @@ class Telemetry:
             self.course_rad,
             self.airspeed_mps,
         )
-        if not all(math.isfinite(v) for v in values) or not (
-            self.groundspeed_mps is None or math.isfinite(self.groundspeed_mps)
-        ):
+        if not all(math.isfinite(v) for v in values):
             raise InvalidInputError(f"telemetry holds a non-finite value: {self!r}")
 
 
@@ -494,11 +475,6 @@ class AvoidanceEngine:
         self._crab_rad = 0.0
         # Ways flown straight must lie on seen ground this frame (``seen_way_crab_rad``).
         self._blind = False
-        # The wind estimate (NED north, east m/s) and the time of its last sample; the wind
-        # in the planning frame when it counts (``EngineConfig.wind_min_mps``), else None.
-        self._wind_ne = np.zeros(2)
-        self._wind_s = -math.inf
-        self._wind_xy: FloatArray | None = None
         # Frames in a row the leg has been blocked by far points only (``far_block_m``).
         self._far_block_frames = 0
         # The shortcut point in force (NED north, east, down), see ``_shortcut``, and the
@@ -548,7 +524,6 @@ class AvoidanceEngine:
         self._last_reposition_s = -math.inf
         self._last_reposition = None
         self._escape_s = -math.inf
-        self._wind_s = -math.inf
 
     def _index_of_seq(self, seq: int | None) -> int | None:
         if seq is None:
@@ -596,7 +571,7 @@ class AvoidanceEngine:
         cfg = self.config
         body = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
-        detections = detect_obstacles(depth, config=cfg.perception, edge=self._edge(tel))
+        detections = detect_obstacles(depth, config=cfg.perception)
         self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
         if self._prices_unseen():
             self._mark_seen(body)
@@ -610,7 +585,6 @@ class AvoidanceEngine:
             self._seen is not None
             and abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))) >= cfg.seen_way_crab_rad
         )
-        self._wind_xy = self._update_wind(tel, frame_rad)
         pose = Pose2D(tel.pos_ned[0], tel.pos_ned[1], frame_rad, tel.time_s)
         events: list[Transition] = []
         requests: list[Request] = []
@@ -653,39 +627,6 @@ class AvoidanceEngine:
             leg.path_ned,
             leg.clear,
             len(self.memory.obstacles),
-        )
-
-    def _update_wind(self, tel: Telemetry, frame_rad: float) -> FloatArray | None:
-        """Fold this frame's wind sample into the estimate; the wind in the planning frame
-        where it counts (``EngineConfig.wind_min_mps``), else None."""
-        cfg = self.config
-        if tel.groundspeed_mps is None or not math.isfinite(cfg.wind_min_mps):
-            return None
-        sample = tel.groundspeed_mps * np.array(
-            [math.cos(tel.course_rad), math.sin(tel.course_rad)]
-        ) - tel.airspeed_mps * np.array([math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)])
-        dt = tel.time_s - self._wind_s
-        if not 0.0 <= dt < 10.0 * cfg.wind_tau_s:  # the first sample, a gap or a reboot
-            self._wind_ne = sample
-        else:
-            self._wind_ne = self._wind_ne + (1.0 - math.exp(-dt / cfg.wind_tau_s)) * (
-                sample - self._wind_ne
-            )
-        self._wind_s = tel.time_s
-        if math.hypot(*self._wind_ne) < cfg.wind_min_mps:
-            return None
-        return ned_to_unrolled_xy(self._wind_ne, frame_rad)
-
-    def _edge(self, tel: Telemetry) -> EdgeExtension | None:
-        """The image edge the track lies by in a crab (``crab_edge_min_rad``), if any."""
-        cfg = self.config
-        crab = float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))
-        if cfg.crab_edge_extend_m <= 0.0 or abs(crab) < cfg.crab_edge_min_rad:
-            return None
-        return EdgeExtension(
-            side=1 if crab > 0.0 else -1,
-            extend_m=cfg.crab_edge_extend_m,
-            max_range_m=cfg.crab_edge_range_m,
         )
 
     def _confirmed(self, obstacles: tuple[TrackedObstacle, ...]) -> tuple[TrackedObstacle, ...]:
@@ -879,14 +820,7 @@ class AvoidanceEngine:
         0.2 rad: within R (1 - cos 0.1) = 0.2 m of the arc at R = 40 m), cut at the map's
         edge (or ``reach_m`` from the MAV); None when the goal is inside a turn circle (AUTO
         would circle it)."""
-        radius = self._turn_radius_m(tel)
-        if self._wind_xy is None:
-            path = auto_rejoin_path_xy(goal_xy, radius, step_rad=0.2)
-        else:
-            airspeed = max(tel.airspeed_mps, 5.0)
-            path = auto_rejoin_path_wind_xy(
-                goal_xy, radius, airspeed, -self._crab_rad, self._wind_xy, step_rad=0.2
-            )
+        path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
         if path.shape[0] < 2:
             return None
         limit = self._reach_limit_m(reach_m)

@@ -120,55 +120,6 @@ def auto_rejoin_path_xy(goal_xy: ArrayLike, radius_m: float, step_rad: float = 0
     return out
 
 
-def auto_rejoin_path_wind_xy(
-    goal_xy: ArrayLike,
-    radius_m: float,
-    airspeed_mps: float,
-    heading_rad: float,
-    wind_xy_mps: ArrayLike,
-    step_rad: float = 0.05,
-) -> np.ndarray:
-    """``auto_rejoin_path_xy`` in a steady wind: the same turn then line, over the ground.
-
-    The turn is flown through the air (heading rate airspeed / ``radius_m``) while the wind
-    carries the MAV, so its ground track is a trochoid, not an arc; it ends once the ground
-    velocity points at the goal (ArduPlane's navigation steers the ground course). All in
-    one frame (x ahead, y right, metres): ``heading_rad`` is the nose's angle from x (minus
-    the crab, in a course frame) and ``wind_xy_mps`` the wind's velocity. In a 6.5 m/s wind
-    a 90 deg turn at 13 m/s and 40 m drifts 30 m: the still-air model judged ways clear
-    that the MAV, sliding downwind through the turn, flew into (crosswind family).
-
-    Returns the polyline (K, 2), (0, 0) first and the goal last; empty (0, 2) when the
-    ground track never points at the goal within a full turn (the autopilot would circle).
-    """
-    g = np.asarray(goal_xy, dtype=np.float64).reshape(2)
-    w = np.asarray(wind_xy_mps, dtype=np.float64).reshape(2)
-    v0x = airspeed_mps * math.cos(heading_rad) + w[0]
-    v0y = airspeed_mps * math.sin(heading_rad) + w[1]
-    side = 1.0 if v0x * g[1] - v0y * g[0] >= 0.0 else -1.0  # right turn, goal on the right
-    gx, gy = g[0], g[1] * side  # mirror a left turn onto a right one
-    wx, wy, h0 = w[0], w[1] * side, heading_rad * side
-    turn = np.arange(0.0, 2.0 * math.pi, step_rad)
-    psi = h0 + turn
-    t_s = turn * (radius_m / airspeed_mps)
-    sin_psi, cos_psi = np.sin(psi), np.cos(psi)
-    px = radius_m * (sin_psi - math.sin(h0)) + wx * t_s
-    py = radius_m * (math.cos(h0) - cos_psi) + wy * t_s
-    vx, vy = airspeed_mps * cos_psi + wx, airspeed_mps * sin_psi + wy
-    dx, dy = gx - px, gy - py
-    # Pointing at the goal: the line of sight has come round to the ground velocity (their
-    # cross product crosses zero) with the goal ahead, not behind.
-    pointing = (vx * dy - vy * dx <= 0.0) & (vx * dx + vy * dy > 0.0)
-    k = int(np.argmax(pointing))
-    if not pointing[k]:
-        return np.zeros((0, 2))
-    out = np.empty((k + 2, 2))
-    out[: k + 1, 0] = px[: k + 1]
-    out[: k + 1, 1] = py[: k + 1] * side
-    out[k + 1] = g
-    return out
-
-
 @functools.lru_cache(maxsize=8)
 def _arc_table(step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """sin psi, cos psi and 1 - cos psi over psi = 0, step, ... < 2 pi: the same floats for

@@ -109,45 +109,6 @@ def thin_points(points_xy: FloatArray, voxel_m: float) -> FloatArray:
     return np.asarray(sums / counts[:, None], dtype=np.float64)
 
 
-@dataclass(frozen=True, slots=True)
-class EdgeExtension:
-    """Points added beyond one side edge of the image (``side`` +1: right, -1: left): each
-    seen pixel of that side's outermost column, at most ``max_range_m`` out, goes on past
-    the edge along its range circle, every ``step_m`` up to ``extend_m``.
-
-    Why: a MAV crabbing in a crosswind flies along the edge of its own view (a 30 deg crab
-    puts the track on the edge of the 60 deg camera). An obstacle cut by that edge shows
-    only its sliver inside the view, and the part across the track is never seen before
-    the MAV is on it (crosswind-s16, waypoint mode: a box 36 deg right of the nose, passed
-    at 2.5 m; docs/evaluation.md, session 19). What lies beyond the edge is unknown, so the
-    planner is told the obstacle goes on there: it then passes on the side it can see."""
-
-    side: int
-    extend_m: float = 10.0
-    step_m: float = 2.0
-    max_range_m: float = 150.0
-
-
-def _beyond_edge(
-    edge: EdgeExtension,
-    n_cols: int,
-    cols: NDArray[np.intp],
-    labels: NDArray[np.int64],
-    xy: FloatArray,
-) -> dict[int, FloatArray]:
-    """The :class:`EdgeExtension` points (P, 2) of each component that has any."""
-    at_edge = cols == (n_cols - 1 if edge.side > 0 else 0)
-    r = np.hypot(xy[:, 0], xy[:, 1])
-    at_edge &= (r <= edge.max_range_m) & (r > 1.0)
-    if not np.any(at_edge):
-        return {}
-    r_e, b_e, lab = r[at_edge], np.arctan2(xy[at_edge, 1], xy[at_edge, 0]), labels[at_edge]
-    offsets_m = np.arange(1, int(edge.extend_m / edge.step_m) + 1) * edge.step_m
-    b = b_e[:, None] + math.copysign(1.0, edge.side) * offsets_m[None, :] / r_e[:, None]
-    pts = np.stack([r_e[:, None] * np.cos(b), r_e[:, None] * np.sin(b)], axis=-1)
-    return {int(k): pts[lab == k].reshape(-1, 2) for k in np.unique(lab)}
-
-
 # Voxel indices within +-2^20 pack into 21 bits each of one int64 key.
 _KEY_HALF = 1 << 20
 
@@ -156,7 +117,6 @@ def detect_obstacles(
     depth: DepthMap,
     model: SweetSpotModel | None = None,
     config: PerceptionConfig | None = None,
-    edge: EdgeExtension | None = None,
 ) -> tuple[Detection, ...]:
     """Group the seen pixels of ``depth`` into obstacles; empty tuple when nothing is seen.
 
@@ -164,11 +124,7 @@ def detect_obstacles(
     26-connectivity, so two pixels join when they are image neighbours and their ranges fall
     in the same or adjacent bins. Bins are logarithmic, of width about ``join_abs_m`` +
     ``join_rel`` x range, which makes the rule "neighbouring pixels whose ranges differ by
-    less than the join gap" (scipy.ndimage.label does the labelling in C).
-
-    ``edge``: an obstacle seen in the image's outermost column on one side is taken to go
-    on beyond it (:class:`EdgeExtension`); its centroid and covariance stay those of what
-    was seen."""
+    less than the join gap" (scipy.ndimage.label does the labelling in C)."""
     # The shared defaults: building (and validating) them anew every frame costs more than
     # grouping a small depth map.
     model = model or _DEFAULT_MODEL
@@ -221,14 +177,11 @@ def detect_obstacles(
     cxy = c * s_ * (var_r - rc * rc * var_b)
     cyy = s_ * s_ * var_r + rc * rc * c * c * var_b
     ends = np.append(starts[1:], tlab.size)
-    beyond = _beyond_edge(edge, seen.shape[1], cols, labels, xy) if edge is not None else {}
     detections = []
     for k in range(n_comp):
         if pixels[k] < cfg.min_pixels:
             continue
         pts_k = thin_xy[starts[k] : ends[k]]
-        if k in beyond:
-            pts_k = thin_points(np.concatenate([pts_k, beyond[k]]), cfg.voxel_m)
         pts_k.flags.writeable = False
         centroid = np.array([cx[k], cy[k]])
         cov = np.array([[cxx[k], cxy[k]], [cxy[k], cyy[k]]])

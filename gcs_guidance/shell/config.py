@@ -60,11 +60,6 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "rejoin_in_view": (int, 0, 1, True),
         "roll_pursuit_min_m": (float, 0.0, 10000.0, True),
         "roll_pursuit_max_crab_deg": (float, 0.0, 180.0, True),
-        "crab_edge_min_deg": (float, 0.0, 180.0, True),
-        "crab_edge_extend_m": (float, 0.0, 1000.0, True),
-        "crab_edge_range_m": (float, 0.0, 10000.0, False),
-        "wind_min_mps": (float, 0.0, math.inf, True),
-        "wind_tau_s": (float, 0.0, 3600.0, False),
         "reposition_aim_m": (float, 0.0, 10000.0, True),
         "escape_bearings": (int, 0, 720, True),
         "escape_reach_m": (float, 0.0, 10000.0, False),
@@ -167,7 +162,6 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             "rejoin_bounce_bearing_deg",
             "roll_pursuit_max_crab_deg",
             "escape_max_crab_deg",
-            "crab_edge_min_deg",
             "seen_way_crab_deg",
         ):
             if deg in g:

@@ -314,7 +314,6 @@ def telemetry_from_state(st: VehicleState | None, origin: Origin) -> Telemetry |
         airspeed_mps=float(airspeed),
         mode=st.mode_name,
         mission_seq=st.mission_seq,
-        groundspeed_mps=ground_mps if st.vel_ned_mps is not None else None,
     )
 
 

@@ -107,33 +107,3 @@ def test_thin_points_matches_a_voxel_mean_by_rows() -> None:
         sums = np.zeros((counts.size, 2))
         np.add.at(sums, inverse.ravel(), pts)
         assert np.array_equal(thin_points(pts, 1.0), sums / counts[:, None])
-
-
-def test_an_obstacle_cut_by_the_crab_side_edge_goes_on_beyond_it() -> None:
-    """``EdgeExtension``: a pole straddling the right edge of the 60 deg view (bearing 31 deg,
-    80 m) is seen only as a sliver; with the extension on the right, every seen pixel of
-    the outermost column goes on past the edge along its range circle, every 2 m up to
-    10 m. The centroid and covariance stay those of what was seen."""
-    from gcs_guidance.core.perception import EdgeExtension
-
-    b = math.radians(31.0)
-    depth = render_poles([(80.0 * math.cos(b), 80.0 * math.sin(b), 4.0)])
-    (plain,) = detect_obstacles(depth)
-    (right,) = detect_obstacles(depth, edge=EdgeExtension(side=1))
-    (left,) = detect_obstacles(depth, edge=EdgeExtension(side=-1))
-    (near,) = detect_obstacles(depth, edge=EdgeExtension(side=1, max_range_m=50.0))
-    for det in (left, near):  # the wrong side, or beyond the range: nothing added
-        assert np.array_equal(det.points_xy, plain.points_xy)
-    assert np.array_equal(right.centroid_xy, plain.centroid_xy)
-    assert np.array_equal(right.cov_xy, plain.cov_xy)
-    bearing = np.arctan2(right.points_xy[:, 1], right.points_xy[:, 0])
-    rng = np.hypot(right.points_xy[:, 0], right.points_xy[:, 1])
-    seen_max = float(np.max(np.arctan2(plain.points_xy[:, 1], plain.points_xy[:, 0])))
-    beyond = bearing > seen_max + 1e-9
-    assert np.any(beyond)
-    # Along the range circles of the edge pixels (the pole's front, 76-80 m out), at most
-    # 10 m (+ a 1 m voxel) past the farthest seen point, and reaching 9-10 m past it.
-    assert np.all((rng[beyond] > 75.0) & (rng[beyond] < 80.5))
-    past_m = (bearing[beyond] - seen_max) * rng[beyond]
-    assert float(np.max(past_m)) <= 11.0
-    assert float(np.max(past_m)) >= 8.0

@@ -300,36 +300,6 @@ def test_auto_rejoin_path_by_hand() -> None:
     assert auto_rejoin_path_xy((0.0, 40.0), r).shape == (0, 2)  # inside the turn circle
 
 
-def test_auto_rejoin_path_in_a_wind_by_hand() -> None:
-    """``auto_rejoin_path_wind_xy``: still air gives ``auto_rejoin_path_xy``'s floats; in a
-    6.5 m/s headwind a quarter turn at 13 m/s and R = 30 m lasts (pi / 2) R / V = 3.62 s
-    and is carried 23.6 m back: it ends at (R - 23.6, R), where the ground velocity is
-    (-6.5, 13); a goal 100 m further along that is reached by that turn, then the line."""
-    from gcs_guidance.core.guidance import auto_rejoin_path_wind_xy, auto_rejoin_path_xy
-
-    r, v, w = 30.0, 13.0, 6.5
-    for goal in [(100.0, 50.0), (50.0, -120.0), (-80.0, 30.0), (200.0, 0.0), (10.0, 20.0)]:
-        still = auto_rejoin_path_xy(goal, r, step_rad=0.05)
-        assert np.array_equal(auto_rejoin_path_wind_xy(goal, r, v, 0.0, (0.0, 0.0), 0.05), still)
-    t_s = (math.pi / 2) * r / v
-    end = np.array([r - w * t_s, r])
-    assert end[0] == pytest.approx(30.0 - 23.56, abs=0.01)
-    ground = np.array([-w, v]) / math.hypot(w, v)
-    goal = end + 100.0 * ground
-    path = auto_rejoin_path_wind_xy(goal, r, v, 0.0, (-w, 0.0), step_rad=math.pi / 400)
-    assert np.hypot(*(path[-2] - end)) < 0.3  # the turn stops where it points at the goal
-    assert np.array_equal(path[-1], goal) and np.array_equal(path[0], [0.0, 0.0])
-    # Still air would have ended the turn 23.6 m further on: the old model misses the drift.
-    assert np.hypot(*(auto_rejoin_path_xy(goal, r, 0.01)[-2] - end)) > 15.0
-    # Mirrored: a goal on the left, the wind mirrored too.
-    left = auto_rejoin_path_wind_xy(
-        goal * [1.0, -1.0], r, v, 0.0, (-w, 0.0), step_rad=math.pi / 400
-    )
-    assert np.allclose(left * [1.0, -1.0], path)
-    # A goal behind, within the drifting circle: never pointed at in a full turn.
-    assert auto_rejoin_path_wind_xy((0.0, 20.0), r, v, 0.0, (0.0, 0.0)).shape == (0, 2)
-
-
 def test_turn_keepout_cells_are_never_entered() -> None:
     geo = PolarGeometry()
     planner = Planner(geo)
