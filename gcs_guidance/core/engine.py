@@ -281,15 +281,19 @@ class EngineConfig:
     seen_skip_m: float = 25.0
     seen_cell_m: float = 4.0
     seen_plan_roll: bool = False  # True: the price in roll mode too
-    # Where the grid is kept (the price above): while the MAV crabs by at least
-    # ``seen_way_crab_rad``, a way flown straight at a target (the DO_REPOSITION target, a
-    # shortcut point, the waypoint itself) must lie, ``seen_skip_m`` to ``seen_plan_m``
-    # along it, on ground the camera has looked at, as well as clear of memory. In a 30-37
-    # deg crab the track lies on or outside the edge of the 60 deg view: the plan paid for
-    # unseen cells and went round by seen ones, but the straight line to the farthest clear
-    # point along it cut across unseen ground, through a box memory held only a sliver of
-    # (crosswind-s16, 2.5 m). Where no such way is left, the plan's first corner is flown.
-    seen_way_crab_rad: float = math.radians(15.0)
+    # An experiment, off by default (inf). Where the grid is kept (the price above): while the MAV
+    # crabs by at least ``seen_way_crab_rad``, a way flown straight at a target (the DO_REPOSITION
+    # target, a shortcut point, the waypoint itself) must lie, ``seen_skip_m`` to ``seen_plan_m``
+    # along it, on ground the camera has looked at, as well as clear of memory. In a 30-37 deg crab
+    # the track lies on or outside the edge of the 60 deg view: the plan paid for unseen cells and
+    # went round by seen ones, but the straight line to the farthest clear point along it cut across
+    # unseen ground, through a box memory held only a sliver of (crosswind-s16, 2.5 m). Where no
+    # such way is left, the farthest clear one is flown (the plan's first corner, which AUTO's turn
+    # need not reach clear, was worse). At 15 deg it removed crosswind-s12's, -s16's and -s22's
+    # close passes but collided in -s37 and -s41: in a 34-37 deg crab the track lies outside the
+    # view, no way is on seen ground, and the fallback is the old rule (docs/evaluation.md, Session
+    # 19).
+    seen_way_crab_rad: float = math.inf
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:

@@ -83,7 +83,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "seen_skip_m": (float, 0.0, 10000.0, True),
         "seen_cell_m": (float, 0.5, 100.0, True),
         "seen_plan_roll": (int, 0, 1, True),
-        "seen_way_crab_deg": (float, 0.0, 180.0, True),
+        "seen_way_crab_deg": (float, 0.0, math.inf, True),
         "corridor_cost": (float, 0.0, 1e6, True),
         "corridor_m": (float, 0.0, 10000.0, False),
     },

@@ -853,3 +853,67 @@ def test_cells_away_from_the_path_in_force_are_priced_while_avoiding() -> None:
     assert eng._corridor_cost(here, here.yaw_rad, MISSION[1]) is None
     eng.config = EngineConfig(corridor_cost=0.0)
     assert eng._corridor_cost(here, here.yaw_rad, wp) is None
+
+
+def test_in_a_blind_crab_a_way_flown_straight_keeps_to_looked_at_ground() -> None:
+    """``seen_way_crab_rad`` (at 15 deg): flying east (course 90 deg) with the nose at 60 deg, a 30
+    deg crab puts the track on the right edge of the +-30 deg view. After one frame, a target
+    100 m out at 45 deg (the way turns left, toward the nose) lies on looked-at ground; one at
+    120 deg (the way turns right, into the crab side) and one dead along the track (on the
+    view's edge, inside its 6 m inset) do not. Neither counts in a 10 deg crab, nor with the
+    rule off (its default). The DO_REPOSITION target is then the farthest plan point with such a
+    way, and with none, the farthest clear one as before."""
+    fov = FieldOfView(math.radians(30.0), 400.0)
+
+    def crabbing(crab_deg: float) -> Telemetry:
+        yaw = math.pi / 2 - math.radians(crab_deg)
+        return Telemetry(0.0, (0.0, 0.0, -40.0), 0.0, 0.0, yaw, math.pi / 2, 13.0, "GUIDED", 1)
+
+    def at(bearing_deg: float, range_m: float = 100.0) -> np.ndarray:
+        b = math.radians(bearing_deg)
+        return np.array([range_m * math.cos(b), range_m * math.sin(b)])
+
+    targets = np.stack([at(45.0), at(120.0), at(90.0)])
+
+    on = math.radians(15.0)
+
+    def judged(crab_deg: float, **config: Any) -> list[bool]:
+        config.setdefault("seen_way_crab_rad", on)
+        eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", **config), fov)
+        t = crabbing(crab_deg)
+        eng.on_frame(t, DepthMap(np.full((20, 20), np.inf), 17.3, 0.0, 0.0, t.yaw_rad, 13.0))
+        ptel = Telemetry(0.0, t.pos_ned, 0.0, 0.0, math.pi / 2, math.pi / 2, 13.0, "GUIDED", 1)
+        return [bool(v) for v in eng._flights_clear(ptel, targets)]
+
+    assert EngineConfig().seen_way_crab_rad == math.inf  # off by default
+    assert judged(30.0) == [True, False, False]
+    assert judged(10.0) == [True, True, True]
+    assert judged(30.0, seen_way_crab_rad=math.inf) == [True, True, True]
+
+    # The target: along a plan that bends left to 45 deg for 100 m, then right to 135 deg, the
+    # farthest candidate within ``reposition_max_m`` (200 m) along it (every 10 m from
+    # ``reposition_min_m``, 45 m: 195 m) is (3.5, 137.9) m, 1.5 deg off the track: in still air the
+    # target, in the blind crab not (its way lies on the view's edge); there it is the farthest one
+    # whose way keeps to the view (on the second leg, at most 80 deg). Along a plan straight down
+    # the track no point has such a way, and the farthest clear point is flown, as in still air.
+    corner = at(45.0, 100.0)
+    bent = np.array([[0.0, 0.0, -40.0], [*corner, -40.0], [*(corner + at(135.0, 150.0)), -40.0]])
+    straight = np.array([[0.0, 0.0, -40.0], [0.0, 300.0, -40.0]])
+
+    def target(crab_deg: float, path_ned: np.ndarray) -> np.ndarray:
+        eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", seen_way_crab_rad=on), fov)
+        t = crabbing(crab_deg)
+        eng.on_frame(t, DepthMap(np.full((20, 20), np.inf), 17.3, 0.0, 0.0, t.yaw_rad, 13.0))
+        ptel = Telemetry(0.0, t.pos_ned, 0.0, 0.0, math.pi / 2, math.pi / 2, 13.0, "GUIDED", 1)
+        eng._path_ned = path_ned
+        point = eng._farthest_clear_point(ptel, eng.config.reposition_min_m)
+        assert point is not None
+        return point
+
+    assert np.allclose(target(10.0, bent)[:2], corner + at(135.0, 95.0))
+    assert np.allclose(corner + at(135.0, 95.0), [3.54, 137.89], atol=0.01)
+    blind = target(30.0, bent)
+    assert 60.0 < math.degrees(math.atan2(blind[1], blind[0])) <= 80.0
+    assert np.hypot(*(blind[:2] - corner)) > 10.0  # on the second leg
+    assert np.allclose(target(30.0, straight)[:2], [0.0, 195.0])
+    assert np.allclose(target(10.0, straight)[:2], [0.0, 195.0])
