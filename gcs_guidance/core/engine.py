@@ -135,6 +135,17 @@ class EngineConfig:
     # and at most this much longer (ratio, plus metres) than the new plan.
     commit_ratio: float = 1.15
     commit_slack_m: float = 20.0
+    # An experiment, off by default: the rest of the path in force (for commitment and the
+    # corridor price) drops the corners the vehicle has passed (``_remaining_path``). As it
+    # is, the path's first point (where the vehicle was when the path was chosen or kept)
+    # counts as a vertex, the segment from it, a frame's flight behind the vehicle, is
+    # always the nearest, and no corner is ever passed: a kept path still leads back to a
+    # corner the vehicle flew by, its length grows as the vehicle flies on, and commitment
+    # lets go of it sooner than ``commit_ratio`` says. Dropping passed corners, with the
+    # commitment as tuned, made waypoint seeds 0-19 worse (a collision, 9 runs over 1.5
+    # times the optimal length against 2) and roll seeds 0-19 too (a collision):
+    # docs/evaluation.md, Session 19. Commitment would have to be tuned again with it.
+    commit_drop_passed: bool = False
     # ... and a new plan stays near it where it can: while avoiding, entering a cell whose
     # centre lies farther than ``corridor_m`` from the path in force (the rest of it, then
     # the waypoint) costs ``corridor_cost`` more (0: off). Commitment alone keeps the old
@@ -1017,7 +1028,7 @@ class AvoidanceEngine:
         old = self._committed
         chosen = new_ne
         if old is not None and old[0] == wp.seq:
-            rest = _remaining_path(old[1], pos)
+            rest = _remaining_path(old[1], pos, cfg.commit_drop_passed)
             # A path ending short of the goal, within a turn's reach, is one the MAV would
             # circle the end of: never keep it over a fresh plan.
             ends_short = np.hypot(*(rest[-1] - goal)) > 1.0 and _length_m(rest) < (
@@ -1335,7 +1346,12 @@ class AvoidanceEngine:
         if cfg.corridor_cost <= 0.0 or held is None or held[0] != wp.seq or self.state == "monitor":
             return None
         pos = np.array(tel.pos_ned[:2])
-        way = np.vstack([_remaining_path(held[1], pos), np.array(wp.pos_ned[:2])])
+        way = np.vstack(
+            [
+                _remaining_path(held[1], pos, self.config.commit_drop_passed),
+                np.array(wp.pos_ned[:2]),
+            ]
+        )
         xy = ned_to_unrolled_xy(way - pos, frame_rad)
         d2 = _segment_sq_distances(xy[:-1], xy[1:] - xy[:-1], self.geometry.centres_xy)
         return np.where(d2.min(axis=0) > cfg.corridor_m**2, cfg.corridor_cost, 0.0)
@@ -1507,13 +1523,35 @@ def _sum_costs(*costs: FloatArray | None) -> FloatArray | None:
     return sum(held[1:], start=held[0]) if held else None
 
 
-def _remaining_path(path_ne: FloatArray, pos_ne: FloatArray) -> FloatArray:
-    """The part of a polyline (K, 2) still ahead of ``pos_ne``: the vehicle, then the
-    vertices after the segment nearest to it."""
-    a, b = path_ne[:-1], path_ne[1:]
+def _remaining_path(
+    path_ne: FloatArray, pos_ne: FloatArray, drop_passed: bool = False
+) -> FloatArray:
+    """The part of a path in force (K, 2) still ahead of ``pos_ne``: the vehicle, then the
+    vertices after the segment nearest to it.
+
+    The path's first point is where the vehicle was when the path was chosen (a plan starts
+    at the vehicle, a kept path at the position it was kept from). As the engine has been
+    tuned, it counts as a vertex, so the segment from it, a frame's flight behind the
+    vehicle, is nearly always the nearest and the first corner is kept after the vehicle
+    has flown by it (``EngineConfig.commit_drop_passed``). With ``drop_passed`` only the
+    vertices after the first point are the path's own: the rest starts at the vertex the
+    vehicle is nearest the segment of, or after it once the vehicle is beyond its start."""
+    if not drop_passed:
+        a, b = path_ne[:-1], path_ne[1:]
+        d = b - a
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+        t = np.clip(np.einsum("ij,ij->i", pos_ne - a, d) / dd, 0.0, 1.0)
+        gap = np.hypot(*(a + t[:, None] * d - pos_ne).T)
+        k = int(np.argmin(gap))
+        return np.vstack([pos_ne, path_ne[k + 1 :]])
+    verts = path_ne[1:]
+    if verts.shape[0] < 2:
+        return np.vstack([pos_ne, verts])
+    a, b = verts[:-1], verts[1:]
     d = b - a
     dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    t = np.clip(np.einsum("ij,ij->i", pos_ne - a, d) / dd, 0.0, 1.0)
+    along = np.einsum("ij,ij->i", pos_ne - a, d) / dd
+    t = np.clip(along, 0.0, 1.0)
     gap = np.hypot(*(a + t[:, None] * d - pos_ne).T)
     k = int(np.argmin(gap))
-    return np.vstack([pos_ne, path_ne[k + 1 :]])
+    return np.vstack([pos_ne, verts[k + 1 :] if along[k] > 0.0 else verts[k:]])

@@ -86,6 +86,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "seen_way_crab_deg": (float, 0.0, math.inf, True),
         "corridor_cost": (float, 0.0, 1e6, True),
         "corridor_m": (float, 0.0, 10000.0, False),
+        "commit_drop_passed": (int, 0, 1, True),
     },
 }
 # key -> the words it may be.

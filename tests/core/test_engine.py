@@ -917,3 +917,29 @@ def test_in_a_blind_crab_a_way_flown_straight_keeps_to_looked_at_ground() -> Non
     assert np.hypot(*(blind[:2] - corner)) > 10.0  # on the second leg
     assert np.allclose(target(30.0, straight)[:2], [0.0, 195.0])
     assert np.allclose(target(10.0, straight)[:2], [0.0, 195.0])
+
+
+def test_a_path_in_force_drops_passed_corners_only_when_asked() -> None:
+    """``_remaining_path``: a path kept from (119, 29), a frame's flight behind the vehicle
+    at (120, 30), with corners (100, 0), (100, 100) and the goal (200, 100). The vehicle
+    cut the first corner 20 m wide. As tuned (``commit_drop_passed`` off), the segment from
+    the kept-from point, 1.4 m from the vehicle, is the nearest and the corner stays. With
+    ``drop_passed`` the vehicle is 0.3 of the way along the segment from the corner, so the
+    rest is the vehicle, (100, 100), the goal; before the corner (at (50, -5)) it stays; on
+    the last segment only the goal is left."""
+    from gcs_guidance.core.engine import _remaining_path
+
+    assert EngineConfig().commit_drop_passed is False
+    kept = np.array([[119.0, 29.0], [100.0, 0.0], [100.0, 100.0], [200.0, 100.0]])
+    here = np.array([120.0, 30.0])
+    as_tuned = _remaining_path(kept, here)
+    assert as_tuned.tolist() == [[120.0, 30.0], [100.0, 0.0], [100.0, 100.0], [200.0, 100.0]]
+    rest = _remaining_path(kept, here, drop_passed=True)
+    assert rest.tolist() == [[120.0, 30.0], [100.0, 100.0], [200.0, 100.0]]
+    plan = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [200.0, 100.0]])
+    before = _remaining_path(plan, np.array([50.0, -5.0]), drop_passed=True)
+    assert before.tolist() == [[50.0, -5.0], [100.0, 0.0], [100.0, 100.0], [200.0, 100.0]]
+    last = _remaining_path(kept, np.array([150.0, 95.0]), drop_passed=True)
+    assert last.tolist() == [[150.0, 95.0], [200.0, 100.0]]
+    one = _remaining_path(np.array([[0.0, 0.0], [9.0, 9.0]]), np.array([1.0, 1.0]), True)
+    assert one.tolist() == [[1.0, 1.0], [9.0, 9.0]]
