@@ -79,20 +79,14 @@ def main() -> None:
         return result
 
     engine_module.AvoidanceEngine.on_frame = traced  # type: ignore[method-assign]
-    cli.main(
-        [
-            "sim",
-            "--scenario",
-            args.field,
-            "--command",
-            args.command,
-            "--seed",
-            str(args.seed),
-            "--report",
-            args.report,
-            "-q",
-        ]
-    )
+    fly(args)
+
+
+def fly(args: argparse.Namespace) -> None:
+    """The ordinary lockstep ``sim`` of ``args.field`` (with the engine as patched), quiet;
+    also ``scripts/trace_takeovers.py``'s."""
+    sim = ["sim", "--scenario", args.field, "--command", args.command, "--seed", str(args.seed)]
+    cli.main([*sim, "--report", args.report, "-q"])
 
 
 if __name__ == "__main__":

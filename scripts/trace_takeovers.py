@@ -22,11 +22,11 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from trace_obstacle import fly  # this folder is on the path of a script run from it
 
 from gcs_guidance.core import engine as engine_module
 from gcs_guidance.core.geometry import ned_to_unrolled_xy, unrolled_xy_to_ned
 from gcs_guidance.evaluation.judge import point_footprint_distance_m
-from gcs_guidance.shell import cli
 from virtual_obstacles.scenario import load_scenario
 
 
@@ -81,20 +81,7 @@ def main() -> None:
 
     engine_module.AvoidanceEngine.on_frame = framed  # type: ignore[method-assign]
     engine_module.AvoidanceEngine._transition = traced  # type: ignore[method-assign]
-    cli.main(
-        [
-            "sim",
-            "--scenario",
-            args.field,
-            "--command",
-            args.command,
-            "--seed",
-            str(args.seed),
-            "--report",
-            args.report,
-            "-q",
-        ]
-    )
+    fly(args)
 
 
 if __name__ == "__main__":

@@ -1099,15 +1099,11 @@ class AvoidanceEngine:
         if path.shape[0] < 2:
             return None
         pos = np.array(tel.pos_ned[:2])
-        seg = np.diff(path[:, :2], axis=0)
-        seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        cum = _cumulative_m(path[:, :2])
         max_m = self.config.reposition_max_m
         stations = np.arange(min_m, min(cum[-1], max_m) + 1e-9, 10.0)
         stations = np.unique(np.concatenate([stations, cum[1:][cum[1:] <= max_m]]))
-        k = np.minimum(np.searchsorted(cum, stations, side="right") - 1, seg.shape[0] - 1)
-        frac = np.where(seg_len[k] > 0, (stations - cum[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
-        cands = path[k, :2] + frac[:, None] * seg[k]
+        cands, k = _points_along(path[:, :2], cum, stations)
         far = np.hypot(cands[:, 0] - pos[0], cands[:, 1] - pos[1]) >= min_m
         cands, k = cands[far], k[far]
         if cands.shape[0] == 0:
@@ -1295,15 +1291,11 @@ class AvoidanceEngine:
         grid = self._seen
         if grid is None:
             return True
-        seg = np.diff(path_xy, axis=0)
-        seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        cum = _cumulative_m(path_xy)
         stations = np.arange(cfg.seen_skip_m, min(float(cum[-1]), cfg.seen_plan_m), cfg.seen_cell_m)
         if stations.size == 0:
             return True
-        k = np.minimum(np.searchsorted(cum, stations, side="right") - 1, seg.shape[0] - 1)
-        frac = (stations - cum[k]) / np.maximum(seg_len[k], 1e-9)
-        pts = path_xy[k] + frac[:, None] * seg[k]
+        pts, _ = _points_along(path_xy, cum, stations)
         ne = unrolled_xy_to_ned(pts, tel.yaw_rad) + np.array(tel.pos_ned[:2])
         idx = np.floor((ne - self._seen_origin) / cfg.seen_cell_m).astype(int)
         if np.any((idx < 0) | (idx >= grid.shape[0])):
@@ -1523,6 +1515,24 @@ def _sum_costs(*costs: FloatArray | None) -> FloatArray | None:
     return sum(held[1:], start=held[0]) if held else None
 
 
+def _cumulative_m(path: FloatArray) -> FloatArray:
+    """Distance (m) along a polyline (K, 2) to each of its vertices, 0 first."""
+    seg = np.diff(path, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+
+
+def _points_along(
+    path: FloatArray, cum_m: FloatArray, stations_m: FloatArray
+) -> tuple[FloatArray, NDArray[np.intp]]:
+    """The points (S, 2) of a polyline (K, 2) at ``stations_m`` along it (``cum_m`` from
+    ``_cumulative_m``), and the segment each lies on."""
+    seg = np.diff(path, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])  # the same floats ``cum_m`` was summed from
+    k = np.minimum(np.searchsorted(cum_m, stations_m, side="right") - 1, seg.shape[0] - 1)
+    frac = np.where(seg_len[k] > 0, (stations_m - cum_m[k]) / np.maximum(seg_len[k], 1e-9), 0.0)
+    return path[k] + frac[:, None] * seg[k], k
+
+
 def _remaining_path(
     path_ne: FloatArray, pos_ne: FloatArray, drop_passed: bool = False
 ) -> FloatArray:
@@ -1536,22 +1546,15 @@ def _remaining_path(
     has flown by it (``EngineConfig.commit_drop_passed``). With ``drop_passed`` only the
     vertices after the first point are the path's own: the rest starts at the vertex the
     vehicle is nearest the segment of, or after it once the vehicle is beyond its start."""
-    if not drop_passed:
-        a, b = path_ne[:-1], path_ne[1:]
-        d = b - a
-        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-        t = np.clip(np.einsum("ij,ij->i", pos_ne - a, d) / dd, 0.0, 1.0)
-        gap = np.hypot(*(a + t[:, None] * d - pos_ne).T)
-        k = int(np.argmin(gap))
-        return np.vstack([pos_ne, path_ne[k + 1 :]])
-    verts = path_ne[1:]
-    if verts.shape[0] < 2:
-        return np.vstack([pos_ne, verts])
-    a, b = verts[:-1], verts[1:]
+    own = path_ne[1:] if drop_passed else path_ne
+    if own.shape[0] < 2:
+        return np.vstack([pos_ne, own])
+    a, b = own[:-1], own[1:]
     d = b - a
     dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
     along = np.einsum("ij,ij->i", pos_ne - a, d) / dd
     t = np.clip(along, 0.0, 1.0)
     gap = np.hypot(*(a + t[:, None] * d - pos_ne).T)
     k = int(np.argmin(gap))
-    return np.vstack([pos_ne, verts[k + 1 :] if along[k] > 0.0 else verts[k:]])
+    passed = along[k] > 0.0 or not drop_passed
+    return np.vstack([pos_ne, own[k + 1 :] if passed else own[k:]])
