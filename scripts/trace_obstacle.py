@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--from", dest="t0", type=float, default=0.0, help="window start (s)")
     ap.add_argument("--to", dest="t1", type=float, default=math.inf, help="window end (s)")
     ap.add_argument("--report", default="trace-report.json", help="the sim's report file")
+    ap.add_argument("--config", help="a service configuration file (TOML) for the sim")
     args = ap.parse_args()
 
     with open(args.field, "rb") as f:
@@ -86,6 +87,8 @@ def fly(args: argparse.Namespace) -> None:
     """The ordinary lockstep ``sim`` of ``args.field`` (with the engine as patched), quiet;
     also ``scripts/trace_takeovers.py``'s."""
     sim = ["sim", "--scenario", args.field, "--command", args.command, "--seed", str(args.seed)]
+    if getattr(args, "config", None):
+        sim += ["--config", args.config]
     cli.main([*sim, "--report", args.report, "-q"])
 
 

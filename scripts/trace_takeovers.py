@@ -36,6 +36,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="sim seed (default 0)")
     ap.add_argument("--command", choices=("roll", "waypoint"), default="waypoint")
     ap.add_argument("--report", default="takeover-report.json", help="the sim's report file")
+    ap.add_argument("--config", help="a service configuration file (TOML) for the sim")
     args = ap.parse_args()
     solids = load_scenario(args.field).obstacles
     latest: dict[str, Any] = {}

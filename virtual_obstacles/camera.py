@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_guidance.core.depth_map import DepthMap, pixel_angles, ray_dirs_body
-from gcs_guidance.core.geometry import body_to_ned
+from gcs_guidance.core.geometry import body_to_ned, rot_z
 from gcs_guidance.core.uncertainty import SweetSpotModel
 from virtual_obstacles.errors import CameraError
 from virtual_obstacles.scenario import CameraConfig
@@ -176,19 +176,25 @@ class VirtualCamera:
         pitch_rad: float,
         yaw_rad: float,
         rng: np.random.Generator | None = None,
+        pan_rad: float = 0.0,
     ) -> FloatArray:
         """Range (m) seen by each pixel, shape (ry, rx), ``inf`` for no hit within range.
 
         The nearest hit among the pixel's sub-rays; noise as in the module docstring when
-        ``config.noise`` is true.
+        ``config.noise`` is true. ``pan_rad``: the camera turned about body +z (positive to
+        the right wing) on a pan gimbal; 0 is the strap-down camera.
         """
         pos = np.asarray(pos_ned, dtype=np.float64)
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise CameraError(f"pos_ned must be 3 finite numbers, got {pos_ned!r}")
-        for name, value in (("roll_rad", roll_rad), ("pitch_rad", pitch_rad), ("yaw_rad", yaw_rad)):
+        for name, value in (
+            ("roll_rad", roll_rad), ("pitch_rad", pitch_rad), ("yaw_rad", yaw_rad),
+            ("pan_rad", pan_rad),
+        ):  # fmt: skip
             if not math.isfinite(value):
                 raise CameraError(f"{name} must be finite, got {value!r}")
-        rot_t = body_to_ned(roll_rad, pitch_rad, yaw_rad).T
+        rot = body_to_ned(roll_rad, pitch_rad, yaw_rad)
+        rot_t = (rot @ rot_z(pan_rad) if pan_rad != 0.0 else rot).T
         range_m = self._clean_m(world, pos, rot_t)
         if self.config.noise:
             range_m = self._noisy(world, pos, rot_t, range_m, rng if rng is not None else self._rng)
@@ -363,15 +369,19 @@ class VirtualCamera:
         airspeed_mps: float,
         time_s: float = 0.0,
         rng: np.random.Generator | None = None,
+        pan_rad: float = 0.0,
     ) -> DepthMap:
         """The depth map seen from NED position ``pos_ned`` (m) at this attitude (rad).
 
         TTC = range / ``airspeed_mps`` (m/s, must be > 0) where a pixel sees a solid within
-        ``max_range_m``, ``inf`` elsewhere. ``time_s`` is stamped on the frame.
+        ``max_range_m``, ``inf`` elsewhere. ``time_s`` and ``pan_rad`` (the camera's pan
+        about body +z, rad) are stamped on the frame.
         """
         if not (math.isfinite(airspeed_mps) and airspeed_mps > 0.0):
             raise CameraError(f"airspeed_mps must be finite and > 0, got {airspeed_mps!r}")
-        range_m = self.render_range_m(world, pos_ned, roll_rad, pitch_rad, yaw_rad, rng)
+        range_m = self.render_range_m(
+            world, pos_ned, roll_rad, pitch_rad, yaw_rad, rng, pan_rad=pan_rad
+        )
         return DepthMap(
             ttc_s=range_m / airspeed_mps,
             focal_px=self.focal_px,
@@ -380,4 +390,5 @@ class VirtualCamera:
             yaw_rad=yaw_rad,
             airspeed_mps=airspeed_mps,
             time_s=time_s,
+            pan_rad=pan_rad,
         )

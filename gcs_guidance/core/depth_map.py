@@ -79,7 +79,10 @@ class DepthMap:
     airspeed; ``nan`` or ``inf`` where nothing is seen. ``focal_px``: focal length in pixels.
     ``roll_rad``/``pitch_rad``/``yaw_rad``: the vehicle attitude when the frame was taken
     (yaw is the heading of the unrolled body frame). ``airspeed_mps``: the speed TTC refers to.
-    ``time_s``: the time the frame was taken (vehicle time, seconds).
+    ``time_s``: the time the frame was taken (vehicle time, seconds). ``pan_rad``: the
+    camera's pan about body +z (positive to the right wing) when the frame was taken: 0 for
+    the paper's strap-down camera; a pixel's ray in the body frame is its eq. (1) ray turned
+    by ``pan_rad`` (``EngineConfig.camera_pan_max_rad``: the camera held on the track).
     """
 
     ttc_s: FloatArray = field(repr=False)
@@ -89,6 +92,7 @@ class DepthMap:
     yaw_rad: float
     airspeed_mps: float
     time_s: float = 0.0
+    pan_rad: float = 0.0
 
     def __post_init__(self) -> None:
         ttc = _frozen_array(self.ttc_s)
@@ -97,7 +101,15 @@ class DepthMap:
         if np.any(ttc[np.isfinite(ttc)] < 0.0):
             raise InvalidInputError("depth map holds negative time-to-collision values")
         object.__setattr__(self, "ttc_s", ttc)
-        for name in ("focal_px", "roll_rad", "pitch_rad", "yaw_rad", "airspeed_mps", "time_s"):
+        for name in (
+            "focal_px",
+            "roll_rad",
+            "pitch_rad",
+            "yaw_rad",
+            "airspeed_mps",
+            "time_s",
+            "pan_rad",
+        ):
             value = float(getattr(self, name))
             if not math.isfinite(value):
                 raise InvalidInputError(f"DepthMap.{name} must be finite, got {value!r}")

@@ -305,6 +305,16 @@ class EngineConfig:
     # view, no way is on seen ground, and the fallback is the old rule (docs/evaluation.md, Session
     # 19).
     seen_way_crab_rad: float = math.inf
+    # The camera on a pan gimbal held on the track (a departure from the paper's strap-down
+    # camera; 0: strap-down). In a crosswind the MAV crabs 30-38 deg, so the track, where the
+    # MAV actually goes and where the focus of expansion of a time-to-collision image lies,
+    # sits at or outside the edge of a 60 deg view fixed to the nose: neither the plan nor a
+    # straight way knew what lay on it (docs/evaluation.md, Session 19). The camera is panned
+    # to the crab angle (course over ground minus heading), up to ``camera_pan_max_rad`` either
+    # way, once the crab reaches ``camera_pan_deadband_rad``: below that it stays on the nose,
+    # so a flight in still air is the strap-down camera's bit for bit.
+    camera_pan_max_rad: float = 0.0
+    camera_pan_deadband_rad: float = math.radians(5.0)
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -330,6 +340,9 @@ class EngineConfig:
             raise InvalidInputError("EngineConfig: confirm hits >= 1, confirm near m >= 0")
         if self.escape_bearings < 0 or not self.escape_reach_m > 0.0:
             raise InvalidInputError("EngineConfig: escape bearings >= 0, escape reach > 0")
+        pan_max, deadband = self.camera_pan_max_rad, self.camera_pan_deadband_rad
+        if not (0.0 <= pan_max <= math.pi / 2 and deadband >= 0.0):
+            raise InvalidInputError("EngineConfig: 0 <= camera pan max <= 90 deg, deadband >= 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -484,6 +497,10 @@ class AvoidanceEngine:
         # ``EngineConfig.escape_reach_m``.
         self._escape_bearing: float | None = None
         self._escape_s = -math.inf
+        # NED bearing (rad) of the last least-risk heading flown and its vehicle time; see
+        # ``PlannerConfig.least_risk_hold_m``.
+        self._least_risk_bearing: float | None = None
+        self._least_risk_s = -math.inf
         # The latest frame's memory in the planning frame (``EngineConfig.plan_frame``), and
         # that frame's heading less the nose's (rad).
         self._obstacles: tuple[TrackedObstacle, ...] = ()
@@ -539,6 +556,7 @@ class AvoidanceEngine:
         self._last_reposition_s = -math.inf
         self._last_reposition = None
         self._escape_s = -math.inf
+        self._least_risk_s = -math.inf
 
     def _index_of_seq(self, seq: int | None) -> int | None:
         if seq is None:
@@ -580,6 +598,18 @@ class AvoidanceEngine:
             else:
                 break
 
+    def camera_pan_rad(self, tel: Telemetry) -> float:
+        """Where to aim the camera for the next frame: its pan about body +z (rad, positive to
+        the right wing), the crab angle when the camera is held on the track
+        (``EngineConfig.camera_pan_max_rad``), else 0 (along the nose)."""
+        cfg = self.config
+        if cfg.camera_pan_max_rad <= 0.0:
+            return 0.0
+        crab = float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))
+        if abs(crab) < cfg.camera_pan_deadband_rad:
+            return 0.0
+        return min(max(crab, -cfg.camera_pan_max_rad), cfg.camera_pan_max_rad)
+
     # -- the two entry points ----------------------------------------------------------------
     def on_frame(self, tel: Telemetry, depth: DepthMap) -> FrameResult:
         """Perception, memory, map, plan and the avoidance decision for one camera frame."""
@@ -587,9 +617,10 @@ class AvoidanceEngine:
         body = Pose2D(tel.pos_ned[0], tel.pos_ned[1], tel.yaw_rad, tel.time_s)
         self.turns.update(tel.time_s, tel.yaw_rad, tel.roll_rad, tel.airspeed_mps)
         detections = detect_obstacles(depth, config=cfg.perception)
-        self.memory = update_memory(self.memory, body, detections, cfg.memory, self.fov)
+        fov = self.fov.aimed(depth.pan_rad) if self.fov is not None else None
+        self.memory = update_memory(self.memory, body, detections, cfg.memory, fov)
         if self._prices_unseen():
-            self._mark_seen(body)
+            self._mark_seen(body, depth.pan_rad)
         # Everything below plans in the planning frame: ``ptel`` is the telemetry with that
         # frame's heading as its yaw (the crab tests read the true yaw, from ``tel``).
         frame_rad = tel.course_rad if cfg.plan_frame == "course" else tel.yaw_rad
@@ -675,8 +706,17 @@ class AvoidanceEngine:
         cell_cost = _sum_costs(
             self._unseen_cell_cost(ptel), self._corridor_cost(tel, frame_rad, wp)
         )
+        prefer = None  # the least-risk heading held (``PlannerConfig.least_risk_hold_m``)
+        if self._least_risk_bearing is not None and (
+            tel.time_s - self._least_risk_s <= cfg.escape_hold_s
+        ):
+            prefer = float(wrap_angle_rad(self._least_risk_bearing - frame_rad))
         plan = self.planner.plan(
-            self._obstacles, goal_xy, turn_radius_m=self._turn_radius_m(tel), cell_cost=cell_cost
+            self._obstacles,
+            goal_xy,
+            turn_radius_m=self._turn_radius_m(tel),
+            cell_cost=cell_cost,
+            prefer_heading_rad=prefer,
         )
         narrowed = False
         if plan.status == "no_path" and self._narrow is not None:
@@ -685,6 +725,7 @@ class AvoidanceEngine:
                 goal_xy,
                 turn_radius_m=self._turn_radius_m(tel),
                 cell_cost=cell_cost,
+                prefer_heading_rad=prefer,
             )
             if narrow.status == "ok":
                 plan, narrowed = narrow, True
@@ -709,6 +750,7 @@ class AvoidanceEngine:
             else:
                 head = frame_rad + plan.heading_rad
                 p1 = p0 + cfg.escape_reach_m * np.array([math.cos(head), math.sin(head)])
+                self._least_risk_bearing, self._least_risk_s = head, tel.time_s
             path_ned = np.column_stack([np.stack([p0, p1]), np.full(2, wp.pos_ned[2])])
         # What may take over: a blocked leg, at once if an intruding point is near, else
         # once it has stayed blocked (``far_block_m``).
@@ -1247,9 +1289,9 @@ class AvoidanceEngine:
         )
 
     # -- where the camera has looked (``EngineConfig.seen_plan_cost``) ------------------------
-    def _mark_seen(self, body: Pose2D) -> None:
+    def _mark_seen(self, body: Pose2D, pan_rad: float = 0.0) -> None:
         """Mark the grid cells inside this frame's view wedge (``seen_edge_m`` in from its
-        edges, out to ``seen_range_m``)."""
+        edges, out to ``seen_range_m``), about the camera's pan ``pan_rad`` off the nose."""
         cfg = self.config
         if self.fov is None:
             return
@@ -1273,8 +1315,9 @@ class AvoidanceEngine:
         cn = self._seen_origin[0] + (i + 0.5) * cell - pos[0]
         ce = self._seen_origin[1] + (j + 0.5) * cell - pos[1]
         dn, de = np.meshgrid(cn, ce, indexing="ij")
-        c, s_ = math.cos(body.yaw_rad), math.sin(body.yaw_rad)
-        x = c * dn + s_ * de  # along the nose
+        aim_rad = body.yaw_rad + pan_rad
+        c, s_ = math.cos(aim_rad), math.sin(aim_rad)
+        x = c * dn + s_ * de  # along the camera's axis
         y = -s_ * dn + c * de  # to the right
         inside = (
             (x > 0.0)

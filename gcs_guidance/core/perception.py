@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from gcs_guidance.core.depth_map import DepthMap, ray_dirs_body
-from gcs_guidance.core.geometry import body_to_unrolled
+from gcs_guidance.core.geometry import body_to_unrolled, rot_z
 from gcs_guidance.core.uncertainty import SweetSpotModel
 
 FloatArray = NDArray[np.float64]
@@ -64,12 +64,15 @@ class Detection:
 def depth_points_unrolled(
     depth: DepthMap, max_range_m: float = math.inf
 ) -> tuple[NDArray[np.bool_], FloatArray]:
-    """Seen-pixel mask (ry, rx) and 3-D points (ry, rx, 3) in the unrolled body frame."""
+    """Seen-pixel mask (ry, rx) and 3-D points (ry, rx, 3) in the unrolled body frame
+    (a panned camera's rays turned by ``depth.pan_rad`` about body +z first)."""
     rx, ry = depth.pixels
     rng = depth.range_m
     seen = np.isfinite(rng) & (rng > 0.0) & (rng <= max_range_m)
     dirs = ray_dirs_body(rx, ry, depth.focal_px)
     rot = body_to_unrolled(depth.roll_rad, depth.pitch_rad)
+    if depth.pan_rad != 0.0:
+        rot = rot @ rot_z(depth.pan_rad)
     pts = np.where(seen[..., None], rng[..., None], 0.0) * dirs @ rot.T
     return seen, pts
 

@@ -59,6 +59,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import dijkstra
 
+from gcs_guidance.core.geometry import wrap_angle_rad
 from gcs_guidance.core.polar_map import MapGeometry
 from gcs_guidance.core.uncertainty import sigma_max_m
 from gcs_guidance.errors import InvalidInputError
@@ -109,6 +110,13 @@ class PlannerConfig:
     # An occupied coarse cell may be entered at this cost on top of its risk of 1 (inf: never,
     # departure (2) everywhere). See the module docstring, departure (3).
     coarse_occupied_cost: float = 1.0
+    # No path: the least-risk heading keeps to the bearing it is asked to prefer (the last
+    # frame's, ``Planner.plan``'s ``prefer_heading_rad``) among the start cells whose
+    # clearance is within this many metres of the best (0: the best cell, as the paper).
+    # Chosen afresh each frame, the heading swung between +-75 deg, one side of a pole then
+    # the other, and the MAV flew on between them into the pole (crosswind-s12, roll mode,
+    # with the camera on the track; docs/evaluation.md, Session 20).
+    least_risk_hold_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -123,6 +131,7 @@ class PlannerConfig:
             "at_goal_m",
             "goal_exit_half_angle_rad",
             "risk_cap_m",
+            "least_risk_hold_m",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0) and name != "risk_cap_m":
@@ -318,6 +327,7 @@ class Planner:
         turn_radius_m: float | None = None,
         mark: Callable[[str], None] | None = None,
         cell_cost: FloatArray | None = None,
+        prefer_heading_rad: float | None = None,
     ) -> PlanResult:
         """Plan from the MAV (origin) to ``goal_xy`` (unrolled body frame, metres).
 
@@ -329,6 +339,8 @@ class Planner:
 
         ``mark``: called with a stage's name as each stage ends ("occupancy", "risk",
         "dijkstra", "smoothing"), so a caller can time the stages; the core reads no clock.
+        ``prefer_heading_rad``: with no path, the least-risk heading nearest this bearing
+        (body frame, rad) within ``least_risk_hold_m`` of the best clearance.
         """
         goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
@@ -339,7 +351,7 @@ class Planner:
             keepout = self.turn_keepout(turn_radius_m, goal)
         if mark is not None:
             mark("occupancy")
-        return self.plan_on(occupied, goal, obstacles, keepout, mark, cell_cost)
+        return self.plan_on(occupied, goal, obstacles, keepout, mark, cell_cost, prefer_heading_rad)
 
     def turn_keepout(self, turn_radius_m: float, goal: FloatArray) -> BoolArray:
         """Cells inside either turn circle (see ``plan``); a circle holding the goal is left
@@ -369,10 +381,12 @@ class Planner:
         keepout: BoolArray | None = None,
         mark: Callable[[str], None] | None = None,
         cell_cost: FloatArray | None = None,
+        prefer_heading_rad: float | None = None,
     ) -> PlanResult:
         """Plan on a given occupancy (N,) bool array; see ``plan``. ``keepout``: more cells
         the path may not enter, reported as free. ``mark``: see ``plan``. ``cell_cost``
-        (N,): a price for entering each cell, on top of its risk (None: none)."""
+        (N,): a price for entering each cell, on top of its risk (None: none).
+        ``prefer_heading_rad``: see ``plan``."""
         g, cfg = self.geometry, self.config
         obstacle_occupied = occupied
         if keepout is not None:
@@ -451,7 +465,7 @@ class Planner:
         if not math.isfinite(cost):
             if mark is not None:
                 mark("dijkstra")
-            heading = self._least_risk_heading(obstacles, obstacle_occupied)
+            heading = self._least_risk_heading(obstacles, obstacle_occupied, prefer_heading_rad)
             if mark is not None:
                 mark("smoothing")
             return PlanResult(
@@ -530,7 +544,15 @@ class Planner:
             out |= ((self._crossed @ soft.astype(np.float64)) > 0.0).astype(np.uint8) << 1
         return out
 
-    def _least_risk_heading(self, obstacles: Sequence[Footprint], occupied: BoolArray) -> float:
+    def _least_risk_heading(
+        self,
+        obstacles: Sequence[Footprint],
+        occupied: BoolArray,
+        prefer_rad: float | None = None,
+    ) -> float:
+        """The paper's no-path heading: toward the start cell farthest from every obstacle
+        point; with ``prefer_rad``, the cell nearest that bearing among those within
+        ``least_risk_hold_m`` of the farthest."""
         cand = self._inner_cells
         centres = self.geometry.centres_xy[cand]
         if obstacles:
@@ -540,6 +562,11 @@ class Planner:
         else:
             clearance = np.where(occupied[cand], 0.0, 1.0)
         best = int(np.argmax(clearance))
+        hold = self.config.least_risk_hold_m
+        if prefer_rad is not None and hold > 0.0:
+            near = np.flatnonzero(clearance >= clearance[best] - hold)
+            bearing = np.arctan2(centres[near, 1], centres[near, 0])
+            best = int(near[np.argmin(np.abs(wrap_angle_rad(bearing - prefer_rad)))])
         return float(np.arctan2(centres[best, 1], centres[best, 0]))
 
 

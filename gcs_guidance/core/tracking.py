@@ -41,9 +41,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from gcs_guidance.core.geometry import cart_to_polar, polar_to_cart, propagate_polar
+from gcs_guidance.core.geometry import (
+    cart_to_polar,
+    polar_to_cart,
+    propagate_polar,
+    wrap_angle_rad,
+)
 from gcs_guidance.core.perception import Detection, thin_points
 from gcs_guidance.core.uncertainty import sigma_max_m
 
@@ -62,10 +67,24 @@ class Pose2D:
 
 @dataclass(frozen=True, slots=True)
 class FieldOfView:
-    """What the camera covers in the plane: half horizontal FOV (rad) and max range (m)."""
+    """What the camera covers in the plane: half horizontal FOV (rad) and max range (m),
+    about the bearing ``centre_rad`` (body frame, rad; 0: along the nose; a panned camera's
+    pan, ``DepthMap.pan_rad``)."""
 
     half_azimuth_rad: float
     max_range_m: float
+    centre_rad: float = 0.0
+
+    def aimed(self, pan_rad: float) -> FieldOfView:
+        """This field of view about the bearing ``pan_rad`` (rad)."""
+        return self if pan_rad == self.centre_rad else replace(self, centre_rad=pan_rad)
+
+    def off_centre_rad(self, bearing_rad: ArrayLike) -> FloatArray:
+        """Body-frame bearings (rad) as angles from the view's centre, in [-pi, pi)."""
+        b = np.asarray(bearing_rad, dtype=np.float64)
+        if self.centre_rad == 0.0:
+            return b  # the strap-down camera: bearings as they are, bit for bit
+        return wrap_angle_rad(b - self.centre_rad)
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,7 +245,10 @@ def _in_view(ob: TrackedObstacle, fov: FieldOfView, detections: tuple[Detection,
         float(np.arctan2(ob.centroid_xy[1], ob.centroid_xy[0])),
     )
     # Half the camera range: farther away a small obstacle can fall between pixel rays.
-    if not (abs(bc) < 0.7 * fov.half_azimuth_rad and rc < 0.5 * fov.max_range_m):
+    if not (
+        abs(float(fov.off_centre_rad(bc))) < 0.7 * fov.half_azimuth_rad
+        and rc < 0.5 * fov.max_range_m
+    ):
         return False
     for det in detections:
         lo, hi = det.bearing_extent_rad
@@ -379,7 +401,7 @@ def _fuse(
         keep = ob.points_xy
     elif fov is not None:
         bearing = np.arctan2(ob.points_xy[:, 1], ob.points_xy[:, 0])
-        keep = ob.points_xy[np.abs(bearing) > fov.half_azimuth_rad]
+        keep = ob.points_xy[np.abs(fov.off_centre_rad(bearing)) > fov.half_azimuth_rad]
     else:
         keep = ob.points_xy[:0]
     pts = thin_points(np.concatenate([det.points_xy, keep]), config.voxel_m)

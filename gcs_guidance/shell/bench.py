@@ -273,12 +273,14 @@ def replay(
                         tel.yaw_rad,
                         tel.airspeed_mps,
                         tel.time_s,
+                        pan_rad=fr.depth.pan_rad,
                     )
                     render_s = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 detections = detect_obstacles(fr.depth, config=cfg.perception)
                 t1 = time.perf_counter()
-                memory = update_memory(memory, _pose(tel), detections, cfg.memory, rec.fov)
+                fov = rec.fov.aimed(fr.depth.pan_rad) if rec.fov is not None else None
+                memory = update_memory(memory, _pose(tel), detections, cfg.memory, fov)
                 t2 = time.perf_counter()
                 if fr.goal_xy is None:
                     continue

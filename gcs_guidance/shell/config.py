@@ -45,6 +45,7 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "goal_pull": (float, 0.0, 1e6, True),
         "coarse_block_fraction": (float, 0.0, 1.0, True),
         "coarse_occupied_cost": (float, 0.0, math.inf, True),
+        "least_risk_hold_m": (float, 0.0, 1000.0, True),
     },
     "guidance": {
         "acceptance_radius_m": (float, 0.0, 10000.0, False),
@@ -87,6 +88,8 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "corridor_cost": (float, 0.0, 1e6, True),
         "corridor_m": (float, 0.0, 10000.0, False),
         "commit_drop_passed": (int, 0, 1, True),
+        "camera_pan_max_deg": (float, 0.0, 90.0, True),
+        "camera_pan_deadband_deg": (float, 0.0, 90.0, True),
     },
 }
 # key -> the words it may be.
@@ -164,6 +167,8 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
             "roll_pursuit_max_crab_deg",
             "escape_max_crab_deg",
             "seen_way_crab_deg",
+            "camera_pan_max_deg",
+            "camera_pan_deadband_deg",
         ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))

@@ -379,6 +379,7 @@ class GuidanceService:
             tel.yaw_rad,
             tel.airspeed_mps,
             tel.time_s,
+            pan_rad=self.session.engine.camera_pan_rad(tel),
         )
         t_engine = time.perf_counter()
         result = self.session.plan(tel, depth)

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -968,3 +969,24 @@ def test_far_keepout_blocks_by_the_bare_margin_beyond_its_range() -> None:
     assert blocked(250.0, 12.0, far_keepout_range_m=150.0) == 0
     assert blocked(250.0, 0.0, far_keepout_range_m=150.0) > 0
     assert blocked(120.0, 12.0, far_keepout_range_m=150.0) > 0
+
+
+def test_the_camera_is_panned_onto_the_track_only_in_a_crab() -> None:
+    # Heading north; the course over ground 30 deg right of it (a crab in a wind from the
+    # left), 3 deg (still air, rounding), 70 deg left (beyond the pan's reach).
+    def crabbing(course_deg: float) -> Telemetry:
+        return Telemetry(
+            0.0, (0.0, 0.0, -40.0), 0.0, 0.0, 0.0, math.radians(course_deg), 13.0, "AUTO", 1
+        )
+
+    on = AvoidanceEngine((), EngineConfig(camera_pan_max_rad=math.radians(45.0)))
+    assert on.camera_pan_rad(crabbing(30.0)) == pytest.approx(math.radians(30.0))
+    assert on.camera_pan_rad(crabbing(3.0)) == 0.0
+    assert on.camera_pan_rad(crabbing(-70.0)) == pytest.approx(math.radians(-45.0))
+    # Across north: a heading of 350 deg and a course of 20 deg are a crab of 30 deg right.
+    across = replace(crabbing(20.0), yaw_rad=math.radians(350.0))
+    assert on.camera_pan_rad(across) == pytest.approx(math.radians(30.0))
+    # Strap-down (the default): always along the nose.
+    assert AvoidanceEngine(()).camera_pan_rad(crabbing(30.0)) == 0.0
+    with pytest.raises(InvalidInputError, match="camera pan"):
+        EngineConfig(camera_pan_max_rad=math.radians(100.0))

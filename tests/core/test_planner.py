@@ -349,3 +349,25 @@ def test_row_flags_match_the_sparse_products() -> None:
             assert np.array_equal(fast, slow)
             by_matrix = (planner._crossed @ hard.astype(np.float64)) > 0.0
             assert np.array_equal((fast & 1) > 0, by_matrix)
+
+
+def test_no_path_holds_the_preferred_side_only_among_near_best_headings() -> None:
+    # A ring of blobs round the MAV, symmetric about its nose: no path, and the least-risk
+    # cells on the two sides are mirror images. The paper's heading (hold 0) ignores the
+    # preference; with a hold of 2 m the side asked for is kept, either way.
+    ring = [blob(14 * math.cos(a), 14 * math.sin(a), 2.0) for a in np.linspace(0, 2 * math.pi, 12)]
+    paper = PLANNER.plan(ring, [500.0, 0.0])
+    assert paper.status == "no_path"
+    held = Planner(GEO, PlannerConfig(least_risk_hold_m=2.0))
+    right = held.plan(ring, [500.0, 0.0], prefer_heading_rad=1.2)
+    left = held.plan(ring, [500.0, 0.0], prefer_heading_rad=-1.2)
+    assert right.status == left.status == "no_path"
+    assert right.heading_rad > 0.0 > left.heading_rad
+    assert right.heading_rad == pytest.approx(-left.heading_rad, abs=1e-9)
+    for prefer in (1.2, -1.2):
+        res = PLANNER.plan(ring, [500.0, 0.0], prefer_heading_rad=prefer)
+        assert res.heading_rad == paper.heading_rad
+    # A blob closing in on the right: the start cells (4 m out) on the right are now 3.3 m
+    # or more nearer an obstacle than the best on the left, so the hold gives the right up.
+    closed = [*ring, blob(2.0, 7.0, 1.5)]
+    assert held.plan(closed, [500.0, 0.0], prefer_heading_rad=1.2).heading_rad < 0.0

@@ -2,6 +2,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 
 from gcs_guidance.core.geometry import ned_to_unrolled_xy
 from gcs_guidance.core.perception import Detection, detect_obstacles
@@ -129,3 +130,29 @@ def test_obstacle_missing_in_plain_view_is_dropped() -> None:
         assert len(mem.obstacles) == 1
     mem = update_memory(mem, Pose2D(3.0, 0.0, 0.0, 0.3), (), cfg, FOV)
     assert mem.obstacles == ()
+
+
+def test_a_panned_view_counts_misses_where_it_looks_not_along_the_nose() -> None:
+    # The miss rule counts a miss only for what lies within 0.7 of the half-width of the
+    # view's axis. A pole 100 m ahead and one 25 deg right, each seen once. Then the camera,
+    # panned 25 deg right, sees nothing for five frames: the pole on its axis is missed and
+    # dropped; the one ahead, 25 deg off the axis, is not counted and stays. Strap-down, the
+    # other way round.
+    cfg = MemoryConfig(max_misses=3)
+    pose = Pose2D(0.0, 0.0, 0.0, 0.0)
+    b = math.radians(25.0)
+    aimed = FOV.aimed(b)
+    assert aimed.centre_rad == b and FOV.aimed(0.0) is FOV
+    right_ned = (100.0 * math.cos(b), 100.0 * math.sin(b))
+    for fov, kept_ahead in ((aimed, True), (FOV, False)):
+        ahead = update_memory(ObstacleMemory(), pose, seen_from((100.0, 0.0), pose), cfg, FOV)
+        right = update_memory(ObstacleMemory(), pose, seen_from(right_ned, pose), cfg, FOV)
+        assert len(ahead.obstacles) == len(right.obstacles) == 1
+        for k in range(1, 6):
+            later = Pose2D(0.01 * k, 0.0, 0.0, 0.1 * k)
+            ahead = update_memory(ahead, later, (), cfg, fov)
+            right = update_memory(right, later, (), cfg, fov)
+        assert (len(ahead.obstacles) == 1) is kept_ahead
+        assert (len(right.obstacles) == 1) is not kept_ahead
+    assert FOV.off_centre_rad(0.3) == 0.3
+    assert float(aimed.off_centre_rad(-math.pi + 0.1)) == pytest.approx(math.pi + 0.1 - b)

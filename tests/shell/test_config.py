@@ -35,6 +35,8 @@ rejoin_max_bearing_deg = 60
 bounce_window_s = 12
 rejoin_bounce_bearing_deg = 20
 plan_frame = "heading"
+camera_pan_max_deg = 45
+camera_pan_deadband_deg = 4
 """,
         ),
         EngineConfig(),
@@ -47,6 +49,8 @@ plan_frame = "heading"
     assert cfg.engine.bounce_window_s == 12.0
     assert math.isclose(cfg.engine.rejoin_bounce_bearing_rad, math.radians(20))
     assert cfg.engine.plan_frame == "heading"
+    assert math.isclose(cfg.engine.camera_pan_max_rad, math.radians(45))
+    assert math.isclose(cfg.engine.camera_pan_deadband_rad, math.radians(4))
 
 
 @pytest.mark.parametrize(
@@ -62,6 +66,10 @@ plan_frame = "heading"
             "guidance.rejoin_max_bearing_deg: must be > 0 and <= 180",
         ),
         ("[planner]\nspeed = 3\n", "planner.speed: unknown key"),
+        (
+            "[guidance]\ncamera_pan_max_deg = 120\n",
+            "guidance.camera_pan_max_deg: must be >= 0 and <= 90",
+        ),
         (
             '[guidance]\nplan_frame = "nose"\n',
             "guidance.plan_frame: must be 'course' or 'heading', got 'nose'",

@@ -493,3 +493,48 @@ def test_shared_origin_filter_never_changes_the_answer(
     np.testing.assert_allclose(shared[np.isfinite(shared)], each[np.isfinite(each)], rtol=1e-12)
     # (Which solid is reported can differ only where two solids are entered at the same t.)
     assert np.all((idx_shared >= 0) == np.isfinite(shared))
+
+
+def test_a_panned_camera_looks_off_the_nose_and_perception_puts_it_back() -> None:
+    # A box 100 m out on a bearing of 35 deg right of the nose (north, heading 0): outside a
+    # strap-down 60 deg view, in the centre pixel of a camera panned 35 deg. Perception, told
+    # the pan by the frame, finds it on the body-frame bearing of 35 deg again.
+    from gcs_guidance.core.perception import detect_obstacles
+
+    bearing = math.radians(35.0)
+    centre = (100.0 * math.cos(bearing), 100.0 * math.sin(bearing))
+    world = World([Box("B", centre, (10.0, 10.0), bearing, 100.0)])
+    cam = VirtualCamera(CLEAN_21)
+    strap_down = cam.render(world, (0.0, 0.0, -50.0), 0.0, 0.0, 0.0, 13.0)
+    panned = cam.render(world, (0.0, 0.0, -50.0), 0.0, 0.0, 0.0, 13.0, pan_rad=bearing)
+    assert np.all(np.isinf(strap_down.ttc_s))
+    assert panned.pan_rad == bearing
+    assert panned.range_m[10, 10] == pytest.approx(95.0)  # the box's near face, 5 m short
+    (det,) = detect_obstacles(panned)
+    assert det.bearing_rad == pytest.approx(bearing, abs=math.radians(1.0))
+    assert det.range_m == pytest.approx(95.0, abs=1.5)
+
+
+@given(
+    pan_deg=st.floats(-40.0, 40.0),
+    off_deg=st.floats(-15.0, 15.0),
+    roll_deg=st.floats(-30.0, 30.0),
+)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_a_pole_perceived_through_a_panned_camera_stays_where_it_is(
+    pan_deg: float, off_deg: float, roll_deg: float
+) -> None:
+    # The pole lies within 15 deg of the camera's axis whatever the pan and the bank: its
+    # body-frame position from the panned frame is the truth, to the pixel's spread.
+    from gcs_guidance.core.perception import detect_obstacles
+
+    b = math.radians(pan_deg + off_deg)
+    centre = (90.0 * math.cos(b), 90.0 * math.sin(b))
+    world = World([Cylinder("P", centre, 4.0, 150.0)])
+    dm = VirtualCamera(CLEAN_21).render(
+        world, (0.0, 0.0, -50.0), math.radians(roll_deg), 0.0, 0.0, 13.0,
+        pan_rad=math.radians(pan_deg),
+    )  # fmt: skip
+    (det,) = detect_obstacles(dm)
+    assert det.bearing_rad == pytest.approx(b, abs=math.radians(2.0))
+    assert 84.0 < det.range_m < 90.5
