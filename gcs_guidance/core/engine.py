@@ -315,6 +315,20 @@ class EngineConfig:
     # so a flight in still air is the strap-down camera's bit for bit.
     camera_pan_max_rad: float = 0.0
     camera_pan_deadband_rad: float = math.radians(5.0)
+    # The last-ditch turn (a reflex under the planner; 0: off). While avoiding, the ground
+    # track the vehicle flies at its present bank (a trochoid in the wind measured from its
+    # own motion) is predicted ``reflex_s`` seconds ahead; when it passes within
+    # ``reflex_hit_m`` + k-sigma of a remembered obstacle point, the vehicle is turned at the
+    # full bank limit to the side whose turn keeps the more room over ``reflex_escape_s``
+    # (roll mode: the roll limit itself; waypoint mode: a DO_REPOSITION point abeam on that
+    # side), the side held, until the straight track along its course is clear by 3 m more
+    # or ``reflex_max_s`` has passed. Dijkstra's plan can swing from one side of a pole to
+    # the other frame by frame, each plan sound, and the vehicle flew on between them into
+    # the pole (crosswind-s12, roll mode; docs/evaluation.md, Session 20).
+    reflex_s: float = 0.0
+    reflex_hit_m: float = 3.0
+    reflex_escape_s: float = 6.0
+    reflex_max_s: float = 4.0
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -497,6 +511,14 @@ class AvoidanceEngine:
         # ``EngineConfig.escape_reach_m``.
         self._escape_bearing: float | None = None
         self._escape_s = -math.inf
+        # The last-ditch turn (``EngineConfig.reflex_s``): its side (+1 right, -1 left) and
+        # start time, its DO_REPOSITION point (NED north, east, down); the last frame's
+        # position and time, for the speed over the ground.
+        self._reflex_side = 0
+        self._reflex_s = -math.inf
+        self._reflex_target: FloatArray | None = None
+        self._motion: tuple[float, float, float] | None = None
+        self._groundspeed_mps: float | None = None
         # NED bearing (rad) of the last least-risk heading flown and its vehicle time; see
         # ``PlannerConfig.least_risk_hold_m``.
         self._least_risk_bearing: float | None = None
@@ -649,6 +671,7 @@ class AvoidanceEngine:
         self._occupied = plan.occupied if plan is not None else None
         if plan is None or plan.status != "ok" or self.state == "monitor":
             self._committed = None
+        self._update_reflex(tel, ptel, wp)
         self._decide(tel, ptel, wp, leg, events, requests)
         self._pursuit = None
         if (
@@ -674,6 +697,87 @@ class AvoidanceEngine:
             leg.clear,
             len(self.memory.obstacles),
         )
+
+    # -- the last-ditch turn (``EngineConfig.reflex_s``) --------------------------------------
+    def _update_reflex(self, tel: Telemetry, ptel: Telemetry, wp: Waypoint | None) -> None:
+        """Start, hold or end the last-ditch turn for this frame (planning frame ``ptel``)."""
+        cfg = self.config
+        self._measure_groundspeed(tel)
+        if cfg.reflex_s <= 0.0:
+            return
+        if self.state != "avoiding" or wp is None or not self._obstacles:
+            self._end_reflex()
+            return
+        points, radii = self.planner.inflated_points(
+            self._obstacles, cfg.reflex_hit_m - self.config.planner.safety_margin_m
+        )
+        if self._reflex_side:
+            straight = self._predicted_track_xy(ptel, 0.0, cfg.reflex_s)
+            clear = _track_room_m(straight, points, radii) > 3.0
+            if clear or tel.time_s - self._reflex_s >= cfg.reflex_max_s:
+                self._end_reflex()
+            else:
+                self._set_reflex_target(tel, ptel)
+            return
+        ahead = self._predicted_track_xy(ptel, tel.roll_rad, cfg.reflex_s)
+        if _track_room_m(ahead, points, radii) > 0.0:
+            return
+        limit = cfg.follower.roll_limit_rad
+        room = [
+            _track_room_m(self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s),
+                          points, radii)
+            for side in (1.0, -1.0)
+        ]  # fmt: skip
+        self._reflex_side = 1 if room[0] >= room[1] else -1
+        self._reflex_s = tel.time_s
+        self._set_reflex_target(tel, ptel)
+
+    def _end_reflex(self) -> None:
+        if self._reflex_side:
+            self._last_reposition_s = -math.inf  # the plan's target goes out at once
+        self._reflex_side = 0
+        self._reflex_target = None
+
+    def _set_reflex_target(self, tel: Telemetry, ptel: Telemetry) -> None:
+        """Waypoint mode: the DO_REPOSITION point of the turn, 200 m abeam on its side."""
+        head = ptel.yaw_rad + self._reflex_side * math.pi / 2
+        pos = np.array(tel.pos_ned)
+        self._reflex_target = pos + np.array([200.0 * math.cos(head), 200.0 * math.sin(head), 0.0])
+
+    def _measure_groundspeed(self, tel: Telemetry) -> None:
+        """Speed over the ground (m/s) from the last frame's position to this one's."""
+        last = self._motion
+        self._motion = (tel.time_s, tel.pos_ned[0], tel.pos_ned[1])
+        if last is None:
+            return
+        dt = tel.time_s - last[0]
+        if 0.05 <= dt <= 1.0:
+            self._groundspeed_mps = (
+                math.hypot(tel.pos_ned[0] - last[1], tel.pos_ned[1] - last[2]) / dt
+            )
+        elif dt < 0.0 or dt > 1.0:
+            self._groundspeed_mps = None  # a reboot or a gap: measure afresh
+
+    def _predicted_track_xy(self, ptel: Telemetry, roll_rad: float, horizon_s: float) -> FloatArray:
+        """The ground track (K, 2), planning frame, over ``horizon_s`` seconds at a steady bank
+        ``roll_rad``: the air-relative turn of the coordinated-turn model (widened as
+        ``_turn_radius_m`` widens it) plus the wind, the speed over the ground less the air
+        velocity, as measured now."""
+        va = max(ptel.airspeed_mps, 5.0)
+        vg = self._groundspeed_mps if self._groundspeed_mps is not None else va
+        psi0 = -self._crab_rad  # the nose from the course
+        wind = np.array([vg - va * math.cos(psi0), -va * math.sin(psi0)])
+        widen = max(self.config.auto_turn_slack, self.turns.ratio)
+        omega = 9.80665 * math.tan(roll_rad) / (va * widen)
+        t = np.arange(0.0, horizon_s + 1e-9, 0.1)
+        if abs(omega) < 1e-6:
+            air = np.outer(t, [va * math.cos(psi0), va * math.sin(psi0)])
+        else:
+            psi = psi0 + omega * t
+            air = (va / omega) * np.column_stack(
+                [np.sin(psi) - math.sin(psi0), math.cos(psi0) - np.cos(psi)]
+            )
+        return np.asarray(air + np.outer(t, wind), dtype=np.float64)
 
     def _confirmed(self, obstacles: tuple[TrackedObstacle, ...]) -> tuple[TrackedObstacle, ...]:
         """The obstacles that count (``confirm_hits``, ``confirm_near_m``), in their order."""
@@ -1397,6 +1501,8 @@ class AvoidanceEngine:
         clear point along the plan (``_farthest_clear_point``, at least ``reposition_min_m``
         away), or the shortcut past the plan where that is much shorter (``_shortcut_or``);
         else the plan's first corner, which the plan's own first segment reaches clear."""
+        if self._reflex_target is not None:
+            return self._reflex_target
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -1416,7 +1522,9 @@ class AvoidanceEngine:
         )
         due = tel.time_s - self._last_reposition_s >= self.config.reposition_period_s
         # The target in force no longer flies clear (an obstacle seen late): replace it now.
-        stale = last is not None and not bool(self._flights_clear(tel, np.array(last))[0])
+        stale = self._reflex_target is not None or (
+            last is not None and not bool(self._flights_clear(tel, np.array(last))[0])
+        )
         if stale and tel.time_s - self._last_reposition_s >= 0.3:
             due = moved = True
         if moved and due:
@@ -1443,6 +1551,8 @@ class AvoidanceEngine:
         follower on the plan's current segment."""
         if self.state != "avoiding" or self.config.command != "roll" or tel.mode != "GUIDED":
             return None
+        if self._reflex_side:
+            return RollCommand(self._reflex_side * self.config.follower.roll_limit_rad)
         if self._pursuit is not None:
             # Pure pursuit: the course straight at the point from wherever the MAV is now,
             # which makes the turn-then-line that ``_flights_clear`` found clear; a line
@@ -1490,6 +1600,15 @@ class AvoidanceEngine:
         """Roll mode: the point (NED north, east; m) the roll commands steer for, or None
         while they follow the plan's segments (``EngineConfig.roll_pursuit_min_m``)."""
         return self._pursuit
+
+
+def _track_room_m(track_xy: FloatArray, points: FloatArray, radii: FloatArray) -> float:
+    """The least room (m) any sample of ``track_xy`` (K, 2) leaves to an obstacle point (M, 2)
+    beyond its radius (M,); inf with no points. Negative: inside a radius."""
+    if points.shape[0] == 0:
+        return math.inf
+    d2 = _segment_sq_distances(track_xy[:-1], np.diff(track_xy, axis=0), points)
+    return float(np.min(np.sqrt(d2.min(axis=0)) - radii))
 
 
 def _segment_sq_distances(a: FloatArray, d: FloatArray, p: FloatArray) -> FloatArray:

@@ -90,6 +90,10 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "commit_drop_passed": (int, 0, 1, True),
         "camera_pan_max_deg": (float, 0.0, 90.0, True),
         "camera_pan_deadband_deg": (float, 0.0, 90.0, True),
+        "reflex_s": (float, 0.0, 60.0, True),
+        "reflex_hit_m": (float, 0.0, 1000.0, True),
+        "reflex_escape_s": (float, 0.0, 60.0, False),
+        "reflex_max_s": (float, 0.0, 600.0, False),
     },
 }
 # key -> the words it may be.

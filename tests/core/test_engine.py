@@ -990,3 +990,50 @@ def test_the_camera_is_panned_onto_the_track_only_in_a_crab() -> None:
     assert AvoidanceEngine(()).camera_pan_rad(crabbing(30.0)) == 0.0
     with pytest.raises(InvalidInputError, match="camera pan"):
         EngineConfig(camera_pan_max_rad=math.radians(100.0))
+
+
+@pytest.mark.parametrize(("pole_y_m", "side"), [(-3.0, 1.0), (3.0, -1.0)])
+def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
+    pole_y_m: float, side: float
+) -> None:
+    # Heading east, wings level, a pole of radius 6 m 45 m ahead and 3 m to one side: flown
+    # on, the track reaches its face (39 m) within 3 s at 13 m/s. The turn goes to the side
+    # away from the pole at the full roll limit, and in waypoint mode DO_REPOSITION goes to
+    # the point 200 m abeam on that side (south is right of east).
+    limit = EngineConfig().follower.roll_limit_rad
+    for command in ("roll", "waypoint"):
+        cfg = EngineConfig(command=command, reflex_s=3.0)  # type: ignore[arg-type]
+        eng = AvoidanceEngine(MISSION, cfg)
+        view = render_poles([(45.0, pole_y_m, 6.0)])
+        eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
+        assert eng.state == "avoiding"
+        res = eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
+        assert eng._reflex_side == side
+        if command == "roll":
+            cmd = eng.on_telemetry(tel(0.15, 2.0, "GUIDED"))
+            assert cmd is not None and cmd.roll_rad == side * limit
+        else:
+            (rep,) = [r for r in res.requests if isinstance(r, Reposition)]
+            assert rep.pos_ned[:2] == pytest.approx((-side * 200.0, 1.3))
+        # The pole gone from memory (passed): the straight track is clear, the turn ends.
+        eng.memory = type(eng.memory)()
+        eng.on_frame(tel(0.2, 2.6, "GUIDED"), clear_view())
+        assert eng._reflex_side == 0
+    # Off (the default): no such turn.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll"))
+    view = render_poles([(45.0, -3.0, 6.0)])
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
+    eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
+    assert eng._reflex_side == 0
+
+
+def test_the_last_ditch_turn_leaves_a_track_that_turns_clear_alone() -> None:
+    # The same pole, but the vehicle already banks 30 deg right: its track curves clear of
+    # the pole (a turn of 39 m radius about (0, 39) passes 17 m off its face), so nothing
+    # is overridden.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_s=3.0))
+    view = render_poles([(45.0, -3.0, 6.0)])
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
+    banked = replace(tel(0.1, 1.3, "GUIDED"), roll_rad=math.radians(30.0))
+    eng.on_frame(banked, render_poles([(45.0, -3.0, 6.0)], roll_rad=math.radians(30.0)))
+    assert eng.state == "avoiding" and eng._reflex_side == 0
