@@ -1002,7 +1002,7 @@ def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
     # the point 200 m abeam on that side (south is right of east).
     limit = EngineConfig().follower.roll_limit_rad
     for command in ("roll", "waypoint"):
-        cfg = EngineConfig(command=command, reflex_s=3.0)  # type: ignore[arg-type]
+        cfg = EngineConfig(command=command, reflex_s=3.0)
         eng = AvoidanceEngine(MISSION, cfg)
         view = render_poles([(45.0, pole_y_m, 6.0)])
         eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
