@@ -312,8 +312,11 @@ class EngineConfig:
     # straight way knew what lay on it (docs/evaluation.md, Session 19). The camera is panned
     # to the crab angle (course over ground minus heading), up to ``camera_pan_max_rad`` either
     # way, once the crab reaches ``camera_pan_deadband_rad``: below that it stays on the nose,
-    # so a flight in still air is the strap-down camera's bit for bit.
-    camera_pan_max_rad: float = 0.0
+    # so a flight in still air is the strap-down camera's bit for bit. With the last-ditch
+    # turn below, over crosswind seeds 0-79 in both modes (160 runs): no pass under 5 m,
+    # against 3 collisions and 5 passes under 5 m with the strap-down camera, and 2 passes
+    # under 5 m with the turn alone on seeds 40-79 (docs/evaluation.md, Session 20).
+    camera_pan_max_rad: float = math.radians(45.0)
     camera_pan_deadband_rad: float = math.radians(5.0)
     # The last-ditch turn (a reflex under the planner; 0: off). While avoiding, the ground
     # track the vehicle flies at its present bank (a trochoid in the wind measured from its
@@ -324,8 +327,11 @@ class EngineConfig:
     # side), the side held, until the straight track along its course is clear by 3 m more
     # or ``reflex_max_s`` has passed. Dijkstra's plan can swing from one side of a pole to
     # the other frame by frame, each plan sound, and the vehicle flew on between them into
-    # the pole (crosswind-s12, roll mode; docs/evaluation.md, Session 20).
-    reflex_s: float = 0.0
+    # the pole (crosswind-s12, roll mode, with the camera panned); in a crosswind the turn
+    # toward a DO_REPOSITION target drifts downwind of the still-air model's (crosswind-s15).
+    # Over seeds 0-19 of every family it removed every pass under 5 m (2 in waypoint mode)
+    # for one more loop in roll mode (poles-s12); docs/evaluation.md, Session 20.
+    reflex_s: float = 3.0
     reflex_hit_m: float = 3.0
     reflex_escape_s: float = 6.0
     reflex_max_s: float = 4.0

@@ -979,15 +979,16 @@ def test_the_camera_is_panned_onto_the_track_only_in_a_crab() -> None:
             0.0, (0.0, 0.0, -40.0), 0.0, 0.0, 0.0, math.radians(course_deg), 13.0, "AUTO", 1
         )
 
-    on = AvoidanceEngine((), EngineConfig(camera_pan_max_rad=math.radians(45.0)))
+    on = AvoidanceEngine(())  # the default: up to 45 deg
     assert on.camera_pan_rad(crabbing(30.0)) == pytest.approx(math.radians(30.0))
     assert on.camera_pan_rad(crabbing(3.0)) == 0.0
     assert on.camera_pan_rad(crabbing(-70.0)) == pytest.approx(math.radians(-45.0))
     # Across north: a heading of 350 deg and a course of 20 deg are a crab of 30 deg right.
     across = replace(crabbing(20.0), yaw_rad=math.radians(350.0))
     assert on.camera_pan_rad(across) == pytest.approx(math.radians(30.0))
-    # Strap-down (the default): always along the nose.
-    assert AvoidanceEngine(()).camera_pan_rad(crabbing(30.0)) == 0.0
+    # Strap-down (pan 0): always along the nose.
+    strap_down = AvoidanceEngine((), EngineConfig(camera_pan_max_rad=0.0))
+    assert strap_down.camera_pan_rad(crabbing(30.0)) == 0.0
     with pytest.raises(InvalidInputError, match="camera pan"):
         EngineConfig(camera_pan_max_rad=math.radians(100.0))
 
@@ -1019,8 +1020,8 @@ def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
         eng.memory = type(eng.memory)()
         eng.on_frame(tel(0.2, 2.6, "GUIDED"), clear_view())
         assert eng._reflex_side == 0
-    # Off (the default): no such turn.
-    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll"))
+    # Off: no such turn.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_s=0.0))
     view = render_poles([(45.0, -3.0, 6.0)])
     eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
     eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)

@@ -377,3 +377,44 @@ async def test_a_removed_obstacle_is_cleared_from_the_operators_map(
     others = {m.ICAO_address for m in oa_db} - {icao}
     assert len(others) == len(flight.scenario.world.obstacles) - 1
     assert {m.ICAO_address for m in later if m.squawk > 0} == others
+
+
+async def test_in_a_crosswind_the_camera_is_held_on_the_track(tmp_path: Path) -> None:
+    # crosswind-s16, waypoint mode: in a 5-8 m/s crosswind the vehicle crabs 30-38 deg. With
+    # the strap-down camera the track lay at the edge of its view, and the DO_REPOSITION line
+    # passed 2.5 m from a box the camera had seen only a sliver of. Every frame the service
+    # renders is panned by the crab angle of the telemetry it renders from (course over
+    # ground less heading; none under 5 deg, at most 45), and the flight arrives clear.
+    from gcs_guidance.core.geometry import wrap_angle_rad
+    from virtual_obstacles.families import generate
+    from virtual_obstacles.scenario import scenario_to_toml
+
+    field = tmp_path / "crosswind-s16.toml"
+    field.write_text(scenario_to_toml(generate("crosswind", 16)), encoding="utf-8")
+    frames: list[tuple[float, float]] = []  # (pan, crab) per rendered frame, rad
+
+    def watch(_vehicle: Any, service: Any) -> None:
+        render = service.camera.render
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            depth = render(*args, **kwargs)
+            tel = service.session.telemetry()
+            frames.append((depth.pan_rad, float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))))
+            return depth
+
+        service.camera.render = recorded
+
+    res = await run_sim(
+        SimOptions(
+            scenario=str(field), engine=EngineConfig(command="waypoint"), seed=16, on_started=watch
+        )
+    )
+    assert_safe_arrival(res.report)
+    for pan, crab in frames:
+        want = (
+            0.0
+            if abs(crab) < math.radians(5.0)
+            else max(-0.25 * math.pi, min(crab, 0.25 * math.pi))
+        )
+        assert pan == pytest.approx(want, abs=1e-9)
+    assert sum(abs(crab) >= math.radians(20.0) for _, crab in frames) > len(frames) // 2
