@@ -178,13 +178,15 @@ class EngineConfig:
     # than before): left off until that is understood (docs/evaluation.md, session 12).
     far_block_m: float = 200.0
     far_block_frames: int = 1
-    # Waypoint mode, an experiment (inf: off, the default): an obstacle point farther than
-    # this (m) blocks the leg only within the planner's safety margin of AUTO's way, without
-    # the k-sigma term. Out there sigma is 5-12 m, and a new obstacle's first estimates,
-    # or one beside the line with its sigma grown, graze the line's keep-out for a frame or
-    # a second and start a GUIDED episode the mission did not need (dogleg-s4, -s11,
-    # goal-guard-s5, -s13, paper-like-s6). A point on the line still blocks at any range.
-    far_keepout_range_m: float = math.inf
+    # Waypoint mode (inf: off): an obstacle point farther than this (m) blocks the leg only
+    # within the planner's safety margin of AUTO's way, without the k-sigma term. Out there
+    # sigma is 5-12 m, and a new obstacle's first estimates, or one beside the line with its
+    # sigma grown, graze the line's keep-out for a frame or a second and start a GUIDED
+    # episode the mission did not need (dogleg-s4, -s11, goal-guard-s5, -s13, paper-like-s6).
+    # A point on the line still blocks at any range. With the last-ditch turn and the camera
+    # on the track, over waypoint seeds 0-19: runs over one GUIDED episode per group 6 -> 1,
+    # one loop more (crosswind-s8); docs/evaluation.md, Session 20.
+    far_keepout_range_m: float = 150.0
     # Confirmation: a remembered obstacle counts (for planning, the leg test, shortcuts and
     # rejoining) once it has been detected in ``confirm_hits`` frames, or at once when a
     # point of it lies within ``confirm_near_m`` of the MAV. The camera's bearing noise has

@@ -947,10 +947,11 @@ def test_a_path_in_force_drops_passed_corners_only_when_asked() -> None:
 
 
 def test_far_keepout_blocks_by_the_bare_margin_beyond_its_range() -> None:
-    """``far_keepout_range_m`` (waypoint mode, off by default): a pole 250 m down the line
-    and 12 m beside it, its sigma 6 m, keeps out 8 + 2 x 6 = 20 m and blocks the line; with
-    the far keep-out at 150 m it keeps out by the 8 m safety margin alone beyond that range
-    and does not. A pole on the line blocks either way; at 120 m the whole keep-out counts."""
+    """``far_keepout_range_m`` (waypoint mode, 150 m by default): a pole 250 m down the line
+    and 12 m beside it, its sigma 6 m, keeps out 8 + 2 x 6 = 20 m and blocks the line with
+    the far keep-out off; at 150 m it keeps out by the 8 m safety margin alone beyond that
+    range and does not. A pole on the line blocks either way; at 120 m the whole keep-out
+    counts."""
     from gcs_guidance.core.tracking import TrackedObstacle
 
     def blocked(along_m: float, beside_m: float, **config: Any) -> int:
@@ -964,9 +965,9 @@ def test_far_keepout_blocks_by_the_bare_margin_beyond_its_range() -> None:
         t = tel(0.0, 0.0, "AUTO")
         return eng._points_near_auto_path(t, np.array([400.0, 0.0]))[0]
 
-    assert EngineConfig().far_keepout_range_m == math.inf
-    assert blocked(250.0, 12.0) > 0
-    assert blocked(250.0, 12.0, far_keepout_range_m=150.0) == 0
+    assert EngineConfig().far_keepout_range_m == 150.0
+    assert blocked(250.0, 12.0, far_keepout_range_m=math.inf) > 0
+    assert blocked(250.0, 12.0) == 0
     assert blocked(250.0, 0.0, far_keepout_range_m=150.0) > 0
     assert blocked(120.0, 12.0, far_keepout_range_m=150.0) > 0
 
