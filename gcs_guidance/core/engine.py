@@ -525,6 +525,8 @@ class AvoidanceEngine:
         self._reflex_side = 0
         self._reflex_s = -math.inf
         self._reflex_target: FloatArray | None = None
+        #: Every last-ditch turn started: (vehicle time s, side: +1 right, -1 left).
+        self.reflex_turns: list[tuple[float, int]] = []
         self._motion: tuple[float, float, float] | None = None
         self._groundspeed_mps: float | None = None
         # NED bearing (rad) of the last least-risk heading flown and its vehicle time; see
@@ -738,6 +740,7 @@ class AvoidanceEngine:
         ]  # fmt: skip
         self._reflex_side = 1 if room[0] >= room[1] else -1
         self._reflex_s = tel.time_s
+        self.reflex_turns.append((tel.time_s, self._reflex_side))
         self._set_reflex_target(tel, ptel)
 
     def _end_reflex(self) -> None:

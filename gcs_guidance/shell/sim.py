@@ -662,6 +662,9 @@ def _report(
         "transitions": [[round(e.time_s, 2), e.new, e.reason] for e in service.stats.transitions],
         "link_events": [[round(t, 2), s] for t, s in service.stats.link_events],
         "roll_commands": service.stats.roll_commands,
+        "last_ditch_turns": [
+            [round(t, 2), side] for t, side in service.session.engine.reflex_turns
+        ],
         "collided_with": collided_with,
         "trajectory": [[round(v, 2) for v in row] for row in traj.tolist()],
         "tlog": str(service.tlog_file) if service.tlog_file else None,

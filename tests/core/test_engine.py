@@ -1011,6 +1011,7 @@ def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
         assert eng.state == "avoiding"
         res = eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
         assert eng._reflex_side == side
+        assert eng.reflex_turns == [(0.1, side)]
         if command == "roll":
             cmd = eng.on_telemetry(tel(0.15, 2.0, "GUIDED"))
             assert cmd is not None and cmd.roll_rad == side * limit

@@ -410,6 +410,7 @@ async def test_in_a_crosswind_the_camera_is_held_on_the_track(tmp_path: Path) ->
         )
     )
     assert_safe_arrival(res.report)
+    assert all(side in (1, -1) for _, side in res.report["last_ditch_turns"])
     for pan, crab in frames:
         want = (
             0.0
