@@ -732,12 +732,21 @@ class AvoidanceEngine:
         ahead = self._predicted_track_xy(ptel, tel.roll_rad, cfg.reflex_s)
         if _track_room_m(ahead, points, radii) > 0.0:
             return
+        # Each side's room as the least of the turn as tight as the vehicle flies it and as
+        # wide as the slack allows: judged on the wide one alone, a full-bank turn swept 2.4 m
+        # past a pole inside it that the wide turn cleared (poles-s25, waypoint mode).
         limit = cfg.follower.roll_limit_rad
         room = [
-            _track_room_m(self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s),
-                          points, radii)
+            min(
+                _track_room_m(
+                    self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s, slack),
+                    points,
+                    radii,
+                )
+                for slack in (False, True)
+            )
             for side in (1.0, -1.0)
-        ]  # fmt: skip
+        ]
         self._reflex_side = 1 if room[0] >= room[1] else -1
         self._reflex_s = tel.time_s
         self.reflex_turns.append((tel.time_s, self._reflex_side))
@@ -769,16 +778,19 @@ class AvoidanceEngine:
         elif dt < 0.0 or dt > 1.0:
             self._groundspeed_mps = None  # a reboot or a gap: measure afresh
 
-    def _predicted_track_xy(self, ptel: Telemetry, roll_rad: float, horizon_s: float) -> FloatArray:
+    def _predicted_track_xy(
+        self, ptel: Telemetry, roll_rad: float, horizon_s: float, slack: bool = True
+    ) -> FloatArray:
         """The ground track (K, 2), planning frame, over ``horizon_s`` seconds at a steady bank
         ``roll_rad``: the air-relative turn of the coordinated-turn model (widened as
-        ``_turn_radius_m`` widens it) plus the wind, the speed over the ground less the air
-        velocity, as measured now."""
+        ``_turn_radius_m`` widens it; without ``slack``, only by what the vehicle's own turns
+        showed) plus the wind, the speed over the ground less the air velocity, as measured
+        now."""
         va = max(ptel.airspeed_mps, 5.0)
         vg = self._groundspeed_mps if self._groundspeed_mps is not None else va
         psi0 = -self._crab_rad  # the nose from the course
         wind = np.array([vg - va * math.cos(psi0), -va * math.sin(psi0)])
-        widen = max(self.config.auto_turn_slack, self.turns.ratio)
+        widen = max(self.config.auto_turn_slack if slack else 1.0, self.turns.ratio)
         omega = 9.80665 * math.tan(roll_rad) / (va * widen)
         t = np.arange(0.0, horizon_s + 1e-9, 0.1)
         if abs(omega) < 1e-6:
