@@ -732,18 +732,15 @@ class AvoidanceEngine:
         ahead = self._predicted_track_xy(ptel, tel.roll_rad, cfg.reflex_s)
         if _track_room_m(ahead, points, radii) > 0.0:
             return
-        # Each side's room as the least of the turn as tight as the vehicle flies it and as
-        # wide as the slack allows: judged on the wide one alone, a full-bank turn swept 2.4 m
-        # past a pole inside it that the wide turn cleared (poles-s25, waypoint mode).
+        # Each side's room on the turn widened by the slack. Judged as the least of that and
+        # the turn as tight as the vehicle flies it, poles-s25 (waypoint) passed a pole inside
+        # the turn at 7.9 m, not 2.4 m, but crosswind-s45 (waypoint) collided: the side then
+        # flipped from frame to frame and the turn held at last ran into a box
+        # (docs/evaluation.md, Session 20).
         limit = cfg.follower.roll_limit_rad
         room = [
-            min(
-                _track_room_m(
-                    self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s, slack),
-                    points,
-                    radii,
-                )
-                for slack in (False, True)
+            _track_room_m(
+                self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s), points, radii
             )
             for side in (1.0, -1.0)
         ]
