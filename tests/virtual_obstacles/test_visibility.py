@@ -424,6 +424,10 @@ def test_brackets_the_oracle_around_enclosures(
 ) -> None:
     # A ring of four 6 m thick walls round (100, 100), one with a gap: open or shut depending
     # on the gap, the grow and the polygon approximation. The goal is inside the ring.
+    # A gap of exactly twice the grow leaves the two grown wall ends touching: the
+    # zero-width seam of the module's documented limitation, which our graph passes and the
+    # oracle's union closes (found by hypothesis at gap 28 m, grow 14 m).
+    assume(gap_m == 0.0 or abs(gap_m - 2.0 * grow_m) > 1e-9 * (1.0 + gap_m))
     t = 6.0
     walls: list[Obstacle] = []
     for name in "NSEW":
