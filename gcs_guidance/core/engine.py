@@ -719,7 +719,7 @@ class AvoidanceEngine:
             self._end_reflex()
             return
         points, radii = self.planner.inflated_points(
-            self._obstacles, cfg.reflex_hit_m - self.config.planner.safety_margin_m
+            self._obstacles, cfg.reflex_hit_m - cfg.planner.safety_margin_m
         )
         if self._reflex_side:
             straight = self._predicted_track_xy(ptel, 0.0, cfg.reflex_s)
@@ -775,19 +775,16 @@ class AvoidanceEngine:
         elif dt < 0.0 or dt > 1.0:
             self._groundspeed_mps = None  # a reboot or a gap: measure afresh
 
-    def _predicted_track_xy(
-        self, ptel: Telemetry, roll_rad: float, horizon_s: float, slack: bool = True
-    ) -> FloatArray:
+    def _predicted_track_xy(self, ptel: Telemetry, roll_rad: float, horizon_s: float) -> FloatArray:
         """The ground track (K, 2), planning frame, over ``horizon_s`` seconds at a steady bank
         ``roll_rad``: the air-relative turn of the coordinated-turn model (widened as
-        ``_turn_radius_m`` widens it; without ``slack``, only by what the vehicle's own turns
-        showed) plus the wind, the speed over the ground less the air velocity, as measured
-        now."""
+        ``_turn_radius_m`` widens it) plus the wind, the speed over the ground less the air
+        velocity, as measured now."""
         va = max(ptel.airspeed_mps, 5.0)
         vg = self._groundspeed_mps if self._groundspeed_mps is not None else va
         psi0 = -self._crab_rad  # the nose from the course
         wind = np.array([vg - va * math.cos(psi0), -va * math.sin(psi0)])
-        widen = max(self.config.auto_turn_slack if slack else 1.0, self.turns.ratio)
+        widen = max(self.config.auto_turn_slack, self.turns.ratio)
         omega = 9.80665 * math.tan(roll_rad) / (va * widen)
         t = np.arange(0.0, horizon_s + 1e-9, 0.1)
         if abs(omega) < 1e-6:

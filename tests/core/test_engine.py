@@ -1043,25 +1043,25 @@ def test_the_last_ditch_turn_leaves_a_track_that_turns_clear_alone() -> None:
 
 
 def test_the_predicted_track_turns_as_the_model_says_and_drifts_with_the_wind() -> None:
-    # 13 m/s at 30 deg of bank: R = 13^2 / (9.80665 tan 30 deg) = 29.85 m, and 1.3 times that
-    # with the turn slack. Half a turn later (pi R / V seconds) the track is 2R to the right
-    # of where it began, level with it. In a 5 m/s wind from the left (the course 22.6 deg
+    # 13 m/s at 30 deg of bank: R = 13^2 / (9.80665 tan 30 deg) = 29.85 m, widened 1.3 times
+    # by the turn slack. Half a turn later (pi R / V seconds) the track is 2R to the right of
+    # where it began, level with it. In a 5 m/s wind from the left (the course 22.6 deg
     # right of the nose: 12 m/s over the ground along the course), a straight second goes
     # 12 m along the course; the wind adds 5 m/s x t to every point of a turn.
     eng = AvoidanceEngine(MISSION, EngineConfig())
     r = 13.0**2 / (9.80665 * math.tan(math.radians(30.0)))
     still = tel(0.0, 0.0, "GUIDED")
     eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
-    for slack, radius in ((False, r), (True, 1.3 * r)):
-        half = math.pi * radius / 13.0
-        track = eng._predicted_track_xy(still, math.radians(30.0), half, slack=slack)
-        t_end = (track.shape[0] - 1) * 0.1
-        expect = (
-            radius * math.sin(13.0 * t_end / radius),
-            radius * (1 - math.cos(13.0 * t_end / radius)),
-        )
-        assert track[-1] == pytest.approx(expect, abs=1e-6)
-        assert abs(track[-1][1] - 2 * radius) < 0.02 * radius
+    radius = 1.3 * r
+    half = math.pi * radius / 13.0
+    track = eng._predicted_track_xy(still, math.radians(30.0), half)
+    t_end = (track.shape[0] - 1) * 0.1
+    expect = (
+        radius * math.sin(13.0 * t_end / radius),
+        radius * (1 - math.cos(13.0 * t_end / radius)),
+    )
+    assert track[-1] == pytest.approx(expect, abs=1e-6)
+    assert abs(track[-1][1] - 2 * radius) < 0.02 * radius
     # The wind: heading 22.6 deg left of the course at 13 m/s air, 12 m/s over the ground.
     crab = math.atan2(5.0, 12.0)
     eng._crab_rad, eng._groundspeed_mps = crab, 12.0
