@@ -42,6 +42,7 @@ from gcs_guidance.core.guidance import (
     TurnEstimate,
     auto_rejoin_path_xy,
     follow_line_roll,
+    roll_for_course,
     turn_radius_m,
 )
 from gcs_guidance.core.perception import PerceptionConfig, detect_obstacles
@@ -326,17 +327,31 @@ class EngineConfig:
     # ``reflex_hit_m`` + k-sigma of a remembered obstacle point, the vehicle is turned at the
     # full bank limit to the side whose turn keeps the more room over ``reflex_escape_s``
     # (roll mode: the roll limit itself; waypoint mode: a DO_REPOSITION point abeam on that
-    # side), the side held, until the straight track along its course is clear by 3 m more
-    # or ``reflex_max_s`` has passed. Dijkstra's plan can swing from one side of a pole to
-    # the other frame by frame, each plan sound, and the vehicle flew on between them into
-    # the pole (crosswind-s12, roll mode, with the camera panned); in a crosswind the turn
-    # toward a DO_REPOSITION target drifts downwind of the still-air model's (crosswind-s15).
+    # side), the side held until the track the plan flies (``reflex_follow_plan``; else the
+    # straight track along its course) is clear by 3 m more or ``reflex_max_s`` has passed.
+    # Dijkstra's plan can swing from one side of a pole to the other frame by frame, each
+    # plan sound, and the vehicle flew on between them into the pole (crosswind-s12, roll
+    # mode, with the camera panned); in a crosswind the turn toward a DO_REPOSITION target
+    # drifts downwind of the still-air model's (crosswind-s15).
     # Over seeds 0-19 of every family it removed every pass under 5 m (2 in waypoint mode)
     # for one more loop in roll mode (poles-s12); docs/evaluation.md, Session 20.
     reflex_s: float = 3.0
     reflex_hit_m: float = 3.0
     reflex_escape_s: float = 6.0
     reflex_max_s: float = 4.0
+    # The turn follows the plan (``reflex_follow_plan``). It starts only when the track at
+    # the bank the plan commands next (roll mode: the follower's command; waypoint mode: the
+    # coordinated turn toward the plan's DO_REPOSITION target) runs into a point as well as
+    # the track at the present bank: the bank lags the command, and most starts were false
+    # alarms (turns started in 32 of 165 waypoint runs of seeds 0-19, now 4). It ends once
+    # that plan track, not the straight one the plan may not fly, is clear by 3 m. And its
+    # side is given up, once, when its own track runs into a point and the other side's turn
+    # keeps more room. Over seeds 0-39 of every family it removed the one pass under 5 m
+    # (poles-s25, waypoint: 2.4 m, now 9.4 m) and three loops (docs/evaluation.md, Session
+    # 21). ``reflex_min_s``: a turn, once started, is held at least this long; 1 s lengthened
+    # crosswind-s3 (roll) from 1.19 to 1.79 times the optimal, so it is off (0).
+    reflex_follow_plan: bool = True
+    reflex_min_s: float = 0.0
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -524,6 +539,7 @@ class AvoidanceEngine:
         # position and time, for the speed over the ground.
         self._reflex_side = 0
         self._reflex_s = -math.inf
+        self._reflex_swapped = False  # its side given up once (``reflex_follow_plan``)
         self._reflex_target: FloatArray | None = None
         #: Every last-ditch turn started: (vehicle time s, side: +1 right, -1 left).
         self.reflex_turns: list[tuple[float, int]] = []
@@ -722,32 +738,82 @@ class AvoidanceEngine:
             self._obstacles, cfg.reflex_hit_m - cfg.planner.safety_margin_m
         )
         if self._reflex_side:
-            straight = self._predicted_track_xy(ptel, 0.0, cfg.reflex_s)
-            clear = _track_room_m(straight, points, radii) > 3.0
-            if clear or tel.time_s - self._reflex_s >= cfg.reflex_max_s:
-                self._end_reflex()
-            else:
-                self._set_reflex_target(tel, ptel)
+            self._hold_or_end_reflex(tel, ptel, points, radii)
             return
         ahead = self._predicted_track_xy(ptel, tel.roll_rad, cfg.reflex_s)
         if _track_room_m(ahead, points, radii) > 0.0:
             return
+        if cfg.reflex_follow_plan:
+            planned = self._predicted_track_xy(ptel, self._plan_bank_rad(tel), cfg.reflex_s)
+            if _track_room_m(planned, points, radii) > 0.0:
+                return
         # Each side's room on the turn widened by the slack. Judged as the least of that and
         # the turn as tight as the vehicle flies it, poles-s25 (waypoint) passed a pole inside
         # the turn at 7.9 m, not 2.4 m, but crosswind-s45 (waypoint) collided: the side then
         # flipped from frame to frame and the turn held at last ran into a box
         # (docs/evaluation.md, Session 20).
-        limit = cfg.follower.roll_limit_rad
-        room = [
-            _track_room_m(
-                self._predicted_track_xy(ptel, side * limit, cfg.reflex_escape_s), points, radii
-            )
-            for side in (1.0, -1.0)
-        ]
+        room = self._reflex_rooms(ptel, points, radii)
         self._reflex_side = 1 if room[0] >= room[1] else -1
         self._reflex_s = tel.time_s
+        self._reflex_swapped = False
         self.reflex_turns.append((tel.time_s, self._reflex_side))
         self._set_reflex_target(tel, ptel)
+
+    def _reflex_rooms(
+        self, ptel: Telemetry, points: FloatArray, radii: FloatArray
+    ) -> tuple[float, float]:
+        """The room (m) the full-bank turn right and left keeps over ``reflex_escape_s``."""
+        limit = self.config.follower.roll_limit_rad
+        right, left = (
+            _track_room_m(
+                self._predicted_track_xy(ptel, side * limit, self.config.reflex_escape_s),
+                points,
+                radii,
+            )
+            for side in (1.0, -1.0)
+        )
+        return right, left
+
+    def _hold_or_end_reflex(
+        self, tel: Telemetry, ptel: Telemetry, points: FloatArray, radii: FloatArray
+    ) -> None:
+        """A turn under way: end it, give its side up, or hold it (and its target)."""
+        cfg = self.config
+        held_s = tel.time_s - self._reflex_s
+        if held_s >= cfg.reflex_max_s:
+            self._end_reflex()
+            return
+        if held_s >= cfg.reflex_min_s:
+            bank = self._plan_bank_rad(tel) if cfg.reflex_follow_plan else 0.0
+            track = self._predicted_track_xy(ptel, bank, cfg.reflex_s)
+            if _track_room_m(track, points, radii) > 3.0:
+                self._end_reflex()
+                return
+        if cfg.reflex_follow_plan and not self._reflex_swapped:
+            limit = cfg.follower.roll_limit_rad
+            own = self._predicted_track_xy(ptel, self._reflex_side * limit, cfg.reflex_s)
+            if _track_room_m(own, points, radii) <= 0.0:
+                right, left = self._reflex_rooms(ptel, points, radii)
+                held, other = (right, left) if self._reflex_side > 0 else (left, right)
+                if other > held:
+                    self._reflex_side = -self._reflex_side
+                    self._reflex_swapped = True
+                    self.reflex_turns.append((tel.time_s, self._reflex_side))
+        self._set_reflex_target(tel, ptel)
+
+    def _plan_bank_rad(self, tel: Telemetry) -> float:
+        """The bank (rad, + right) the plan commands next, the turn aside: roll mode, the
+        follower's command; waypoint mode, the coordinated turn toward the plan's
+        DO_REPOSITION target, as a course-following autopilot flies it."""
+        cfg = self.config
+        if cfg.command == "roll":
+            roll = self._plan_roll(tel)
+            return roll if roll is not None else tel.roll_rad
+        target = self._plan_target(tel)
+        if target is None:
+            return tel.roll_rad
+        course_cmd = math.atan2(target[1] - tel.pos_ned[1], target[0] - tel.pos_ned[0])
+        return roll_for_course(course_cmd, tel.course_rad, tel.airspeed_mps, cfg.follower)
 
     def _end_reflex(self) -> None:
         if self._reflex_side:
@@ -1520,6 +1586,10 @@ class AvoidanceEngine:
         else the plan's first corner, which the plan's own first segment reaches clear."""
         if self._reflex_target is not None:
             return self._reflex_target
+        return self._plan_target(tel)
+
+    def _plan_target(self, tel: Telemetry) -> FloatArray | None:
+        """The DO_REPOSITION target the plan gives (``_reposition_target``, the turn aside)."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -1570,12 +1640,17 @@ class AvoidanceEngine:
             return None
         if self._reflex_side:
             return RollCommand(self._reflex_side * self.config.follower.roll_limit_rad)
+        roll = self._plan_roll(tel)
+        return RollCommand(roll) if roll is not None else None
+
+    def _plan_roll(self, tel: Telemetry) -> float | None:
+        """The roll (rad) the plan commands: see ``on_telemetry``; None with no path."""
         if self._pursuit is not None:
             # Pure pursuit: the course straight at the point from wherever the MAV is now,
             # which makes the turn-then-line that ``_flights_clear`` found clear; a line
             # from where it was would be rejoined from outside the turn instead.
             target = self._pursuit
-            roll = follow_line_roll(
+            return follow_line_roll(
                 tel.pos_ned[:2],
                 target,
                 tel.pos_ned[:2],
@@ -1583,7 +1658,6 @@ class AvoidanceEngine:
                 tel.airspeed_mps,
                 self.config.follower,
             )
-            return RollCommand(roll)
         path = self._path_ned
         if path.shape[0] < 2:
             return None
@@ -1591,7 +1665,7 @@ class AvoidanceEngine:
         # follow the next one then, which starts there.
         k = 1 if path.shape[0] > 2 and _length_m(path[:2, :2]) < 15.0 else 0
         k = _fillet_segment(path[:, :2], k, np.asarray(tel.pos_ned[:2]), self._turn_radius_m(tel))
-        roll = follow_line_roll(
+        return follow_line_roll(
             path[k, :2],
             path[k + 1, :2],
             tel.pos_ned[:2],
@@ -1599,7 +1673,6 @@ class AvoidanceEngine:
             tel.airspeed_mps,
             self.config.follower,
         )
-        return RollCommand(roll)
 
     @property
     def path_ned(self) -> FloatArray:

@@ -94,6 +94,8 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "reflex_hit_m": (float, 0.0, 1000.0, True),
         "reflex_escape_s": (float, 0.0, 60.0, False),
         "reflex_max_s": (float, 0.0, 600.0, False),
+        "reflex_follow_plan": (int, 0, 1, True),
+        "reflex_min_s": (float, 0.0, 60.0, True),
     },
 }
 # key -> the words it may be.

@@ -1001,10 +1001,11 @@ def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
     # Heading east, wings level, a pole of radius 6 m 45 m ahead and 3 m to one side: flown
     # on, the track reaches its face (39 m) within 3 s at 13 m/s. The turn goes to the side
     # away from the pole at the full roll limit, and in waypoint mode DO_REPOSITION goes to
-    # the point 200 m abeam on that side (south is right of east).
+    # the point 200 m abeam on that side (south is right of east). Session 20's rules: the
+    # fresh plan already banks clear, which would keep the turn from starting (see below).
     limit = EngineConfig().follower.roll_limit_rad
     for command in ("roll", "waypoint"):
-        cfg = EngineConfig(command=command, reflex_s=3.0)
+        cfg = EngineConfig(command=command, reflex_s=3.0, reflex_follow_plan=False)
         eng = AvoidanceEngine(MISSION, cfg)
         view = render_poles([(45.0, pole_y_m, 6.0)])
         eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
@@ -1023,7 +1024,9 @@ def test_the_last_ditch_turn_banks_away_from_a_pole_the_track_runs_into(
         eng.on_frame(tel(0.2, 2.6, "GUIDED"), clear_view())
         assert eng._reflex_side == 0
     # Off: no such turn.
-    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_s=0.0))
+    eng = AvoidanceEngine(
+        MISSION, EngineConfig(command="roll", reflex_s=0.0, reflex_follow_plan=False)
+    )
     view = render_poles([(45.0, -3.0, 6.0)])
     eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
     eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
@@ -1034,7 +1037,7 @@ def test_the_last_ditch_turn_leaves_a_track_that_turns_clear_alone() -> None:
     # The same pole, but the vehicle already banks 30 deg right: its track curves clear of
     # the pole (a turn of 39 m radius about (0, 39) passes 17 m off its face), so nothing
     # is overridden.
-    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_s=3.0))
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_follow_plan=False))
     view = render_poles([(45.0, -3.0, 6.0)])
     eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
     banked = replace(tel(0.1, 1.3, "GUIDED"), roll_rad=math.radians(30.0))
@@ -1075,3 +1078,61 @@ def test_the_predicted_track_turns_as_the_model_says_and_drifts_with_the_wind() 
     air = calm[-1] @ np.array([[c, s_], [-s_, c]])
     wind = np.array([12.0 - 13.0 * math.cos(crab), 13.0 * math.sin(crab)])
     assert banked[-1] == pytest.approx(air + 2.0 * wind, abs=1e-6)
+
+
+def _reflex_started_on_a_stale_plan(cfg: EngineConfig) -> AvoidanceEngine:
+    """Roll mode, heading east, the pole of the tests above 45 m ahead and 3 m left; the
+    pursuit point in force (the last frame's) lies straight on through the pole, so the
+    bank the plan commands next (0) runs into it as the present bank does."""
+    eng = AvoidanceEngine(MISSION, cfg)
+    view = render_poles([(45.0, -3.0, 6.0)])
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
+    eng._pursuit = np.array([0.0, 300.0])
+    eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
+    return eng
+
+
+def test_following_the_plan_the_turn_starts_only_when_the_plans_bank_runs_in_too() -> None:
+    # The fresh plan (first frame's) banks 30 deg right round the pole: its track clears,
+    # so with the rule nothing starts, where session 20's rule (the present bank alone,
+    # wings level) starts a turn. With the plan's command straight on, it starts.
+    view = render_poles([(45.0, -3.0, 6.0)])
+    for follow, started in ((False, True), (True, False)):
+        eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_follow_plan=follow))
+        eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
+        assert eng._plan_bank_rad(tel(0.1, 1.3, "GUIDED")) > math.radians(25.0)
+        eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
+        assert bool(eng.reflex_turns) == started
+    eng = _reflex_started_on_a_stale_plan(EngineConfig(command="roll", reflex_follow_plan=True))
+    assert eng.reflex_turns == [(0.1, 1)]
+
+
+def test_the_turn_is_held_its_least_time_then_ends_on_the_plans_track() -> None:
+    # Started at 0.1 s; at 0.5 s the plan banks 30 deg right again, its track clear of the
+    # pole by over 3 m: with no least time the turn ends there, with 1 s it is held until
+    # 1.1 s has passed, then ends on that clear track.
+    near = render_poles([(40.0, -3.0, 6.0)])
+    for min_s, held in ((0.0, False), (1.0, True)):
+        cfg = EngineConfig(command="roll", reflex_follow_plan=True, reflex_min_s=min_s)
+        eng = _reflex_started_on_a_stale_plan(cfg)
+        eng.on_frame(tel(0.5, 6.5, "GUIDED"), near)
+        assert (eng._reflex_side == 1) == held
+        if held:
+            cmd = eng.on_telemetry(tel(0.55, 7.0, "GUIDED"))
+            assert cmd is not None and cmd.roll_rad == cfg.follower.roll_limit_rad
+    eng.on_frame(tel(1.2, 13.0, "GUIDED"), render_poles([(32.0, -3.0, 6.0)]))
+    assert eng._reflex_side == 0
+
+
+def test_the_turn_gives_its_side_up_once_when_its_own_track_runs_in() -> None:
+    # Turning right (away from the pole 3 m left), a second pole of radius 3 m comes into
+    # view 22 m ahead and 9 m right, on the right turn's track (R = 38.8 m: 17 m aside
+    # after 33 m): the turn swaps to the left, whose track keeps clear of both, and keeps
+    # that side on the next frames.
+    cfg = EngineConfig(command="roll", reflex_follow_plan=True, reflex_min_s=1.0)
+    eng = _reflex_started_on_a_stale_plan(cfg)
+    both = render_poles([(40.0, -3.0, 6.0), (22.0, 9.0, 3.0)])
+    for t in (0.5, 0.6, 0.7):
+        eng.on_frame(tel(t, 1.3 + 13.0 * (t - 0.1), "GUIDED"), both)
+        assert eng._reflex_side == -1
+    assert eng.reflex_turns == [(0.1, 1), (0.5, -1)]

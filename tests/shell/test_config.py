@@ -37,6 +37,8 @@ rejoin_bounce_bearing_deg = 20
 plan_frame = "heading"
 camera_pan_max_deg = 45
 camera_pan_deadband_deg = 4
+reflex_follow_plan = 0
+reflex_min_s = 1.5
 """,
         ),
         EngineConfig(),
@@ -51,6 +53,8 @@ camera_pan_deadband_deg = 4
     assert cfg.engine.plan_frame == "heading"
     assert math.isclose(cfg.engine.camera_pan_max_rad, math.radians(45))
     assert math.isclose(cfg.engine.camera_pan_deadband_rad, math.radians(4))
+    assert not cfg.engine.reflex_follow_plan and EngineConfig().reflex_follow_plan
+    assert cfg.engine.reflex_min_s == 1.5
 
 
 @pytest.mark.parametrize(
@@ -61,6 +65,7 @@ camera_pan_deadband_deg = 4
         ('[service]\nlink_timeout_s = "inf"\n', "service.link_timeout_s: expected a number"),
         ("[guidance]\nacceptance_radius_m = inf\n", "guidance.acceptance_radius_m: must be finite"),
         ("[planner]\nw = true\n", "planner.w: expected a number"),
+        ("[guidance]\nreflex_follow_plan = 2\n", "guidance.reflex_follow_plan: must be"),
         (
             "[guidance]\nrejoin_max_bearing_deg = 190\n",
             "guidance.rejoin_max_bearing_deg: must be > 0 and <= 180",
