@@ -86,6 +86,12 @@ class EngineConfig:
     auto_turn_slack: float = 1.3
     # Rejoin only while the waypoint's bearing is within this of the heading.
     rejoin_max_bearing_rad: float = math.radians(100.0)
+    # Handing back also needs AUTO's way clear from where the vehicle will be this many
+    # seconds on at its present bank (0: off): a vehicle turning at 25 deg/s in GUIDED when
+    # AUTO is asked for takes over half a second later, and AUTO's line from there pivots by
+    # 12 deg, 40 m at 200 m; wall-gap-s25 (waypoint) handed back with 10 m to spare and was
+    # blocked again by the wall 0.5 s later.
+    rejoin_lead_s: float = 0.0
     # A bounce: the leg blocks again within ``bounce_window_s`` of a hand-back to the same
     # waypoint. AUTO's turn onto the line took the camera over ground it had not seen (or had
     # forgotten: memory drops what falls behind while the MAV turns), so after a bounce the
@@ -553,6 +559,7 @@ class AvoidanceEngine:
         # that frame's heading less the nose's (rad).
         self._obstacles: tuple[TrackedObstacle, ...] = ()
         self._crab_rad = 0.0
+        self._pan_rad = 0.0  # the last frame's camera pan off the nose (``camera_pan_rad``)
         # Ways flown straight must lie on seen ground this frame (``seen_way_crab_rad``).
         self._blind = False
         # Frames in a row the leg has been blocked by far points only (``far_block_m``).
@@ -675,6 +682,7 @@ class AvoidanceEngine:
         ptel = tel if frame_rad == tel.yaw_rad else replace(tel, yaw_rad=frame_rad)
         self._obstacles = rotated(self._confirmed(self.memory.obstacles), tel.yaw_rad - frame_rad)
         self._crab_rad = float(wrap_angle_rad(frame_rad - tel.yaw_rad))
+        self._pan_rad = depth.pan_rad
         self._blind = (
             self._seen is not None
             and abs(float(wrap_angle_rad(tel.course_rad - tel.yaw_rad))) >= cfg.seen_way_crab_rad
@@ -1133,21 +1141,50 @@ class AvoidanceEngine:
         bearing = math.atan2(goal_xy[1], goal_xy[0])  # from the planning frame's x
         if abs(bearing) > cfg.rejoin_max_bearing_rad:
             return False
-        # The bounce rule wants the line in the camera's view: its bearing from the nose.
+        # The bounce rule wants the line in the camera's view: its bearing from the view's
+        # centre, the nose turned by the camera's pan.
         if (
             (
                 cfg.rejoin_in_view
                 or (self._bounces and tel.time_s - self._bounce_s <= cfg.bounce_hold_s)
             )
             and math.hypot(goal_xy[0], goal_xy[1]) > cfg.bounce_exempt_m
-            and abs(float(wrap_angle_rad(bearing + self._crab_rad))) > cfg.rejoin_bounce_bearing_rad
+            and abs(float(wrap_angle_rad(bearing + self._crab_rad - self._pan_rad)))
+            > cfg.rejoin_bounce_bearing_rad
         ):
             return False
         # Inside the map only: beyond it nothing is known, as for the leg test.
         pts = self._auto_path_xy(tel, goal_xy, cfg.horizons()[1])
         if pts is None:
             return False
-        return self._points_near_path(pts, cfg.rejoin_extra_margin_m) == 0
+        if self._points_near_path(pts, cfg.rejoin_extra_margin_m) != 0:
+            return False
+        if cfg.rejoin_lead_s <= 0.0:
+            return True
+        lead = self._auto_path_from_lead_xy(tel, goal_xy, cfg.rejoin_lead_s)
+        return lead is not None and self._points_near_path(lead, cfg.rejoin_extra_margin_m) == 0
+
+    def _auto_path_from_lead_xy(
+        self, tel: Telemetry, goal_xy: FloatArray, lead_s: float
+    ) -> FloatArray | None:
+        """AUTO's way to the goal (as ``_auto_path_xy``, planning frame of ``tel``) from the
+        pose the vehicle reaches ``lead_s`` seconds on at its present bank: there, on the
+        predicted track's course. None when the goal is inside a turn circle from there."""
+        track = self._predicted_track_xy(tel, tel.roll_rad, lead_s)
+        end, step = track[-1], track[-1] - track[-2]
+        course = math.atan2(step[1], step[0])
+        c, s_ = math.cos(course), math.sin(course)
+        rot = np.array([[c, s_], [-s_, c]])  # row vectors: planning frame -> lead frame
+        path = auto_rejoin_path_xy((goal_xy - end) @ rot.T, self._turn_radius_m(tel), 0.2)
+        if path.shape[0] < 2:
+            return None
+        pts = np.asarray(path @ rot + end, dtype=np.float64)
+        limit = self._reach_limit_m(self.config.horizons()[1])
+        inside = np.hypot(pts[:, 0], pts[:, 1]) < limit
+        last = int(np.argmin(inside)) if not np.all(inside) else pts.shape[0] - 1
+        out = pts[: last + 1].copy()
+        out[-1] = self._clip_to_map(pts[last], self.config.horizons()[1])
+        return out
 
     def _path_margins_m(
         self,

@@ -1136,3 +1136,40 @@ def test_the_turn_gives_its_side_up_once_when_its_own_track_runs_in() -> None:
         eng.on_frame(tel(t, 1.3 + 13.0 * (t - 0.1), "GUIDED"), both)
         assert eng._reflex_side == -1
     assert eng.reflex_turns == [(0.1, 1), (0.5, -1)]
+
+
+def test_the_hand_back_wants_autos_way_clear_from_where_a_turn_leads() -> None:
+    # Heading east, banked 30 deg right, the waypoint 400 m straight ahead. AUTO's way from
+    # here is the straight line. Held on for 1 s, the (widened) turn of R = 1.3 x 29.85 m
+    # reaches (R sin th, R (1 - cos th)) = (12.76, 2.16) m with th = 13 / R = 19.2 deg; AUTO
+    # then turns back left onto the line, out to 4 m right of it. A point 21 m right of the
+    # line at 30 m, with no sigma, keeps out 8 + 10 m (the safety and the rejoin margin):
+    # clear of the line from here, 17 m from the way from the lead pose.
+    from gcs_guidance.core.tracking import TrackedObstacle
+
+    goal = np.array([400.0, 0.0])
+    banked = replace(tel(0.0, 0.0, "GUIDED"), roll_rad=math.radians(30.0))
+    point = np.array([[30.0, 21.0]])
+    for lead_s, clear in ((0.0, True), (1.0, False)):
+        eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", rejoin_lead_s=lead_s))
+        eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
+        eng._obstacles = (TrackedObstacle(0, point, point[0], np.zeros((2, 2)), 0.0, 0.0),)
+        assert eng._rejoin_clear(banked, goal) == clear
+    lead = eng._auto_path_from_lead_xy(banked, goal, 1.0)
+    assert lead is not None
+    assert lead[0] == pytest.approx((12.76, 2.16), abs=0.01)
+    assert 3.5 < float(lead[:, 1].max()) < 4.5
+    assert lead[-1] == pytest.approx((eng.geometry.radius_m - 1.0, 0.0), abs=0.5)
+
+
+def test_the_in_view_hand_back_takes_the_bearing_from_the_panned_view() -> None:
+    # Crabbing 35 deg (the course 35 deg right of the nose) with the waypoint 400 m straight
+    # along the course: 35 deg off the nose, outside the 30 deg the in-view rule allows, but
+    # on the centre of a camera panned 35 deg onto the track.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", rejoin_in_view=True))
+    ptel = tel(0.0, 0.0, "GUIDED")  # the planning frame's telemetry: its yaw is the course
+    goal = np.array([400.0, 0.0])
+    eng._crab_rad = math.radians(35.0)
+    for pan_deg, clear in ((0.0, False), (35.0, True)):
+        eng._pan_rad = math.radians(pan_deg)
+        assert eng._rejoin_clear(ptel, goal) == clear
