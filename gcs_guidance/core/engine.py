@@ -86,12 +86,12 @@ class EngineConfig:
     auto_turn_slack: float = 1.3
     # Rejoin only while the waypoint's bearing is within this of the heading.
     rejoin_max_bearing_rad: float = math.radians(100.0)
-    # Handing back also needs AUTO's way clear from where the vehicle will be this many
-    # seconds on at its present bank (0: off): a vehicle turning at 25 deg/s in GUIDED when
-    # AUTO is asked for takes over half a second later, and AUTO's line from there pivots by
-    # 12 deg, 40 m at 200 m; wall-gap-s25 (waypoint) handed back with 10 m to spare and was
-    # blocked again by the wall 0.5 s later.
-    rejoin_lead_s: float = 0.0
+    # Waypoint mode: handing back also needs AUTO's way clear from where the vehicle will be
+    # this many seconds on at its present bank (0: off): a vehicle turning at 25 deg/s in
+    # GUIDED when AUTO is asked for takes over half a second later, and AUTO's line from
+    # there pivots by 12 deg, 40 m at 200 m; wall-gap-s25 (waypoint) handed back with 10 m
+    # to spare and was blocked again by the wall 0.5 s later.
+    rejoin_lead_s: float = 1.0
     # A bounce: the leg blocks again within ``bounce_window_s`` of a hand-back to the same
     # waypoint. AUTO's turn onto the line took the camera over ground it had not seen (or had
     # forgotten: memory drops what falls behind while the MAV turns), so after a bounce the
@@ -107,11 +107,18 @@ class EngineConfig:
     bounce_exempt_m: float = 120.0
     bounce_hold_s: float = 60.0
     # True: every hand-back needs the waypoint in view as the bounce rule does (within
-    # ``rejoin_bounce_bearing_rad`` of the nose, away from ``bounce_exempt_m``), not only
-    # after a bounce. A hand-back with the waypoint 49 deg off the nose judged a line the
-    # camera had never looked at; AUTO's turn onto it showed the wall beside the gap, and the
-    # leg blocked again 0.1 s later (wall-gap-s35: two episodes for one group).
-    rejoin_in_view: bool = False
+    # ``rejoin_bounce_bearing_rad`` of the view's centre, the nose turned by the camera's
+    # pan; away from ``bounce_exempt_m``), not only after a bounce. A hand-back with the
+    # waypoint 49 deg off the nose judged a line the camera had never looked at; AUTO's turn
+    # onto it showed the wall beside the gap, and the leg blocked again 0.1 s later
+    # (wall-gap-s35: two episodes for one group). Session 19 flew it with a strap-down
+    # camera and left it off (two passes under 5 m in a crosswind, where the nose never
+    # pointed at the waypoint); with the camera panned onto the track and ``rejoin_lead_s``
+    # it took the runs over one GUIDED episode per group in waypoint seeds 0-39 from 7 to 2
+    # (docs/evaluation.md, Session 21). Waypoint mode only, as ``rejoin_lead_s``: roll mode
+    # has no run over its groups, and with both its loops over seeds 0-39 went from 2 to 4
+    # and its longest run from 1.90 to 2.61 times the optimal.
+    rejoin_in_view: bool = True
     # Waypoint mode: a new DO_REPOSITION when the target moved this much, and a target
     # closer than ``reposition_min_m`` is replaced by the next one (ArduPlane loiters on
     # arrival, so the target must stay ahead of the vehicle).
@@ -1143,9 +1150,10 @@ class AvoidanceEngine:
             return False
         # The bounce rule wants the line in the camera's view: its bearing from the view's
         # centre, the nose turned by the camera's pan.
+        waypoint_mode = cfg.command == "waypoint"
         if (
             (
-                cfg.rejoin_in_view
+                (cfg.rejoin_in_view and waypoint_mode)
                 or (self._bounces and tel.time_s - self._bounce_s <= cfg.bounce_hold_s)
             )
             and math.hypot(goal_xy[0], goal_xy[1]) > cfg.bounce_exempt_m
@@ -1159,7 +1167,7 @@ class AvoidanceEngine:
             return False
         if self._points_near_path(pts, cfg.rejoin_extra_margin_m) != 0:
             return False
-        if cfg.rejoin_lead_s <= 0.0:
+        if cfg.rejoin_lead_s <= 0.0 or not waypoint_mode:
             return True
         lead = self._auto_path_from_lead_xy(tel, goal_xy, cfg.rejoin_lead_s)
         return lead is not None and self._points_near_path(lead, cfg.rejoin_extra_margin_m) == 0

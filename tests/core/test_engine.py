@@ -222,8 +222,9 @@ def _take_over_hand_back_and_block_again(eng: AvoidanceEngine, reblock_s: float)
 def test_after_a_bounce_the_hand_back_waits_for_the_waypoint_ahead() -> None:
     """Issue 10 (forest-s19, waypoint mode): handed back, AUTO's turn showed an obstacle
     memory had not held, GUIDED again, and so on every 15 s. After such a bounce the next
-    hand-back needs the waypoint within 30 deg of the heading, where the camera sees the line."""
-    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3))
+    hand-back needs the waypoint within 30 deg of the heading, where the camera sees the line.
+    (The rule as it stands without ``rejoin_in_view``, which asks that of every hand-back.)"""
+    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3, rejoin_in_view=False))
     _take_over_hand_back_and_block_again(eng, reblock_s=5.0)  # 4 s after the hand-back
     for k in range(1, 6):
         eng.on_frame(_heading(5.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
@@ -235,7 +236,7 @@ def test_after_a_bounce_the_hand_back_waits_for_the_waypoint_ahead() -> None:
 
 
 def test_a_block_long_after_the_hand_back_is_no_bounce() -> None:
-    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3))
+    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3, rejoin_in_view=False))
     _take_over_hand_back_and_block_again(eng, reblock_s=60.0)  # 59 s later: a new obstacle
     for k in range(1, 4):
         eng.on_frame(_heading(60.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
@@ -244,15 +245,18 @@ def test_a_block_long_after_the_hand_back_is_no_bounce() -> None:
 
 def test_the_bounce_rule_lapses_near_the_waypoint_and_after_its_hold() -> None:
     """Within ``bounce_exempt_m`` of the waypoint (a MAV loitering round it has it abeam)
-    and ``bounce_hold_s`` after the bounce, the plain 100 deg rule applies again."""
+    and ``bounce_hold_s`` after the bounce, the plain 100 deg rule applies again (without
+    ``rejoin_in_view``)."""
     near = [Waypoint(1, (0.0, 130.0, -40.0)), Waypoint(2, (0.0, 1200.0, -40.0))]
-    eng = AvoidanceEngine(near, EngineConfig(clear_frames_to_rejoin=3))
+    eng = AvoidanceEngine(near, EngineConfig(clear_frames_to_rejoin=3, rejoin_in_view=False))
     _take_over_hand_back_and_block_again(eng, reblock_s=5.0)
     for k in range(1, 4):  # 105 m from the waypoint, 60 deg off
         eng.on_frame(_heading(5.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
     assert eng.state == "rejoining"
 
-    eng = AvoidanceEngine(MISSION, EngineConfig(clear_frames_to_rejoin=3, bounce_hold_s=20.0))
+    eng = AvoidanceEngine(
+        MISSION, EngineConfig(clear_frames_to_rejoin=3, bounce_hold_s=20.0, rejoin_in_view=False)
+    )
     _take_over_hand_back_and_block_again(eng, reblock_s=5.0)
     for k in range(1, 4):  # 15 s after the bounce: still held
         eng.on_frame(_heading(20.0 + 0.1 * k, 25.0, "GUIDED", 30.0), clear_view())
@@ -529,11 +533,17 @@ def test_rejoin_in_view_wants_the_waypoint_in_view_without_a_bounce(
     off_deg: float, in_view: bool
 ) -> None:
     # No bounce, nothing in memory; the waypoint 300 m out, ``off_deg`` right of the nose.
-    # The plain rule hands back up to 100 deg off; ``rejoin_in_view`` only within 30 deg.
+    # The plain rule hands back up to 100 deg off; ``rejoin_in_view`` (the default, in
+    # waypoint mode only) only within 30 deg.
     goal = 300.0 * np.array([math.cos(math.radians(off_deg)), math.sin(math.radians(off_deg))])
     here = tel(1.0, 0.0, "GUIDED")
-    assert AvoidanceEngine(MISSION, EngineConfig())._rejoin_clear(here, goal)
-    viewed = AvoidanceEngine(MISSION, EngineConfig(rejoin_in_view=True))
+    for plain_cfg in (
+        EngineConfig(command="waypoint", rejoin_in_view=False),
+        EngineConfig(command="roll"),
+    ):
+        assert AvoidanceEngine(MISSION, plain_cfg)._rejoin_clear(here, goal)
+    viewed = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
+    assert viewed.config.rejoin_in_view
     assert viewed._rejoin_clear(here, goal) is in_view
     # Within bounce_exempt_m (120 m) of the waypoint it is not asked for.
     assert viewed._rejoin_clear(here, goal * (100.0 / 300.0))
@@ -1150,8 +1160,12 @@ def test_the_hand_back_wants_autos_way_clear_from_where_a_turn_leads() -> None:
     goal = np.array([400.0, 0.0])
     banked = replace(tel(0.0, 0.0, "GUIDED"), roll_rad=math.radians(30.0))
     point = np.array([[30.0, 21.0]])
-    for lead_s, clear in ((0.0, True), (1.0, False)):
-        eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", rejoin_lead_s=lead_s))
+    for command, lead_s, clear in (
+        ("waypoint", 0.0, True),
+        ("roll", 1.0, True),  # waypoint mode only
+        ("waypoint", 1.0, False),
+    ):
+        eng = AvoidanceEngine(MISSION, EngineConfig(command=command, rejoin_lead_s=lead_s))
         eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
         eng._obstacles = (TrackedObstacle(0, point, point[0], np.zeros((2, 2)), 0.0, 0.0),)
         assert eng._rejoin_clear(banked, goal) == clear
