@@ -1160,12 +1160,12 @@ def test_the_hand_back_wants_autos_way_clear_from_where_a_turn_leads() -> None:
     goal = np.array([400.0, 0.0])
     banked = replace(tel(0.0, 0.0, "GUIDED"), roll_rad=math.radians(30.0))
     point = np.array([[30.0, 21.0]])
-    for command, lead_s, clear in (
-        ("waypoint", 0.0, True),
-        ("roll", 1.0, True),  # waypoint mode only
-        ("waypoint", 1.0, False),
+    for cfg, clear in (
+        (EngineConfig(command="waypoint", rejoin_lead_s=0.0), True),
+        (EngineConfig(command="roll", rejoin_lead_s=1.0), True),  # waypoint mode only
+        (EngineConfig(command="waypoint", rejoin_lead_s=1.0), False),
     ):
-        eng = AvoidanceEngine(MISSION, EngineConfig(command=command, rejoin_lead_s=lead_s))
+        eng = AvoidanceEngine(MISSION, cfg)
         eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
         eng._obstacles = (TrackedObstacle(0, point, point[0], np.zeros((2, 2)), 0.0, 0.0),)
         assert eng._rejoin_clear(banked, goal) == clear
