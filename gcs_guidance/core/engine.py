@@ -1178,7 +1178,8 @@ class AvoidanceEngine:
         """AUTO's way to the goal (as ``_auto_path_xy``, planning frame of ``tel``) from the
         pose the vehicle reaches ``lead_s`` seconds on at its present bank: there, on the
         predicted track's course. None when the goal is inside a turn circle from there."""
-        track = self._predicted_track_xy(tel, tel.roll_rad, lead_s)
+        # At least one 0.1 s step of the predicted track, whose last chord gives the course.
+        track = self._predicted_track_xy(tel, tel.roll_rad, max(lead_s, 0.1))
         end, step = track[-1], track[-1] - track[-2]
         course = math.atan2(step[1], step[0])
         c, s_ = math.cos(course), math.sin(course)

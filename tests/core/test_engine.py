@@ -1174,6 +1174,9 @@ def test_the_hand_back_wants_autos_way_clear_from_where_a_turn_leads() -> None:
     assert lead[0] == pytest.approx((12.76, 2.16), abs=0.01)
     assert 3.5 < float(lead[:, 1].max()) < 4.5
     assert lead[-1] == pytest.approx((eng.geometry.radius_m - 1.0, 0.0), abs=0.5)
+    # A lead shorter than the prediction's 0.1 s step still gives a way (from 0.1 s on).
+    short = eng._auto_path_from_lead_xy(banked, goal, 0.05)
+    assert short is not None and short[0] == pytest.approx((1.3, 0.02), abs=0.01)
 
 
 def test_the_in_view_hand_back_takes_the_bearing_from_the_panned_view() -> None:
