@@ -554,7 +554,8 @@ class AvoidanceEngine:
         self._reflex_s = -math.inf
         self._reflex_swapped = False  # its side given up once (``reflex_follow_plan``)
         self._reflex_target: FloatArray | None = None
-        #: Every last-ditch turn started: (vehicle time s, side: +1 right, -1 left).
+        #: Every last-ditch turn started, and each side given up for the other:
+        #: (vehicle time s, side: +1 right, -1 left).
         self.reflex_turns: list[tuple[float, int]] = []
         self._motion: tuple[float, float, float] | None = None
         self._groundspeed_mps: float | None = None
