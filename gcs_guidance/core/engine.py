@@ -1083,9 +1083,13 @@ class AvoidanceEngine:
         path = auto_rejoin_path_xy(goal_xy, self._turn_radius_m(tel), step_rad=0.2)
         if path.shape[0] < 2:
             return None
+        return self._cut_at_map(path, reach_m)
+
+    def _cut_at_map(self, path: FloatArray, reach_m: float | None) -> FloatArray:
+        """The polyline ``path`` (K, 2), planning frame, up to its first point beyond the
+        map's edge (or ``reach_m`` from the MAV), that point pulled in onto it."""
         limit = self._reach_limit_m(reach_m)
-        r = np.hypot(path[:, 0], path[:, 1])
-        inside = r < limit
+        inside = np.hypot(path[:, 0], path[:, 1]) < limit
         last = int(np.argmin(inside)) if not np.all(inside) else path.shape[0] - 1
         pts = path[: last + 1].copy()
         pts[-1] = self._clip_to_map(path[last], reach_m)
@@ -1189,12 +1193,7 @@ class AvoidanceEngine:
         if path.shape[0] < 2:
             return None
         pts = np.asarray(path @ rot + end, dtype=np.float64)
-        limit = self._reach_limit_m(self.config.horizons()[1])
-        inside = np.hypot(pts[:, 0], pts[:, 1]) < limit
-        last = int(np.argmin(inside)) if not np.all(inside) else pts.shape[0] - 1
-        out = pts[: last + 1].copy()
-        out[-1] = self._clip_to_map(pts[last], self.config.horizons()[1])
-        return out
+        return self._cut_at_map(pts, self.config.horizons()[1])
 
     def _path_margins_m(
         self,
