@@ -760,7 +760,7 @@ class AvoidanceEngine:
         if _track_room_m(ahead, points, radii) > 0.0:
             return
         if cfg.reflex_follow_plan:
-            planned = self._predicted_track_xy(ptel, self._plan_bank_rad(tel), cfg.reflex_s)
+            planned = self._predicted_track_xy(ptel, self._plan_bank_rad(tel, ptel), cfg.reflex_s)
             if _track_room_m(planned, points, radii) > 0.0:
                 return
         # Each side's room on the turn widened by the slack. Judged as the least of that and
@@ -800,7 +800,7 @@ class AvoidanceEngine:
             self._end_reflex()
             return
         if held_s >= cfg.reflex_min_s:
-            bank = self._plan_bank_rad(tel) if cfg.reflex_follow_plan else 0.0
+            bank = self._plan_bank_rad(tel, ptel) if cfg.reflex_follow_plan else 0.0
             track = self._predicted_track_xy(ptel, bank, cfg.reflex_s)
             if _track_room_m(track, points, radii) > 3.0:
                 self._end_reflex()
@@ -817,15 +817,20 @@ class AvoidanceEngine:
                     self.reflex_turns.append((tel.time_s, self._reflex_side))
         self._set_reflex_target(tel, ptel)
 
-    def _plan_bank_rad(self, tel: Telemetry) -> float:
+    def _plan_bank_rad(self, tel: Telemetry, ptel: Telemetry) -> float:
         """The bank (rad, + right) the plan commands next, the turn aside: roll mode, the
         follower's command; waypoint mode, the coordinated turn toward the plan's
-        DO_REPOSITION target, as a course-following autopilot flies it."""
+        DO_REPOSITION target, as a course-following autopilot flies it (judged in the
+        planning frame ``ptel``, as ``_reposition`` judges it)."""
         cfg = self.config
         if cfg.command == "roll":
             roll = self._plan_roll(tel)
             return roll if roll is not None else tel.roll_rad
-        target = self._plan_target(tel)
+        # Only a look: the shortcut in force is ``_reposition``'s to keep or drop later in
+        # this frame, from the state the frame began with.
+        held = self._shortcut_ne
+        target = self._plan_target(ptel)
+        self._shortcut_ne = held
         if target is None:
             return tel.roll_rad
         course_cmd = math.atan2(target[1] - tel.pos_ned[1], target[0] - tel.pos_ned[0])

@@ -1110,11 +1110,40 @@ def test_following_the_plan_the_turn_starts_only_when_the_plans_bank_runs_in_too
     for follow, started in ((False, True), (True, False)):
         eng = AvoidanceEngine(MISSION, EngineConfig(command="roll", reflex_follow_plan=follow))
         eng.on_frame(tel(0.0, 0.0, "AUTO"), view)
-        assert eng._plan_bank_rad(tel(0.1, 1.3, "GUIDED")) > math.radians(25.0)
+        now = tel(0.1, 1.3, "GUIDED")
+        assert eng._plan_bank_rad(now, now) > math.radians(25.0)
         eng.on_frame(tel(0.1, 1.3, "GUIDED"), view)
         assert bool(eng.reflex_turns) == started
     eng = _reflex_started_on_a_stale_plan(EngineConfig(command="roll", reflex_follow_plan=True))
     assert eng.reflex_turns == [(0.1, 1)]
+
+
+def test_the_plans_bank_in_waypoint_mode_is_judged_in_the_planning_frame_and_only_looks(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Crabbing 20 deg (heading 70 deg, course east): the memory is in the course frame, so
+    # the plan's DO_REPOSITION target must be judged with the course as its yaw, as
+    # ``_reposition`` judges it; and the look must leave the shortcut in force as it was,
+    # for ``_reposition`` to keep or drop later in the same frame.
+    eng = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
+    crabbed = replace(tel(0.0, 0.0, "AUTO"), yaw_rad=math.radians(70.0))
+    eng.on_frame(crabbed, render_poles([(75.0, 27.0, 6.0)]))
+    assert eng.state == "avoiding" and eng._path_ned.shape[0] >= 2
+    now = replace(crabbed, time_s=0.1, mode="GUIDED")
+    ptel = replace(now, yaw_rad=now.course_rad)
+    held = np.array([50.0, 50.0, -40.0])
+    eng._shortcut_ne = held
+    seen: list[float] = []
+    look = eng._plan_target
+
+    def spy(t: Telemetry) -> Any:
+        seen.append(t.yaw_rad)
+        return look(t)
+
+    monkeypatch.setattr(eng, "_plan_target", spy)
+    eng._plan_bank_rad(now, ptel)
+    assert seen == [pytest.approx(math.pi / 2)]
+    assert eng._shortcut_ne is held
 
 
 def test_the_turn_is_held_its_least_time_then_ends_on_the_plans_track() -> None:
