@@ -365,13 +365,6 @@ class EngineConfig:
     # crosswind-s3 (roll) from 1.19 to 1.79 times the optimal, so it is off (0).
     reflex_follow_plan: bool = True
     reflex_min_s: float = 0.0
-    # The bank the turn's tracks are predicted at is reached with this first-order time
-    # constant (s) from the present bank (0: at once, the coordinated turn at the new bank
-    # from the first instant). A turn reversed from one full bank to the other keeps
-    # turning the old way for a while, ArduPlane's more than the stub's (its roll
-    # time constant is 0.3 s): an experiment after ArduPlane's dogleg-s0 (waypoint) hit a
-    # box during a turn that gave its side up 0.6 s in (docs/evaluation.md, Session 22).
-    reflex_roll_tc_s: float = 0.0
     avoidance_enabled: bool = True
 
     def horizons(self) -> tuple[float, float]:
@@ -870,11 +863,10 @@ class AvoidanceEngine:
             self._groundspeed_mps = None  # a reboot or a gap: measure afresh
 
     def _predicted_track_xy(self, ptel: Telemetry, roll_rad: float, horizon_s: float) -> FloatArray:
-        """The ground track (K, 2), planning frame, every 0.1 s over ``horizon_s`` seconds at
-        the bank ``roll_rad``: the air-relative turn of the coordinated-turn model (widened
-        as ``_turn_radius_m`` widens it) plus the wind, the speed over the ground less the
-        air velocity, as measured now. With ``reflex_roll_tc_s`` the bank goes from the
-        present one (``ptel.roll_rad``) to ``roll_rad`` with that time constant."""
+        """The ground track (K, 2), planning frame, over ``horizon_s`` seconds at a steady bank
+        ``roll_rad``: the air-relative turn of the coordinated-turn model (widened as
+        ``_turn_radius_m`` widens it) plus the wind, the speed over the ground less the air
+        velocity, as measured now."""
         va = max(ptel.airspeed_mps, 5.0)
         vg = self._groundspeed_mps if self._groundspeed_mps is not None else va
         psi0 = -self._crab_rad  # the nose from the course
@@ -882,18 +874,6 @@ class AvoidanceEngine:
         widen = max(self.config.auto_turn_slack, self.turns.ratio)
         omega = 9.80665 * math.tan(roll_rad) / (va * widen)
         t = np.arange(0.0, horizon_s + 1e-9, 0.1)
-        tc = self.config.reflex_roll_tc_s
-        if tc > 0.0 and abs(ptel.roll_rad - roll_rad) > 1e-6:
-            # The lagged bank has no closed form worth having: integrate at 0.02 s (the
-            # trapezoid rule; about a centimetre off over 3 s) and keep every 5th sample.
-            step = 0.02
-            fine = np.arange(0.0, t[-1] + 1e-9, step)
-            bank = roll_rad + (ptel.roll_rad - roll_rad) * np.exp(-fine / tc)
-            rate = 9.80665 * np.tan(bank) / (va * widen)
-            psi = psi0 + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * step)])
-            vel = va * np.column_stack([np.cos(psi), np.sin(psi)])
-            air = np.vstack([np.zeros(2), np.cumsum(0.5 * (vel[1:] + vel[:-1]) * step, axis=0)])
-            return np.asarray(air[::5][: t.size] + np.outer(t, wind), dtype=np.float64)
         if abs(omega) < 1e-6:
             air = np.outer(t, [va * math.cos(psi0), va * math.sin(psi0)])
         else:

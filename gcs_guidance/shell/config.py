@@ -96,7 +96,6 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "reflex_max_s": (float, 0.0, 600.0, False),
         "reflex_follow_plan": (int, 0, 1, True),
         "reflex_min_s": (float, 0.0, 60.0, True),
-        "reflex_roll_tc_s": (float, 0.0, 10.0, True),
         "rejoin_lead_s": (float, 0.0, 60.0, True),
     },
 }

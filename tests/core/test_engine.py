@@ -1090,39 +1090,6 @@ def test_the_predicted_track_turns_as_the_model_says_and_drifts_with_the_wind() 
     assert banked[-1] == pytest.approx(air + 2.0 * wind, abs=1e-6)
 
 
-def test_with_a_roll_time_constant_the_predicted_track_reverses_its_bank_late() -> None:
-    # Banked 30 deg right, asked for 30 deg left with a 0.5 s time constant: the bank is
-    # 30 - 60 (1 - exp(-t / 0.5)) deg, through level at t = 0.5 ln 2 = 0.35 s, so the track
-    # keeps curving right for 0.35 s before it turns left. The oracle: scipy's RK45 on
-    # psi' = g tan(phi(t)) / (V slack), x' = V cos psi, y' = V sin psi (still air).
-    from scipy.integrate import solve_ivp
-
-    eng = AvoidanceEngine(MISSION, EngineConfig(reflex_roll_tc_s=0.5))
-    eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
-    right = replace(tel(0.0, 0.0, "GUIDED"), roll_rad=math.radians(30.0))
-    track = eng._predicted_track_xy(right, math.radians(-30.0), 3.0)
-
-    def rates(t: float, s: Any) -> list[float]:
-        bank = math.radians(-30.0 + 60.0 * math.exp(-t / 0.5))
-        return [
-            13.0 * math.cos(s[2]),
-            13.0 * math.sin(s[2]),
-            9.80665 * math.tan(bank) / (13.0 * 1.3),
-        ]
-
-    t = np.arange(0.0, 3.0 + 1e-9, 0.1)
-    oracle = solve_ivp(rates, (0.0, 3.0), [0.0, 0.0, 0.0], t_eval=t, rtol=1e-10, atol=1e-10)
-    assert track.shape == (t.size, 2)
-    assert track == pytest.approx(oracle.y[:2].T, abs=0.02)
-    heading = np.unwrap(np.arctan2(np.diff(track[:, 1]), np.diff(track[:, 0])))
-    assert heading[2] > heading[0] and heading[-1] < heading[3]  # right first, then left
-    # At once (no time constant) the same request turns left from the first step.
-    eng = AvoidanceEngine(MISSION, EngineConfig())
-    eng._crab_rad, eng._groundspeed_mps = 0.0, 13.0
-    at_once = eng._predicted_track_xy(right, math.radians(-30.0), 3.0)
-    assert at_once[1][1] < 0.0 < track[3][1]
-
-
 def _reflex_started_on_a_stale_plan(cfg: EngineConfig) -> AvoidanceEngine:
     """Roll mode, heading east, the pole of the tests above 45 m ahead and 3 m left; the
     pursuit point in force (the last frame's) lies straight on through the pole, so the

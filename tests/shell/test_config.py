@@ -39,7 +39,6 @@ camera_pan_max_deg = 45
 camera_pan_deadband_deg = 4
 reflex_follow_plan = 0
 reflex_min_s = 1.5
-reflex_roll_tc_s = 0.4
 """,
         ),
         EngineConfig(),
@@ -56,7 +55,6 @@ reflex_roll_tc_s = 0.4
     assert math.isclose(cfg.engine.camera_pan_deadband_rad, math.radians(4))
     assert not cfg.engine.reflex_follow_plan and EngineConfig().reflex_follow_plan
     assert cfg.engine.reflex_min_s == 1.5
-    assert cfg.engine.reflex_roll_tc_s == 0.4
 
 
 @pytest.mark.parametrize(
