@@ -180,18 +180,20 @@ class EngineConfig:
     roll_rejoin_horizon_m: float = 200.0
     waypoint_block_horizon_m: float = math.inf
     waypoint_rejoin_horizon_m: float = math.inf
-    # An experiment, off by default (``far_block_frames`` 1): a leg blocked only by
-    # obstacle points farther than ``far_block_m`` takes over (or cuts a rejoin short)
-    # once it has stayed blocked for ``far_block_frames`` frames in a row; nearer points
-    # at once. 250-300 m out a new obstacle's points scatter by tens of metres from frame
-    # to frame, and single frames in which one grazed the keep-out of the line started
-    # GUIDED episodes of 1-3 s in waypoint mode (whose horizon is the whole map; roll
-    # mode's 150 m block horizon never sees such points). With 5 frames the eval's
-    # waypoint runs over one GUIDED episode per group went from 6 to 2, but those closer
-    # than 5 m from 1 to 4 (crosswind-s4 0.83 m, after a first take-over 0.3 s later
-    # than before): left off until that is understood (docs/evaluation.md, session 12).
+    # A leg blocked only by obstacle points farther than ``far_block_m`` takes over (or
+    # cuts a rejoin short) once it has stayed blocked for ``far_block_frames`` frames in a
+    # row; nearer points at once (1: at once). 200-300 m out the camera's bearing noise
+    # (1.6-2.4 deg) throws single pixels onto the line: in dogleg-s28 (waypoint) one pixel
+    # 273 m out, 25 m off the true box, started a GUIDED episode of 20 s at 0.5 s. Only
+    # waypoint mode sees such points: roll mode's 150 m block horizon ends short of 200 m.
+    # Session 12 left 5 frames off for close passes in a crosswind (crosswind-s4 0.83 m);
+    # with the last-ditch turn and the camera on the track, over waypoint seeds 0-39 of
+    # every family and crosswind seeds 40-79 (365 runs), runs over one GUIDED episode per
+    # group 2 -> 1, GUIDED episodes 476 -> 460, no collision and no pass under 5 m, as
+    # before. At 150 m as well it hit a box (dogleg-s6), so 200 m it stays
+    # (docs/evaluation.md, Session 22).
     far_block_m: float = 200.0
-    far_block_frames: int = 1
+    far_block_frames: int = 5
     # Waypoint mode (inf: off): an obstacle point farther than this (m) blocks the leg only
     # within the planner's safety margin of AUTO's way, without the k-sigma term. Out there
     # sigma is 5-12 m, and a new obstacle's first estimates, or one beside the line with its

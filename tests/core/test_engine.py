@@ -135,7 +135,8 @@ def test_blocked_reason_counts_the_obstacle_points_near_the_line() -> None:
 def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     """A pole 250 m down the line is beyond roll mode's 150 m horizon: AUTO flies on until
     it is nearer. Waypoint mode, which steers through the autopilot's navigation, takes
-    over at once."""
+    over for it (once the block has lasted ``far_block_frames``, the pole being beyond
+    ``far_block_m``)."""
     far = render_poles([(250.0, 0.0, 8.0)])
     roll = AvoidanceEngine(MISSION)
     assert roll.on_frame(tel(0.0, 0.0, "AUTO"), far).requests == ()
@@ -144,18 +145,18 @@ def test_roll_mode_takes_over_only_within_its_horizon() -> None:
     roll.on_frame(tel(9.2, 120.0, "AUTO"), near)
     roll = roll  # mypy: drop the narrowing of roll.state (mypy#17537)
     assert roll.state == "avoiding"
-    waypoint = AvoidanceEngine(MISSION, EngineConfig(command="waypoint"))
+    waypoint = AvoidanceEngine(MISSION, EngineConfig(command="waypoint", far_block_frames=1))
     waypoint.on_frame(tel(0.0, 0.0, "AUTO"), far)
     assert waypoint.state == "avoiding"
 
 
 def test_a_far_block_takes_over_only_once_it_persists() -> None:
-    """Waypoint mode with the far-block experiment on (``far_block_frames`` 5; off by
-    default): a pole 250 m down the line (beyond ``far_block_m``) takes over once the leg
-    has been blocked ``far_block_frames`` frames in a row; a block that lasts fewer frames
-    (far detections scatter) starts nothing; a pole within ``far_block_m`` takes over at
-    the first frame."""
-    cfg = EngineConfig(command="waypoint", far_block_frames=5)
+    """Waypoint mode with the far block (``far_block_frames`` 5, the default): a pole 250 m
+    down the line (beyond ``far_block_m``) takes over once the leg has been blocked
+    ``far_block_frames`` frames in a row; a block that lasts fewer frames (far detections
+    scatter) starts nothing; a pole within ``far_block_m`` takes over at the first frame."""
+    cfg = EngineConfig(command="waypoint")
+    assert cfg.far_block_frames == 5
     assert 130.0 < cfg.far_block_m < 250.0
     far = render_poles([(250.0, 0.0, 8.0)])
     eng = AvoidanceEngine(MISSION, cfg)
