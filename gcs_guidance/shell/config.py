@@ -47,6 +47,9 @@ _SCHEMA: dict[str, dict[str, _Bound]] = {
         "coarse_occupied_cost": (float, 0.0, math.inf, True),
         "least_risk_hold_m": (float, 0.0, 1000.0, True),
     },
+    "perception": {
+        "min_pixels": (int, 1, 10000, True),
+    },
     "guidance": {
         "acceptance_radius_m": (float, 0.0, 10000.0, False),
         "roll_limit_deg": (float, 0.0, 89.0, False),
@@ -165,6 +168,7 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
     g = dict(values.get("guidance", {}))
     try:
         planner = replace(engine.planner, **values.get("planner", {}))
+        perception = replace(engine.perception, **values.get("perception", {}))
         follower = engine.follower
         if "roll_limit_deg" in g:
             follower = replace(follower, roll_limit_rad=math.radians(g.pop("roll_limit_deg")))
@@ -179,7 +183,9 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))
-        new_engine = replace(engine, planner=planner, follower=follower, **g)
+        new_engine = replace(
+            engine, planner=planner, perception=perception, follower=follower, **g
+        )
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{source}: {err}") from err
     svc = values.get("service", {})

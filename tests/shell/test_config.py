@@ -28,6 +28,8 @@ link_timeout_s = 1.5
 [planner]
 w = 0.01
 risk_cap_m = "inf"
+[perception]
+min_pixels = 2
 [guidance]
 roll_limit_deg = 25
 clear_frames_to_rejoin = 4
@@ -55,6 +57,7 @@ reflex_min_s = 1.5
     assert math.isclose(cfg.engine.camera_pan_deadband_rad, math.radians(4))
     assert not cfg.engine.reflex_follow_plan and EngineConfig().reflex_follow_plan
     assert cfg.engine.reflex_min_s == 1.5
+    assert cfg.engine.perception.min_pixels == 2 and EngineConfig().perception.min_pixels == 1
 
 
 @pytest.mark.parametrize(
@@ -66,6 +69,7 @@ reflex_min_s = 1.5
         ("[guidance]\nacceptance_radius_m = inf\n", "guidance.acceptance_radius_m: must be finite"),
         ("[planner]\nw = true\n", "planner.w: expected a number"),
         ("[guidance]\nreflex_follow_plan = 2\n", "guidance.reflex_follow_plan: must be"),
+        ("[perception]\nmin_pixels = 0\n", "perception.min_pixels: must be >= 1"),
         (
             "[guidance]\nrejoin_max_bearing_deg = 190\n",
             "guidance.rejoin_max_bearing_deg: must be > 0 and <= 180",
