@@ -183,9 +183,7 @@ def load_config(path: Path | None, engine: EngineConfig) -> FileConfig:
         ):
             if deg in g:
                 g[deg.removesuffix("_deg") + "_rad"] = math.radians(g.pop(deg))
-        new_engine = replace(
-            engine, planner=planner, perception=perception, follower=follower, **g
-        )
+        new_engine = replace(engine, planner=planner, perception=perception, follower=follower, **g)
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{source}: {err}") from err
     svc = values.get("service", {})
