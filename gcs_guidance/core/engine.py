@@ -1279,14 +1279,21 @@ class AvoidanceEngine:
 
     def _hand_back(self, tel: Telemetry, reason: str, events: list[Transition]) -> list[Request]:
         """Set the mission's current item, then AUTO (the shell sends AUTO once the first is
-        acknowledged). Past the last waypoint the item after it, if the mission has one."""
+        acknowledged). Past the last waypoint the item after it, if the mission has one,
+        else the last waypoint itself: AUTO, which did not fly the items we flew in GUIDED,
+        resumes at the item it was on, and ArduPlane went back from the goal to the start
+        and flew the whole field again, unguarded, the mission being complete for us
+        (poles-s2 on ArduPlane, docs/evaluation.md, Session 22). At the last waypoint it
+        counts the item reached and ends the mission as it would have."""
         wp = self.target()
         if wp is not None:
             seq: int | None = wp.seq
         elif self.mission and self.mission[-1].seq + 1 < self._mission_items:
             seq = self.mission[-1].seq + 1
+        elif self.mission:
+            seq = self.mission[-1].seq
         else:
-            seq = None  # nothing after the last waypoint: let AUTO finish as it would
+            seq = None  # no mission: AUTO as it was
         self._rejoin_sent_s = tel.time_s
         self._handback_seq = seq
         self._handback_wp_seq = wp.seq if wp is not None else None

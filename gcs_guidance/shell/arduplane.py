@@ -253,6 +253,22 @@ def scenario_mission(
     return items
 
 
+def passed_start(scenario: Scenario, north_m: float, east_m: float) -> bool:
+    """Whether a point (NED north, east) lies past the scenario's start on its first leg:
+    across the line through the start square to the leg, within :data:`LEAD_IN_M` of the
+    leg's own line (the take-off circuit can cross that line far out to the side)."""
+    start = scenario.vehicle.start_ned
+    first = scenario.waypoints_ned[0]
+    leg_n, leg_e = first[0] - start[0], first[1] - start[1]
+    leg_m = math.hypot(leg_n, leg_e)
+    if leg_m < 1e-9:
+        return False
+    dn, de = north_m - start[0], east_m - start[1]
+    along = (dn * leg_n + de * leg_e) / leg_m
+    across = abs(dn * leg_e - de * leg_n) / leg_m
+    return along >= 0.0 and across <= LEAD_IN_M
+
+
 #: Ground distance (m) of the take-off run and climb-out, checked clear of obstacles ...
 TAKEOFF_RUN_M = 400.0
 #: ... by this much (m), or the clearest heading is taken.
@@ -312,6 +328,9 @@ class PlaneView:
     pos_ned: tuple[float, float, float] | None = None
     #: (wall s, vehicle s) of recent GLOBAL_POSITION_INTs: what time ArduPlane was at when.
     clock: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=600))
+    #: Vehicle time (s) of the first position past the scenario's start (``passed_start``),
+    #: in whatever mode: in GUIDED ArduPlane reports no item reached.
+    crossed_start_s: float | None = None
 
     def vehicle_time_at(self, wall_s: float) -> float | None:
         """ArduPlane's time at wall time ``wall_s`` (interpolated; None outside the record)."""
@@ -532,6 +551,13 @@ class ArduPlane:
             v.pos_ned = self.scenario.origin.geodetic_to_ned(
                 msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
             )
+            heading_for_start = v.mission_seq is not None and v.mission_seq >= START_SEQ
+            if (
+                v.crossed_start_s is None
+                and heading_for_start
+                and passed_start(self.scenario, v.pos_ned[0], v.pos_ned[1])
+            ):
+                v.crossed_start_s = v.time_boot_s
         if kind in _INBOX_TYPES:
             self._inbox.append(msg)
 
@@ -672,9 +698,12 @@ class ArduPlane:
         waypoint): where the stub's flights begin, and where a flight is judged from."""
         with self._lock:
             # MISSION_ITEM_REACHED comes at once; MISSION_CURRENT only at its stream rate.
+            # And where it passed the start in GUIDED (the service avoiding already), when
+            # neither comes until AUTO has it fly the mission's items again.
             times = [
                 self.view.reached_at.get(self.start_seq),
                 self.view.seq_since_s(self.start_seq + 1),
+                self.view.crossed_start_s,
             ]
             known = [t for t in times if t is not None]
             return min(known) if known else None

@@ -16,6 +16,7 @@ from gcs_guidance.shell.arduplane import (
     TAKEOFF_CLEARANCE_M,
     TAKEOFF_RUN_M,
     bearing_deg,
+    passed_start,
     scenario_mission,
     takeoff_heading_deg,
     trim_track,
@@ -49,6 +50,24 @@ def test_mission_is_home_takeoff_lead_in_start_and_the_legs() -> None:
     assert abs(bearing_deg(start_n - lead_n, start_e - lead_e) - leg) < 0.1
     for it in items[1:]:
         assert it.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+
+
+def test_past_the_start_is_across_its_square_line_near_the_first_leg() -> None:
+    # The judged flight begins where the vehicle passes the start, in whatever mode (in
+    # GUIDED ArduPlane reports no item reached): 1 m on along the first leg is past, 1 m
+    # short is not, and so is a point across the square line but farther than LEAD_IN_M
+    # to the side (where a take-off circuit may cross it).
+    sc = load_scenario("flight-test")
+    start_n, start_e, _ = sc.vehicle.start_ned
+    wp_n, wp_e, _ = sc.waypoints_ned[0]
+    leg = math.hypot(wp_n - start_n, wp_e - start_e)
+    un, ue = (wp_n - start_n) / leg, (wp_e - start_e) / leg
+    assert passed_start(sc, start_n + un, start_e + ue)
+    assert not passed_start(sc, start_n - un, start_e - ue)
+    side = LEAD_IN_M - 1.0
+    assert passed_start(sc, start_n + un - side * ue, start_e + ue + side * un)
+    far = LEAD_IN_M + 1.0
+    assert not passed_start(sc, start_n + un - far * ue, start_e + ue + far * un)
 
 
 def test_the_runway_avoids_an_obstacle_behind_the_start() -> None:

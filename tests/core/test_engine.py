@@ -104,6 +104,27 @@ def test_mission_complete_latches_no_avoidance_at_the_last_waypoint() -> None:
     assert not eng.mission_complete and eng.state == "avoiding"
 
 
+def test_the_mission_completed_in_guided_hands_back_at_the_last_waypoint() -> None:
+    """Taken over on the first leg (the vehicle's current item stays 1 in GUIDED) and flown
+    past the last waypoint: the hand-back sets the last waypoint current, not AUTO alone,
+    which would resume at item 1 and fly the mission again; once the vehicle is there in
+    AUTO nothing is guarded."""
+    eng = AvoidanceEngine(MISSION)
+    eng.on_frame(tel(0.0, 0.0, "AUTO"), blocked_view())
+    assert eng.state == "avoiding"
+    eng.on_frame(tel(0.1, 610.0, "GUIDED"), clear_view())  # past waypoint 1
+    res = eng.on_frame(tel(0.2, 1195.0, "GUIDED"), clear_view())  # at waypoint 2, the last
+    assert res.requests[:2] == (
+        SetMissionCurrent(2),
+        SetMode("AUTO", "mission complete while avoiding"),
+    )
+    assert eng.handback_seq == 2
+    eng.on_frame(tel(1.0, 1205.0, "AUTO", seq=2), clear_view())
+    eng = eng  # mypy: drop the narrowing of eng.state (mypy#17537)
+    assert eng.state == "monitor" and eng.mission_complete
+    assert eng.on_frame(tel(1.1, 1206.0, "AUTO", seq=2), blocked_view()).requests == ()
+
+
 def test_waypoint_behind_with_nothing_in_the_way_is_not_blocked() -> None:
     """A plan that must turn (the waypoint is behind) is no obstacle on the leg."""
     eng = AvoidanceEngine(MISSION)
