@@ -33,12 +33,21 @@ class PerceptionConfig:
     ``voxel_m``: the horizontal points of an obstacle are thinned to one per voxel, since
     many pixels of a vertical face project onto the same spot of the plane.
     ``max_range_m``: points beyond it are ignored.
+    ``min_pixels``: a group of fewer pixels is no detection. The paper keeps every one (1).
+    Every solid here is a column many rows tall even at the camera's 300 m range, but the
+    camera's bearing noise (eqs. 2-4; 1.6-2.4 deg at 200-300 m) re-casts single pixels,
+    each in its own row, onto a solid beside them: a lone pixel 183-273 m out, 25-30 m off
+    the true box, blocked the mission line and started a GUIDED episode (dogleg-s6, -s28),
+    and fused into a remembered obstacle it replaced that obstacle's points in view by its
+    one. With 2, over seeds 0-39 of every family (650 runs): the worst flown length over
+    the optimal 1.90 -> 1.79, the median 1.072 -> 1.060 (roll, seeds 0-19) and 1.083 ->
+    1.074 (waypoint), loops 4 -> 3, no collision (docs/evaluation.md, Session 22).
     """
 
     join_abs_m: float = 5.0
     join_rel: float = 0.15
     voxel_m: float = 1.0
-    min_pixels: int = 1
+    min_pixels: int = 2
     max_range_m: float = math.inf
 
 

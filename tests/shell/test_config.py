@@ -29,7 +29,7 @@ link_timeout_s = 1.5
 w = 0.01
 risk_cap_m = "inf"
 [perception]
-min_pixels = 2
+min_pixels = 3
 [guidance]
 roll_limit_deg = 25
 clear_frames_to_rejoin = 4
@@ -57,7 +57,7 @@ reflex_min_s = 1.5
     assert math.isclose(cfg.engine.camera_pan_deadband_rad, math.radians(4))
     assert not cfg.engine.reflex_follow_plan and EngineConfig().reflex_follow_plan
     assert cfg.engine.reflex_min_s == 1.5
-    assert cfg.engine.perception.min_pixels == 2 and EngineConfig().perception.min_pixels == 1
+    assert cfg.engine.perception.min_pixels == 3 and EngineConfig().perception.min_pixels == 2
 
 
 @pytest.mark.parametrize(
