@@ -830,9 +830,7 @@ class AvoidanceEngine:
             return roll if roll is not None else tel.roll_rad
         # Only a look: the shortcut in force is ``_reposition``'s to keep or drop later in
         # this frame, from the state the frame began with.
-        held = self._shortcut_ne
-        target = self._plan_target(ptel)
-        self._shortcut_ne = held
+        target = self._plan_target(ptel, hold=False)
         if target is None:
             return tel.roll_rad
         course_cmd = math.atan2(target[1] - tel.pos_ned[1], target[0] - tel.pos_ned[0])
@@ -1499,25 +1497,28 @@ class AvoidanceEngine:
         return np.array([ne[0], ne[1], wp.pos_ned[2]]), float(cost[best])
 
     def _shortcut_or(
-        self, tel: Telemetry, wp: Waypoint, point: FloatArray | None
+        self, tel: Telemetry, wp: Waypoint, point: FloatArray | None, hold: bool = True
     ) -> FloatArray | None:
         """``point`` (the plan's farthest clear point), or the waypoint itself
         (``shortcut_goal``), or the shortcut (``_shortcut``), when the way through it is
         ``shortcut_gain`` shorter than the plan's way to ``wp`` (half that to keep the
-        shortcut in force)."""
+        shortcut in force). ``hold``: the choice becomes the shortcut in force; else this
+        is only a look, and the one in force stays."""
         gain = self.config.shortcut_gain
         path = self._path_ned
-        if gain >= 1.0 or path.shape[0] < 2:
-            self._shortcut_ne = None
-            return point
-        goal_ne = np.array(wp.pos_ned[:2], dtype=np.float64)
-        plan_m = _length_m(path[:, :2]) + float(np.hypot(*(goal_ne - path[-1, :2])))
-        if self.config.shortcut_goal and self._goal_direct(tel, goal_ne, plan_m):
-            self._shortcut_ne = None
-            return np.array([goal_ne[0], goal_ne[1], wp.pos_ned[2]])
-        found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
-        self._shortcut_ne = None if found is None else found[0]
-        return point if found is None else found[0]
+        found: tuple[FloatArray, float] | None = None
+        chosen = point
+        if gain < 1.0 and path.shape[0] >= 2:
+            goal_ne = np.array(wp.pos_ned[:2], dtype=np.float64)
+            plan_m = _length_m(path[:, :2]) + float(np.hypot(*(goal_ne - path[-1, :2])))
+            if self.config.shortcut_goal and self._goal_direct(tel, goal_ne, plan_m):
+                chosen = np.array([goal_ne[0], goal_ne[1], wp.pos_ned[2]])
+            else:
+                found = self._shortcut(tel, wp, (1.0 - gain) * plan_m, (1.0 - 0.5 * gain) * plan_m)
+                chosen = point if found is None else found[0]
+        if hold:
+            self._shortcut_ne = None if found is None else found[0]
+        return chosen
 
     def _goal_direct(self, tel: Telemetry, goal_ne: FloatArray, plan_m: float) -> bool:
         """Whether the waypoint at ``goal_ne`` (NED north, east) is itself the target, the
@@ -1648,15 +1649,16 @@ class AvoidanceEngine:
             return self._reflex_target
         return self._plan_target(tel)
 
-    def _plan_target(self, tel: Telemetry) -> FloatArray | None:
-        """The DO_REPOSITION target the plan gives (``_reposition_target``, the turn aside)."""
+    def _plan_target(self, tel: Telemetry, hold: bool = True) -> FloatArray | None:
+        """The DO_REPOSITION target the plan gives (``_reposition_target``, the turn aside);
+        ``hold`` as ``_shortcut_or``'s."""
         path = self._path_ned
         if path.shape[0] < 2:
             return None
         point = self._farthest_clear_point(tel, self.config.reposition_min_m)
         wp = self.target()
         if wp is not None:
-            point = self._shortcut_or(tel, wp, point)
+            point = self._shortcut_or(tel, wp, point, hold)
         return point if point is not None else np.asarray(path[1], dtype=np.float64)
 
     def _reposition(self, tel: Telemetry) -> list[Request]:

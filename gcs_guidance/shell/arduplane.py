@@ -551,10 +551,10 @@ class ArduPlane:
             v.pos_ned = self.scenario.origin.geodetic_to_ned(
                 msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
             )
-            heading_for_start = v.mission_seq is not None and v.mission_seq >= START_SEQ
             if (
                 v.crossed_start_s is None
-                and heading_for_start
+                and v.mission_seq is not None
+                and v.mission_seq >= START_SEQ  # heading for the start or on
                 and passed_start(self.scenario, v.pos_ned[0], v.pos_ned[1])
             ):
                 v.crossed_start_s = v.time_boot_s

@@ -1158,9 +1158,9 @@ def test_the_plans_bank_in_waypoint_mode_is_judged_in_the_planning_frame_and_onl
     seen: list[float] = []
     look = eng._plan_target
 
-    def spy(t: Telemetry) -> Any:
+    def spy(t: Telemetry, hold: bool = True) -> Any:
         seen.append(t.yaw_rad)
-        return look(t)
+        return look(t, hold)
 
     monkeypatch.setattr(eng, "_plan_target", spy)
     eng._plan_bank_rad(now, ptel)
